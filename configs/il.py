@@ -1,0 +1,56 @@
+"""Imitation learning of the LSAP expert (paper §III-B, §IV-A).
+
+`python train.py --config=configs/il.py --workdir=runs/il` is the paper's setting;
+`--config=configs/il.py:quick` is the CPU variant that trains in minutes.
+"""
+
+import ml_collections
+
+
+def world_config() -> ml_collections.ConfigDict:
+    """SPEC §1 defaults: N=100 robots at density 1 (w=10), T=200 steps of 0.1 s, k=3."""
+    return ml_collections.ConfigDict(dict(
+        n_agents=100, density=1.0, radius=0.05, min_separation=0.2, dt=0.1, max_speed=0.5,
+        horizon=200, k=3, coverage_radius=0.2, gamma=0.99))
+
+
+def network_config() -> ml_collections.ConfigDict:
+    """Paper §IV-A: L=5 layers, K=3 filter taps, F=128, L_MLP=3, G=256."""
+    return ml_collections.ConfigDict(dict(
+        features=128, filter_taps=3, num_layers=5, mlp_layers=3, mlp_features=256))
+
+
+def il_config() -> ml_collections.ConfigDict:
+    """AdamW lr 5e-4, weight decay 1e-8, batch 512 states, 161 epochs of 100 trajectories,
+    a buffer of 100,000 states; β(epoch) = 0.5·0.99^epoch (authors' code)."""
+    return ml_collections.ConfigDict(dict(
+        epochs=161, trajectories=100, buffer_size=100_000, batch_size=512,
+        updates_per_epoch=40, learning_rate=5e-4, weight_decay=1e-8,
+        expert_prob=0.5, expert_decay=0.99))
+
+
+def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """CPU variant: a smaller network and fewer, shorter trajectories of the same world."""
+    config.network.update(features=64, num_layers=4, mlp_layers=2, mlp_features=128)
+    config.il.update(epochs=60, trajectories=16, buffer_size=20_000, batch_size=16,
+                     updates_per_epoch=100, learning_rate=1e-3)
+    config.eval_sims = 8
+    config.epochs_per_chunk = 5
+    return config
+
+
+def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
+    config = ml_collections.ConfigDict()
+    config.stages = "il"
+    config.seed = 0
+    config.world = world_config()
+    config.network = network_config()
+    config.il = il_config()
+    config.eval_sims = 10  # paper: 10 simulations after each epoch (Fig. 2)
+    config.eval_seed = 10_000  # held-out: training draws from config.seed
+    config.epochs_per_chunk = 1
+    if variant == "quick":
+        return quick(config)
+    if variant not in (None, ""):
+        raise ValueError(f"variant={variant!r}: configs/il.py knows '' and 'quick'")
+    return config

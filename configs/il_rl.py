@@ -1,0 +1,43 @@
+"""The whole pipeline: imitation learning, then TD3 fine-tuning (paper §III, §IV).
+
+`python train.py --config=configs/il_rl.py --workdir=runs/il_rl` is the paper's setting;
+`--config=configs/il_rl.py:quick` is the CPU variant.
+"""
+
+import ml_collections
+
+from configs import il
+
+
+def rl_config() -> ml_collections.ConfigDict:
+    """§IV-B: actor frozen for 100 epochs (critic lr 1e-4), then 50 epochs of linear ramp to
+    actor 1e-5 / critic 5e-5, constant to epoch 500; α=30, β=0.1 (eq. 17); TD3 with
+    τ=0.005, policy delay 2, γ=0.99; the rest as in IL (AdamW, weight decay 1e-8, batch
+    512, 100 trajectories per epoch, buffer 100,000). Noise scales (unspecified in the
+    paper) are TD3's defaults relative to u_max."""
+    return ml_collections.ConfigDict(dict(
+        epochs=500, actor_frozen_epochs=100, ramp_epochs=50,
+        critic_lr=1e-4, critic_lr_final=5e-5, actor_lr_final=1e-5,
+        trajectories=100, buffer_size=100_000, batch_size=512, updates_per_epoch=40,
+        weight_decay=1e-8, alpha=30.0, beta=0.1, gamma=0.99, tau=0.005, policy_delay=2,
+        # TD3 (Fujimoto et al.): exploration σ = 0.1·a_max, target smoothing σ = 0.2·a_max
+        # clipped at 0.5·a_max, with a_max = u_max = 0.5 m/s.
+        explore_noise=0.05, target_noise=0.1, target_noise_clip=0.25))
+
+
+def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    config = il.quick(config)
+    config.rl.update(epochs=40, actor_frozen_epochs=10, ramp_epochs=10, trajectories=8,
+                     buffer_size=10_000, batch_size=16, updates_per_epoch=100)
+    return config
+
+
+def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
+    config = il.get_config()
+    config.stages = "il,rl"
+    config.rl = rl_config()
+    if variant == "quick":
+        return quick(config)
+    if variant not in (None, ""):
+        raise ValueError(f"variant={variant!r}: configs/il_rl.py knows '' and 'quick'")
+    return config

@@ -1,0 +1,1 @@
+"""umpjax: decentralized unlabeled motion planning with graph neural networks, in JAX."""

@@ -1,0 +1,143 @@
+"""Imitation learning of the LSAP expert (§III-B, eq. 16), compiled end to end.
+
+One epoch: roll out `trajectories` simulations, each driven by the expert with
+probability β(epoch) = β₀·decay^epoch and by the GNN otherwise (online DAgger); label every
+visited state with the expert's action; write the states into a replay ring buffer; take
+`updates_per_epoch` AdamW steps on ||Φ(O, S) − U*||². `train_chunk` scans a chunk of epochs
+into one compiled call; Python only runs between chunks.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from umpjax import buffer, gnn, policies
+from umpjax.rollout import rollout_batch, summarize
+from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
+
+
+class ILState(NamedTuple):
+    actor_params: dict
+    opt_state: optax.OptState
+    buffer: buffer.BufferState
+    key: jax.Array
+    epoch: jax.Array  # () int32, epochs completed
+
+
+class Sample(NamedTuple):
+    """One visited world state, (N, 2) each, and the expert's action there (N, 2)."""
+
+    positions: jax.Array
+    goals: jax.Array
+    velocity: jax.Array
+    expert_action: jax.Array
+
+
+class ImitationLearner(NamedTuple):
+    actor: gnn.Actor
+    optimizer: optax.GradientTransformation
+    init: callable  # key -> ILState
+    train_chunk: callable  # (ILState, epochs static) -> (ILState, metrics per epoch)
+
+
+def expert_probability(epoch, config) -> jax.Array:
+    """β(epoch): chance that a trajectory is driven by the expert (code: 0.5·0.99^epoch)."""
+    return config.expert_prob * config.expert_decay ** jnp.asarray(epoch, jnp.float32)
+
+
+def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample,
+                   world: WorldParams) -> jax.Array:
+    """Eq. 16: mean over robots of ||Φ(O, S) − U*||², batch fields (B, N, 2)."""
+    u = actor.apply(actor_params, observe(batch.positions, batch.goals, batch.velocity, world))
+    return jnp.mean(jnp.sum((u - batch.expert_action.reshape(u.shape)) ** 2, axis=-1))
+
+
+def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
+                   world: WorldParams) -> dict[str, jax.Array]:
+    """The greedy policy on held-out seeds: means of the Table I numbers, plus Fig. 2's
+    average coverage Σ_t c(t)/T and collisions per agent Σ_t Σ_i p_i(t) / (N T)."""
+    trajectory = rollout_batch(policies.learned(actor.apply, actor_params), keys, world)
+    scores = {name: jnp.mean(v) for name, v in summarize(trajectory, world).items()}
+    scores["coverage"] = jnp.mean(trajectory.coverage)
+    # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
+    scores["collisions_per_agent"] = (2.0 * jnp.sum(trajectory.collisions, axis=-1).mean()
+                                      / (world.n_agents * world.horizon))
+    return scores
+
+
+def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
+            world: WorldParams, trajectories: int) -> Sample:
+    """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...)."""
+    expert = policies.lsap(world)
+
+    def one(key):
+        reset_key, driver_key = jax.random.split(key)
+        state = reset(reset_key, world)
+        use_expert = jax.random.uniform(driver_key) < expert_prob
+
+        def body(carry, _):
+            state, expert_carry = carry
+            sensing = sense(state, world)
+            expert_carry, expert_u = expert.act(expert_carry, state, sensing, None)
+            policy_u = actor.apply(actor_params,
+                                   graphs_tuple(sensing.observation, sensing.neighbors))
+            u = jnp.where(use_expert, expert_u, policy_u)
+            sample = Sample(state.positions, state.goals, state.velocity, expert_u)
+            return (step(state, u, world), expert_carry), sample
+
+        init = (state, expert.init(state, sense(state, world)))
+        _, samples = jax.lax.scan(body, init, None, length=world.horizon)
+        return samples
+
+    samples = jax.vmap(one)(jax.random.split(key, trajectories))
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), samples)
+
+
+def make_imitation(config, world: WorldParams) -> ImitationLearner:
+    """`config`: the `il` block (trajectories, buffer_size, batch_size, updates_per_epoch,
+    learning_rate, weight_decay, expert_prob, expert_decay, eval_sims, eval_seed) and
+    `network` sizes at `config.network`."""
+    il = config.il
+    actor = gnn.actor_from_config(config.network, world.max_speed)
+    optimizer = optax.adamw(il.learning_rate, weight_decay=il.weight_decay)
+    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+
+    def init(key) -> ILState:
+        init_key, state_key, key = jax.random.split(key, 3)
+        state = reset(state_key, world)
+        sensing = sense(state, world)
+        actor_params = actor.init(init_key, graphs_tuple(sensing.observation, sensing.neighbors))
+        example = Sample(state.positions, state.goals, state.velocity, state.velocity)
+        return ILState(actor_params, optimizer.init(actor_params),
+                       buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
+
+    def update(carry, key):
+        actor_params, opt_state, replay = carry
+        batch = buffer.sample(replay, key, il.batch_size)
+        loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(actor, actor_params, batch,
+                                                                    world)
+        updates, opt_state = optimizer.update(grads, opt_state, actor_params)
+        return (optax.apply_updates(actor_params, updates), opt_state, replay), loss
+
+    def epoch(state: ILState, _):
+        key, collect_key, update_key = jax.random.split(state.key, 3)
+        beta = expert_probability(state.epoch, il)
+        samples = collect(actor, state.actor_params, collect_key, beta, world,
+                          il.trajectories)
+        replay = buffer.add_batch(state.buffer, samples)
+        (actor_params, opt_state, replay), losses = jax.lax.scan(
+            update, (state.actor_params, state.opt_state, replay),
+            jax.random.split(update_key, il.updates_per_epoch))
+        metrics = evaluate_actor(actor, actor_params, eval_keys, world)
+        metrics.update(loss=jnp.mean(losses), expert_prob=beta)
+        return ILState(actor_params, opt_state, replay, key, state.epoch + 1), metrics
+
+    def train_chunk(state: ILState, epochs: int):
+        return jax.lax.scan(epoch, state, None, length=epochs)
+
+    return ImitationLearner(actor, optimizer, init,
+                            jax.jit(train_chunk, static_argnums=1, donate_argnums=0))

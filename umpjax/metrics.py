@@ -1,0 +1,39 @@
+"""Scores of a simulation (§II, SPEC §2): coverage, discounted coverage, collisions."""
+
+import jax
+import jax.numpy as jnp
+
+from umpjax.world import pairwise_distances
+
+
+def coverage(positions: jax.Array, goals: jax.Array, coverage_radius: float) -> jax.Array:
+    """c(t) (eq. 7): fraction of goals with some robot strictly closer than R_c.
+
+    positions, goals: (N, 2) -> ().
+    """
+    nearest = jnp.min(pairwise_distances(goals, positions), axis=1)
+    return jnp.mean(nearest < coverage_radius)
+
+
+def robot_collisions(positions: jax.Array, threshold: float) -> jax.Array:
+    """p_i(t) (eq. 8): for each robot, how many others are closer than `threshold` (2R).
+
+    positions: (N, 2) -> (N,) int32.
+    """
+    n = positions.shape[0]
+    close = (pairwise_distances(positions, positions) < threshold) & ~jnp.eye(n, dtype=bool)
+    return jnp.sum(close, axis=1, dtype=jnp.int32)
+
+
+def pair_collisions(positions: jax.Array, threshold: float) -> jax.Array:
+    """Unordered robot pairs closer than `threshold`: how Table I counts. (N, 2) -> ()."""
+    return jnp.sum(robot_collisions(positions, threshold)) // 2
+
+
+def discounted_coverage(coverage_over_time: jax.Array, gamma: float) -> jax.Array:
+    """C(Π) of eq. 10 for one simulation: Σ_t γ^t c(t) / Σ_t γ^t, t = 0..T.
+
+    coverage_over_time: (..., T+1) -> (...).
+    """
+    weights = gamma ** jnp.arange(coverage_over_time.shape[-1], dtype=jnp.float32)
+    return jnp.sum(coverage_over_time * weights, axis=-1) / jnp.sum(weights)

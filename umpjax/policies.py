@@ -1,0 +1,170 @@
+"""The policies of §II–III: the centralized LSAP expert and CAPT, the d-hop baselines.
+
+A policy is a pair of pure functions, so that a rollout of any of them is one `lax.scan`:
+`init(state, sensing) -> carry` at t = 0, and `act(carry, state, sensing, key) ->
+(carry, action)` at each step. The carry holds what a policy remembers (warm-start
+prices, CAPT's plan); actions are (N, 2) velocities.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from umpjax import assignment
+from umpjax.world import Sensing, State, WorldParams, graphs_tuple, pairwise_distances
+
+BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
+
+
+class Policy(NamedTuple):
+    init: Callable[[State, Sensing], Any]
+    act: Callable[[Any, State, Sensing, jax.Array], tuple[Any, jax.Array]]
+
+
+def head_to(positions: jax.Array, targets: jax.Array, speed, dt: float) -> jax.Array:
+    """Velocity straight to each target at `speed`, without overshooting it.
+
+    positions, targets: (N, 2); speed: () or (N,) -> (N, 2) with norm min(speed, d/dt).
+    """
+    offset = targets - positions
+    distance = jnp.linalg.norm(offset, axis=-1, keepdims=True)
+    speed = jnp.broadcast_to(jnp.asarray(speed, distance.dtype), distance.shape[:-1])
+    return offset / jnp.maximum(distance, 1e-12) * jnp.minimum(speed[..., None], distance / dt)
+
+
+class LsapCarry(NamedTuple):
+    prices: jax.Array  # (N,) auction prices of the goals, the warm start of the next step
+    assignment: jax.Array  # (N,) goal of each robot at the previous step
+    converged: jax.Array  # () every solve so far converged
+
+
+def lsap_solve(state: State, carry: LsapCarry | None) -> LsapCarry:
+    """P_LSAP(t) of eq. 11 on D_ij = ||x_i - g_j||, warm-started from the last solve."""
+    cost = pairwise_distances(state.positions, state.goals)
+    if carry is None:
+        result = assignment.auction(cost)
+        return LsapCarry(result.prices, result.assignment, result.converged)
+    result = assignment.auction(cost, init_prices=carry.prices,
+                                init_assignment=carry.assignment)
+    return LsapCarry(result.prices, result.assignment, carry.converged & result.converged)
+
+
+def lsap(params: WorldParams) -> Policy:
+    """Centralized expert: re-solve the LSAP every step, go straight at u_max (§II)."""
+
+    def init(state, sensing):
+        return lsap_solve(state, None)
+
+    def act(carry, state, sensing, key):
+        carry = lsap_solve(state, carry)
+        targets = state.goals[carry.assignment]
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+
+    return Policy(init, act)
+
+
+class CaptPlan(NamedTuple):
+    targets: jax.Array  # (N, 2) goal of each robot
+    speed: jax.Array  # (N,) constant speed, so that all arrive at t_f together
+    converged: jax.Array  # ()
+
+
+def capt(params: WorldParams) -> Policy:
+    """CAPT (eq. 12): LSAP on D² at t = 0, constant velocities, simultaneous arrival."""
+
+    def init(state, sensing):
+        cost = pairwise_distances(state.positions, state.goals) ** 2
+        result = assignment.auction(cost)
+        targets = state.goals[result.assignment]
+        distance = jnp.linalg.norm(targets - state.positions, axis=-1)
+        t_final = jnp.maximum(jnp.max(distance) / params.max_speed, 1e-12)
+        return CaptPlan(targets, distance / t_final, result.converged)
+
+    def act(plan, state, sensing, key):
+        return plan, head_to(state.positions, plan.targets, plan.speed, params.dt)
+
+    return Policy(init, act)
+
+
+def hop0(params: WorldParams) -> Policy:
+    """0-hop: every robot heads to its nearest goal."""
+
+    def act(carry, state, sensing, key):
+        targets = state.goals[sensing.nearest_goals[:, 0]]
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+
+    return Policy(lambda state, sensing: (), act)
+
+
+def _first_occurrence(ids: jax.Array) -> jax.Array:
+    """(m,) -> (m,) bool, True where ids[a] does not appear in ids[:a] (dedup a padded set)."""
+    m = ids.shape[0]
+    earlier = jnp.tril(jnp.ones((m, m), dtype=bool), k=-1)
+    return ~jnp.any((ids[:, None] == ids[None, :]) & earlier, axis=1)
+
+
+def hop_neighborhood(neighbors: jax.Array, hops: int) -> jax.Array:
+    """Robots within `hops` hops of each robot along received edges, itself first.
+
+    neighbors: (N, k) -> (N, 1 + k + ... + k^hops), with repeats (see _first_occurrence).
+    """
+    frontier = jnp.arange(neighbors.shape[0])[:, None]
+    layers = [frontier]
+    for _ in range(hops):
+        frontier = neighbors[frontier].reshape(neighbors.shape[0], -1)
+        layers.append(frontier)
+    return jnp.concatenate(layers, axis=1)
+
+
+def hop(params: WorldParams, hops: int) -> Policy:
+    """d-hop (§II-B, SPEC §3): each robot solves a local rectangular LSAP over the robots
+    within d hops and the k nearest goals of those within d-1 hops, then heads to its goal
+    (or stays if left unassigned)."""
+    if hops < 1:
+        raise ValueError(f"hops={hops!r}: the d-hop policy needs d >= 1 (hop0 is its own)")
+
+    def act(carry, state, sensing, key):
+        robots = hop_neighborhood(sensing.neighbors, hops)  # (N, R)
+        goal_owners = hop_neighborhood(sensing.neighbors, hops - 1)  # (N, R')
+        goals = sensing.nearest_goals[goal_owners].reshape(params.n_agents, -1)  # (N, G)
+
+        def local(robot_ids, goal_ids):
+            cost = pairwise_distances(state.positions[robot_ids], state.goals[goal_ids])
+            return assignment.auction(cost, row_valid=_first_occurrence(robot_ids),
+                                      col_valid=_first_occurrence(goal_ids))
+
+        result = jax.vmap(local)(robots, goals)
+        own = result.assignment[:, 0]  # row 0 is the robot itself
+        assigned = own >= 0
+        own_goal = jnp.take_along_axis(goals, jnp.maximum(own, 0)[:, None], axis=1)[:, 0]
+        targets = jnp.where(assigned[:, None], state.goals[own_goal], state.positions)
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+
+    return Policy(lambda state, sensing: (), act)
+
+
+def baseline(name: str, params: WorldParams) -> Policy:
+    """The baseline policy called `name` ('lsap', 'capt', 'hop0', 'hopD' for D >= 1)."""
+    if name == "lsap":
+        return lsap(params)
+    if name == "capt":
+        return capt(params)
+    if name == "hop0":
+        return hop0(params)
+    if name.startswith("hop") and name[3:].isdigit():
+        return hop(params, int(name[3:]))
+    raise ValueError(f"policy={name!r}: unknown baseline; allowed: lsap, capt, hop0, hopD "
+                     f"(D >= 1, e.g. hop1, hop2), or gnn with a checkpoint")
+
+
+def learned(apply_fn: Callable, actor_params) -> Policy:
+    """A GNN actor Φ(O, S) (§III) as a policy: `apply_fn(actor_params, graph) -> (N, 2)`."""
+
+    def act(carry, state, sensing, key):
+        graph = graphs_tuple(sensing.observation, sensing.neighbors)
+        return carry, apply_fn(actor_params, graph)
+
+    return Policy(lambda state, sensing: (), act)

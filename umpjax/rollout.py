@@ -1,0 +1,81 @@
+"""A simulation of any policy as one `lax.scan` over time; a batch of them as one `vmap`."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from umpjax import metrics
+from umpjax.policies import Policy
+from umpjax.world import State, WorldParams, reset, sense, step
+
+
+class Trajectory(NamedTuple):
+    """Per-step scores of one simulation, t = 0..T (T+1 samples).
+
+    coverage: (T+1,); collisions, near_collisions: (T+1,) unordered pairs closer than
+    2R and 4R; positions: (T+1, N, 2) or None; goals: (N, 2); feasible: () sampling kept
+    the separation; policy_ok: () whatever the policy reports as healthy (solver
+    convergence), True when it reports nothing.
+    """
+
+    coverage: jax.Array
+    collisions: jax.Array
+    near_collisions: jax.Array
+    positions: jax.Array | None
+    goals: jax.Array
+    feasible: jax.Array
+    policy_ok: jax.Array
+
+
+def _scores(state: State, params: WorldParams):
+    return (metrics.coverage(state.positions, state.goals, params.coverage_radius),
+            metrics.pair_collisions(state.positions, 2 * params.radius),
+            metrics.pair_collisions(state.positions, 4 * params.radius))
+
+
+def _policy_ok(carry) -> jax.Array:
+    converged = getattr(carry, "converged", None)
+    return jnp.array(True) if converged is None else jnp.all(converged)
+
+
+def rollout(policy: Policy, key: jax.Array, params: WorldParams,
+            record_positions: bool = False) -> Trajectory:
+    """Runs `policy` for T = params.horizon steps from a fresh sample of the world."""
+    reset_key, act_key = jax.random.split(key)
+    state = reset(reset_key, params)
+    carry = policy.init(state, sense(state, params))
+
+    def body(c, step_key):
+        state, carry = c
+        carry, action = policy.act(carry, state, sense(state, params), step_key)
+        state = step(state, action, params)
+        return (state, carry), (_scores(state, params),
+                                state.positions if record_positions else None)
+
+    keys = jax.random.split(act_key, params.horizon)
+    (_, carry), (scores, positions) = jax.lax.scan(body, (state, carry), keys)
+    first = _scores(state, params)
+    coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, scores))
+    if record_positions:
+        positions = jnp.concatenate([state.positions[None], positions])
+    return Trajectory(coverage, collisions, near, positions, state.goals, state.feasible,
+                      _policy_ok(carry))
+
+
+def rollout_batch(policy: Policy, keys: jax.Array, params: WorldParams,
+                  record_positions: bool = False) -> Trajectory:
+    """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B."""
+    return jax.vmap(lambda k: rollout(policy, k, params, record_positions))(keys)
+
+
+def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Array]:
+    """Table I numbers of each simulation: discounted coverage, collisions summed over
+    t = 0..T, near collisions likewise. Fields of shape (...,)."""
+    return {
+        "discounted_coverage": metrics.discounted_coverage(trajectory.coverage, params.gamma),
+        "collisions": jnp.sum(trajectory.collisions, axis=-1),
+        "near_collisions": jnp.sum(trajectory.near_collisions, axis=-1),
+    }

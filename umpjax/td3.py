@@ -1,0 +1,224 @@
+"""TD3 fine-tuning of the imitation-learned actor (§III-C, §IV-B), compiled end to end.
+
+One epoch: roll out `trajectories` simulations of the actor with Gaussian exploration noise,
+scoring each robot with eq. 17, r_i = exp(−d_i²/β²) − α·p_i, where d_i is its distance to
+the goal the LSAP assigns it; write the transitions (world states, actions, rewards) into a
+replay ring buffer; take `updates_per_epoch` TD3 steps: twin per-robot critics regressed on
+the clipped double-Q target, the actor and the target networks updated every
+`policy_delay` steps. Learning rates follow the paper's epoch schedule (`learning_rates`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from umpjax import buffer, gnn, metrics, policies
+from umpjax.imitation import evaluate_actor
+from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, sense, step
+
+
+class TD3State(NamedTuple):
+    actor_params: dict
+    critic_params: dict
+    target_actor_params: dict
+    target_critic_params: dict
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    buffer: buffer.BufferState
+    key: jax.Array
+    epoch: jax.Array  # () int32, epochs completed
+    updates: jax.Array  # () int32, critic updates so far (sets the policy delay's phase)
+
+
+class Transition(NamedTuple):
+    """World state (N, 2) each before the step, the applied action (N, 2), the reward
+    (N,). The next state is step(state, action), so it is recomputed, not stored."""
+
+    positions: jax.Array
+    goals: jax.Array
+    velocity: jax.Array
+    action: jax.Array
+    reward: jax.Array
+
+
+class TD3Learner(NamedTuple):
+    actor: gnn.Actor
+    critic: gnn.TwinCritic
+    init: callable  # (key, actor_params) -> TD3State
+    train_chunk: callable  # (TD3State, epochs static) -> (TD3State, metrics per epoch)
+
+
+def learning_rates(epoch, rl) -> tuple[jax.Array, jax.Array]:
+    """(actor lr, critic lr) at `epoch` (§IV-B): frozen actor and critic lr `critic_lr` for
+    `actor_frozen_epochs`; linear over `ramp_epochs` to `actor_lr_final`, `critic_lr_final`;
+    then constant. Paper: 100 epochs at (0, 1e-4), 50 to (1e-5, 5e-5), constant to 500."""
+    progress = jnp.clip((jnp.asarray(epoch, jnp.float32) - rl.actor_frozen_epochs)
+                        / rl.ramp_epochs, 0.0, 1.0)
+    actor_lr = progress * rl.actor_lr_final
+    critic_lr = rl.critic_lr + progress * (rl.critic_lr_final - rl.critic_lr)
+    return actor_lr, critic_lr
+
+
+def reward(positions: jax.Array, goals: jax.Array, assignment: jax.Array,
+           world: WorldParams, alpha: float, beta: float) -> jax.Array:
+    """Eq. 17: r_i = exp(−d_i²/β²) − α·p_i(t), d_i = ||x_i − g_σ(i)|| for the LSAP σ.
+
+    positions, goals: (N, 2); assignment: (N,) goal of each robot -> (N,).
+    """
+    d2 = jnp.sum((positions - goals[assignment]) ** 2, axis=-1)
+    return jnp.exp(-d2 / beta**2) - alpha * metrics.robot_collisions(positions, 2 * world.radius)
+
+
+def td3_target(critic, target_critic_params, target_actor_params, actor, next_graph,
+               reward_, key, rl, max_speed) -> jax.Array:
+    """y = r + γ·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per robot.
+
+    The authors' target has no `done` term: every robot stays in the task to the horizon.
+    """
+    next_action = actor.apply(target_actor_params, next_graph)
+    noise = jnp.clip(rl.target_noise * jax.random.normal(key, next_action.shape),
+                     -rl.target_noise_clip, rl.target_noise_clip)
+    next_action = clip_speed(next_action + noise, max_speed)
+    q_next = critic.apply(target_critic_params, next_graph, next_action)  # (2, nodes)
+    return reward_ + rl.gamma * jnp.min(q_next, axis=0)
+
+
+def collect(actor, actor_params, key, world: WorldParams, rl) -> Transition:
+    """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...)."""
+    expert = policies.lsap(world)
+
+    def one(key):
+        reset_key, noise_key = jax.random.split(key)
+        state = reset(reset_key, world)
+
+        def body(carry, noise_key):
+            state, expert_carry = carry
+            sensing = sense(state, world)
+            u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
+            u = clip_speed(u + rl.explore_noise * jax.random.normal(noise_key, u.shape),
+                           world.max_speed)
+            next_state = step(state, u, world)
+            expert_carry = policies.lsap_solve(next_state, expert_carry)
+            r = reward(next_state.positions, next_state.goals, expert_carry.assignment, world,
+                       rl.alpha, rl.beta)
+            transition = Transition(state.positions, state.goals, state.velocity, u, r)
+            return (next_state, expert_carry), transition
+
+        init = (state, expert.init(state, sense(state, world)))
+        _, transitions = jax.lax.scan(body, init, jax.random.split(noise_key, world.horizon))
+        return transitions
+
+    transitions = jax.vmap(one)(jax.random.split(key, rl.trajectories))
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
+
+
+def make_td3(config, world: WorldParams) -> TD3Learner:
+    """`config.rl`: trajectories, buffer_size, batch_size, updates_per_epoch, epochs,
+    schedule (critic_lr, critic_lr_final, actor_lr_final, actor_frozen_epochs,
+    ramp_epochs), weight_decay, alpha, beta, gamma, tau, policy_delay, explore_noise,
+    target_noise, target_noise_clip; `config.network` sizes both actor and critics."""
+    rl = config.rl
+    actor = gnn.actor_from_config(config.network, world.max_speed)
+    critic = gnn.twin_critic_from_config(config.network)
+    # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
+    # schedule is applied inside the compiled loop.
+    actor_optimizer = optax.inject_hyperparams(optax.adamw)(
+        learning_rate=0.0, weight_decay=rl.weight_decay)
+    critic_optimizer = optax.inject_hyperparams(optax.adamw)(
+        learning_rate=rl.critic_lr, weight_decay=rl.weight_decay)
+    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+
+    def init(key, actor_params) -> TD3State:
+        critic_key, state_key, key = jax.random.split(key, 3)
+        state = reset(state_key, world)
+        graph = observe(state.positions, state.goals, state.velocity, world)
+        critic_params = critic.init(critic_key, graph, state.velocity)
+        example = Transition(state.positions, state.goals, state.velocity, state.velocity,
+                             jnp.zeros(world.n_agents))
+        # Targets start as copies (separate buffers: the training chunk donates its state).
+        copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
+        return TD3State(actor_params, critic_params, copy(actor_params), copy(critic_params),
+                        actor_optimizer.init(actor_params), critic_optimizer.init(critic_params),
+                        buffer.init(example, rl.buffer_size), key, jnp.array(0, jnp.int32),
+                        jnp.array(0, jnp.int32))
+
+    def critic_loss(critic_params, graph, action, target):
+        q = critic.apply(critic_params, graph, action)  # (2, nodes)
+        return jnp.mean(jnp.sum((q - target[None]) ** 2, axis=0)), jnp.mean(q[0])
+
+    def actor_loss(actor_params, critic_params, graph):
+        action = actor.apply(actor_params, graph)
+        return -jnp.mean(critic.apply(critic_params, graph, action)[0])
+
+    def update(state: TD3State, key):
+        sample_key, noise_key = jax.random.split(key)
+        batch = buffer.sample(state.buffer, sample_key, rl.batch_size)
+        graph = observe(batch.positions, batch.goals, batch.velocity, world)
+        action = batch.action.reshape(-1, 2)
+        next_positions = batch.positions + world.dt * batch.action
+        next_graph = observe(next_positions, batch.goals, batch.action, world)
+        target = td3_target(critic, state.target_critic_params, state.target_actor_params,
+                            actor, next_graph, batch.reward.reshape(-1), noise_key, rl,
+                            world.max_speed)
+        (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(
+            state.critic_params, graph, action, jax.lax.stop_gradient(target))
+        updates, critic_opt_state = critic_optimizer.update(
+            grads, state.critic_opt_state, state.critic_params)
+        critic_params = optax.apply_updates(state.critic_params, updates)
+
+        def delayed(_):
+            a_loss, grads = jax.value_and_grad(actor_loss)(state.actor_params, critic_params,
+                                                           graph)
+            updates, actor_opt_state = actor_optimizer.update(
+                grads, state.actor_opt_state, state.actor_params)
+            actor_params = optax.apply_updates(state.actor_params, updates)
+            return (actor_params, actor_opt_state, a_loss,
+                    optax.incremental_update(actor_params, state.target_actor_params, rl.tau),
+                    optax.incremental_update(critic_params, state.target_critic_params,
+                                             rl.tau))
+
+        def skip(_):
+            return (state.actor_params, state.actor_opt_state, jnp.nan,
+                    state.target_actor_params, state.target_critic_params)
+
+        actor_params, actor_opt_state, a_loss, target_actor, target_critic = jax.lax.cond(
+            state.updates % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None)
+        state = state._replace(
+            actor_params=actor_params, critic_params=critic_params,
+            target_actor_params=target_actor, target_critic_params=target_critic,
+            actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
+            updates=state.updates + 1)
+        return state, {"critic_loss": c_loss, "actor_loss": a_loss, "q": q}
+
+    def set_learning_rates(state: TD3State) -> TD3State:
+        def with_lr(opt_state, lr):
+            return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
+
+        actor_lr, critic_lr = learning_rates(state.epoch, rl)
+        return state._replace(actor_opt_state=with_lr(state.actor_opt_state, actor_lr),
+                              critic_opt_state=with_lr(state.critic_opt_state, critic_lr))
+
+    def epoch(state: TD3State, _):
+        key, collect_key, update_key = jax.random.split(state.key, 3)
+        state = set_learning_rates(state._replace(key=key))
+        transitions = collect(actor, state.actor_params, collect_key, world, rl)
+        state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
+        state, losses = jax.lax.scan(update, state,
+                                     jax.random.split(update_key, rl.updates_per_epoch))
+        scores = evaluate_actor(actor, state.actor_params, eval_keys, world)
+        scores.update(critic_loss=jnp.mean(losses["critic_loss"]),
+                      actor_loss=jnp.nanmean(losses["actor_loss"]), q=jnp.mean(losses["q"]),
+                      reward=jnp.mean(transitions.reward),
+                      actor_lr=state.actor_opt_state.hyperparams["learning_rate"],
+                      critic_lr=state.critic_opt_state.hyperparams["learning_rate"])
+        return state._replace(epoch=state.epoch + 1), scores
+
+    def train_chunk(state: TD3State, epochs: int):
+        return jax.lax.scan(epoch, state, None, length=epochs)
+
+    return TD3Learner(actor, critic, init,
+                      jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
