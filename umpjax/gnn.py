@@ -1,0 +1,366 @@
+"""Graph neural network policy (actor) and per-robot critics (paper §III-A, SPEC §5).
+
+Graph convention (produced by ``umpjax.world``)
+-----------------------------------------------
+A ``jraph.GraphsTuple`` with
+
+* ``nodes``: ``(total_nodes, F_in)`` float32, the per-robot observations
+  (``F_in = 2 (1 + 2k) = 14`` for ``k = 3``);
+* ``senders`` / ``receivers``: ``(total_edges,)`` int32, a directed kNN graph: robot
+  ``i`` *receives* from its ``k`` nearest other robots. Edges are grouped by receiver in
+  ascending order (``receivers`` sorted); no self loops;
+* ``n_node`` / ``n_edge``: ``(n_graphs,)``; several simulations are batched into one
+  tuple with node offsets, exactly like ``jraph.batch``;
+* ``edges = globals = None``.
+
+The adjacency is ``S_ij = 1`` iff ``j ∈ N_i`` (an edge ``j -> i``), so the graph shift is
+
+    (S Z)_i = Σ_{edges j->i} Z_j = segment_sum(Z[senders], receivers, total_nodes).
+
+Because edges never cross simulations, a batched tuple gives exactly the outputs of
+running each simulation alone.
+
+Architecture
+------------
+``GNN``: read-in MLP (F_in -> F), ``num_layers`` residual layers, read-out MLP (F -> out).
+Each layer is
+
+    Ẑ = σ( Σ_{k=0}^{K-1} S^k Z H_k )                      (eq. 14, ``GraphFilter``)
+    Z ← Z + σ( σ( σ(Ẑ W_1) W_2 ) ... W_{L_MLP} )          (eq. 15, ``ResidualMLP``)
+
+with ``H_k ∈ R^{F×F}`` (one bias for the whole filter), ``W_1 ∈ R^{F×G}``,
+``W_i ∈ R^{G×G}``, ``W_{L_MLP} ∈ R^{G×F}`` (each ``W`` with a bias).
+
+Choices where the paper is silent
+---------------------------------
+* σ = ``leaky_relu`` (negative slope 0.2, configurable through ``activation``). A leaky
+  slope matters here because eq. 15 applies σ to the *last* MLP layer too, so with a
+  plain ReLU every residual update would be non-negative.
+* The read-in and read-out MLPs have ``mlp_layers`` layers with ``mlp_features`` hidden
+  units (F_in -> G -> ... -> F and F -> G -> ... -> out); their last layer is linear
+  (no σ), so the read-out can produce signed velocities / Q-values.
+* Init: LeCun-normal for every hidden weight; the last weight of each residual MLP is
+  scaled by ``1 / num_layers`` (variance) so that the residual stream does not grow
+  with depth at init; the read-out's last layer is scaled by ``0.01`` so that the
+  initial policy outputs are small (near-linear region of the actor's squash). The
+  filter taps use fan-in ``K·F``. ``S`` is the raw 0/1 adjacency (SPEC §1) — no degree
+  normalisation; with exactly ``k`` in-edges per node ``S^k Z`` is at most ``k^k``
+  times ``Z``, which the shared fan-in init and Adam absorb.
+* Actor squash: ``u = v · u_max · tanh(‖v‖) / ‖v‖`` (radial, smooth, direction
+  preserving, ``‖u‖ < u_max``); for ``‖v‖ → 0`` it uses the Taylor series
+  ``tanh(r)/r ≈ 1 − r²/3 + 2r⁴/15`` with the double-``where`` trick, so values and
+  gradients are finite everywhere (including ``v = 0``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import jraph
+
+Array = jax.Array
+Activation = Callable[[Array], Array]
+
+
+def default_activation(x: Array) -> Array:
+    """σ used throughout: leaky ReLU with negative slope 0.2."""
+    return nn.leaky_relu(x, negative_slope=0.2)
+
+
+def _scaled_lecun(scale: float) -> nn.initializers.Initializer:
+    """LeCun-normal init with the variance multiplied by ``scale``."""
+    return nn.initializers.variance_scaling(scale, "fan_in", "truncated_normal")
+
+
+# --------------------------------------------------------------------------------------
+# graph shift and filter (eq. 14)
+# --------------------------------------------------------------------------------------
+def graph_shift(z: Array, senders: Array, receivers: Array) -> Array:
+    """One application of the adjacency: ``(S Z)_i = Σ_{edges j->i} Z_j``.
+
+    Args:
+      z: ``(total_nodes, F)`` node features.
+      senders, receivers: ``(total_edges,)`` int32, receivers sorted ascending.
+    Returns:
+      ``(total_nodes, F)``.
+    """
+    return jax.ops.segment_sum(
+        z[senders], receivers, num_segments=z.shape[0], indices_are_sorted=True
+    )
+
+
+def graph_filter_taps(z: Array, senders: Array, receivers: Array, filter_taps: int) -> list[Array]:
+    """``[S^0 Z, S^1 Z, ..., S^{K-1} Z]`` by repeated shifts (K = ``filter_taps``)."""
+    taps = [z]
+    for _ in range(filter_taps - 1):
+        taps.append(graph_shift(taps[-1], senders, receivers))
+    return taps
+
+
+class GraphFilter(nn.Module):
+    """Graph convolution, eq. 14: ``Ẑ = σ(Σ_{k=0}^{K-1} S^k Z H_k)``.
+
+    ``H_k`` is dense ``F_in×features``; a single bias is shared by all taps. Implemented as
+    one Dense over the concatenated taps ``[Z, SZ, …, S^{K-1}Z]`` (``(N, K·F)``), which is
+    exactly ``Σ_k S^k Z H_k + b``.
+
+    Call: ``(z (total_nodes, F), senders, receivers) -> (total_nodes, features)``.
+    """
+
+    features: int
+    filter_taps: int = 3
+    activation: Activation = default_activation
+    apply_activation: bool = True
+
+    @nn.compact
+    def __call__(self, z: Array, senders: Array, receivers: Array) -> Array:
+        if self.filter_taps < 1:
+            raise ValueError(f"filter_taps must be >= 1, got {self.filter_taps}")
+        taps = graph_filter_taps(z, senders, receivers, self.filter_taps)
+        # eq. 14: Σ_k S^k Z H_k (+ one bias), stacked H = [H_0; H_1; ...; H_{K-1}].
+        out = nn.Dense(self.features, name="H")(jnp.concatenate(taps, axis=-1))
+        return self.activation(out) if self.apply_activation else out
+
+
+# --------------------------------------------------------------------------------------
+# MLPs
+# --------------------------------------------------------------------------------------
+class MLP(nn.Module):
+    """Pointwise MLP ``in -> hidden -> ... -> hidden -> out`` with ``num_layers`` Dense.
+
+    ``activate_last``: apply σ after the last Dense as well (eq. 15 does; read-in/out don't).
+    ``last_init_scale``: variance multiplier of the last Dense's LeCun init.
+    Call: ``(…, F_in) -> (…, out_features)``.
+    """
+
+    hidden_features: int
+    out_features: int
+    num_layers: int = 3
+    activation: Activation = default_activation
+    activate_last: bool = False
+    last_init_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        if self.num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {self.num_layers}")
+        for i in range(self.num_layers - 1):
+            x = self.activation(nn.Dense(self.hidden_features, name=f"dense_{i}")(x))
+        x = nn.Dense(
+            self.out_features,
+            kernel_init=_scaled_lecun(self.last_init_scale),
+            name=f"dense_{self.num_layers - 1}",
+        )(x)
+        return self.activation(x) if self.activate_last else x
+
+
+class GNNLayer(nn.Module):
+    """One GNN layer: eq. 14 followed by the residual local MLP of eq. 15.
+
+    Call: ``(z (total_nodes, F), senders, receivers) -> (total_nodes, F)``.
+    """
+
+    features: int
+    filter_taps: int = 3
+    mlp_layers: int = 3
+    mlp_features: int = 256
+    activation: Activation = default_activation
+    residual_init_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, z: Array, senders: Array, receivers: Array) -> Array:
+        # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
+        z_hat = GraphFilter(
+            self.features, self.filter_taps, self.activation, name="filter"
+        )(z, senders, receivers)
+        # eq. 15: Z ← Z + σ(σ(Ẑ W_1) … W_{L_MLP})
+        update = MLP(
+            self.mlp_features,
+            self.features,
+            self.mlp_layers,
+            self.activation,
+            activate_last=True,
+            last_init_scale=self.residual_init_scale,
+            name="mlp",
+        )(z_hat)
+        return z + update
+
+
+# --------------------------------------------------------------------------------------
+# GNN
+# --------------------------------------------------------------------------------------
+class GNN(nn.Module):
+    """Φ(O, S): read-in MLP -> ``num_layers`` × (eq. 14 + eq. 15) -> read-out MLP.
+
+    Paper defaults: L=5, K=3, F=128, L_MLP=3, G=256. Receptive field: ``L·(K−1)`` hops in
+    the receive direction (read-in/out are pointwise).
+
+    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in)) -> (total_nodes, out_features)``.
+    """
+
+    features: int = 128
+    filter_taps: int = 3
+    num_layers: int = 5
+    mlp_layers: int = 3
+    mlp_features: int = 256
+    out_features: int = 2
+    activation: Activation = default_activation
+    readout_init_scale: float = 1e-2
+
+    @nn.compact
+    def __call__(self, graph: jraph.GraphsTuple) -> Array:
+        senders, receivers = graph.senders, graph.receivers
+        z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation,
+                name="readin")(graph.nodes)
+        for l in range(self.num_layers):
+            z = GNNLayer(
+                self.features,
+                self.filter_taps,
+                self.mlp_layers,
+                self.mlp_features,
+                self.activation,
+                residual_init_scale=1.0 / max(self.num_layers, 1),
+                name=f"layer_{l}",
+            )(z, senders, receivers)
+        return MLP(self.mlp_features, self.out_features, self.mlp_layers, self.activation,
+                   last_init_scale=self.readout_init_scale, name="readout")(z)
+
+
+# --------------------------------------------------------------------------------------
+# actor / critics
+# --------------------------------------------------------------------------------------
+def radial_squash(v: Array, max_speed: float) -> Array:
+    """``u = v · max_speed · tanh(‖v‖)/‖v‖`` row-wise; ``(…, d) -> (…, d)``, ``‖u‖ < max_speed``.
+
+    Smooth with finite gradients everywhere: below ``‖v‖ = 1e-3`` the ratio uses its Taylor
+    series, and the norm is computed on a safe input (double-``where``) so no NaN leaks
+    into the gradient at ``v = 0``.
+    """
+    r2 = jnp.sum(v * v, axis=-1, keepdims=True)
+    small = r2 < 1e-6
+    r = jnp.sqrt(jnp.where(small, 1.0, r2))
+    ratio = jnp.where(small, 1.0 - r2 / 3.0 + 2.0 * r2 * r2 / 15.0, jnp.tanh(r) / r)
+    return v * (max_speed * ratio)
+
+
+class Actor(nn.Module):
+    """Decentralized policy U = Φ(O, S): a ``GNN`` (out 2) followed by ``radial_squash``.
+
+    Call: ``(graph) -> (total_nodes, 2)`` velocities with norm < ``max_speed``.
+    """
+
+    features: int = 128
+    filter_taps: int = 3
+    num_layers: int = 5
+    mlp_layers: int = 3
+    mlp_features: int = 256
+    max_speed: float = 0.5
+    activation: Activation = default_activation
+
+    @nn.compact
+    def __call__(self, graph: jraph.GraphsTuple) -> Array:
+        v = GNN(self.features, self.filter_taps, self.num_layers, self.mlp_layers,
+                self.mlp_features, out_features=2, activation=self.activation,
+                name="gnn")(graph)
+        return radial_squash(v, self.max_speed)
+
+
+class Critic(nn.Module):
+    """Per-robot Q = Ψ(O, U, S): the same GNN on ``concat[obs, action]``, out 1.
+
+    Call: ``(graph, actions (total_nodes, 2)) -> (total_nodes,)``.
+    """
+
+    features: int = 128
+    filter_taps: int = 3
+    num_layers: int = 5
+    mlp_layers: int = 3
+    mlp_features: int = 256
+    activation: Activation = default_activation
+    readout_init_scale: float = 1.0  # Q-values are not small; default LeCun read-out
+
+    @nn.compact
+    def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
+        x = jnp.concatenate([graph.nodes, actions.astype(graph.nodes.dtype)], axis=-1)
+        q = GNN(self.features, self.filter_taps, self.num_layers, self.mlp_layers,
+                self.mlp_features, out_features=1, activation=self.activation,
+                readout_init_scale=self.readout_init_scale,
+                name="gnn")(graph._replace(nodes=x))
+        return q[..., 0]
+
+
+class TwinCritic(nn.Module):
+    """Two independent ``Critic``s (TD3), vmapped over a leading parameter axis of size 2.
+
+    Params have a leading axis 2 (``params['critics'][...]`` leaves are ``(2, …)``), each
+    slice initialised with its own RNG. Call: ``(graph, actions (total_nodes, 2)) ->
+    (2, total_nodes)``.
+    """
+
+    features: int = 128
+    filter_taps: int = 3
+    num_layers: int = 5
+    mlp_layers: int = 3
+    mlp_features: int = 256
+    activation: Activation = default_activation
+    readout_init_scale: float = 1.0
+    num_critics: int = 2
+
+    @nn.compact
+    def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
+        vmapped = nn.vmap(
+            Critic,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=self.num_critics,
+        )
+        return vmapped(
+            features=self.features,
+            filter_taps=self.filter_taps,
+            num_layers=self.num_layers,
+            mlp_layers=self.mlp_layers,
+            mlp_features=self.mlp_features,
+            activation=self.activation,
+            readout_init_scale=self.readout_init_scale,
+            name="critics",
+        )(graph, actions)
+
+
+# --------------------------------------------------------------------------------------
+# config helpers
+# --------------------------------------------------------------------------------------
+_FIELDS: Sequence[str] = ("features", "filter_taps", "num_layers", "mlp_layers", "mlp_features")
+
+
+def _kwargs(cfg: Any) -> dict[str, int]:
+    """Read the GNN hyper-parameters from a ``ConfigDict`` (or any attribute/dict object)."""
+    get = cfg.get if hasattr(cfg, "get") else (lambda k: getattr(cfg, k))
+    missing = [k for k in _FIELDS if get(k) is None]
+    if missing:
+        raise KeyError(f"GNN config is missing fields {missing}")
+    return {k: int(get(k)) for k in _FIELDS}
+
+
+def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:
+    """``GNN`` from a config with fields ``features, filter_taps, num_layers, mlp_layers, mlp_features``."""
+    return GNN(out_features=out_features, **_kwargs(cfg))
+
+
+def actor_from_config(cfg: Any, max_speed: float = 0.5) -> Actor:
+    """``Actor`` from a config with fields ``features, filter_taps, num_layers, mlp_layers, mlp_features``."""
+    return Actor(max_speed=float(max_speed), **_kwargs(cfg))
+
+
+def critic_from_config(cfg: Any) -> Critic:
+    """Single ``Critic`` from the same config fields."""
+    return Critic(**_kwargs(cfg))
+
+
+def twin_critic_from_config(cfg: Any) -> TwinCritic:
+    """``TwinCritic`` (two independent critics) from the same config fields."""
+    return TwinCritic(**_kwargs(cfg))
