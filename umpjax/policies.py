@@ -119,6 +119,10 @@ def hop_neighborhood(neighbors: jax.Array, hops: int) -> jax.Array:
     return jnp.concatenate(layers, axis=1)
 
 
+class HopCarry(NamedTuple):
+    converged: jax.Array  # () every local solve so far converged
+
+
 def hop(params: WorldParams, hops: int) -> Policy:
     """d-hop (§II-B, SPEC §3): each robot solves a local rectangular LSAP over the robots
     within d hops and the k nearest goals of those within d-1 hops, then heads to its goal
@@ -141,9 +145,10 @@ def hop(params: WorldParams, hops: int) -> Policy:
         assigned = own >= 0
         own_goal = jnp.take_along_axis(goals, jnp.maximum(own, 0)[:, None], axis=1)[:, 0]
         targets = jnp.where(assigned[:, None], state.goals[own_goal], state.positions)
+        carry = HopCarry(carry.converged & jnp.all(result.converged))
         return carry, head_to(state.positions, targets, params.max_speed, params.dt)
 
-    return Policy(lambda state, sensing: (), act)
+    return Policy(lambda state, sensing: HopCarry(jnp.array(True)), act)
 
 
 def baseline(name: str, params: WorldParams) -> Policy:

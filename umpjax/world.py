@@ -120,16 +120,16 @@ def sample_separated(key: jax.Array, n: int, width: float, min_separation: float
     drawing a block of candidates and keeping the first that clears all earlier points.
     Returns (points (n, 2), ok ()), ok False if some point found no room.
     """
-    keys = jax.random.split(key, n)
+    # All candidates drawn up front: no PRNG work inside the loop, which compiles faster.
+    candidates = jax.random.uniform(key, (n, _SAMPLING_CANDIDATES, 2), maxval=width)
 
     def place(i, carry):
         points, ok = carry
-        candidates = jax.random.uniform(keys[i], (_SAMPLING_CANDIDATES, 2), maxval=width)
-        d2 = jnp.sum((candidates[:, None, :] - points[None, :, :]) ** 2, axis=-1)
+        d2 = jnp.sum((candidates[i][:, None, :] - points[None, :, :]) ** 2, axis=-1)
         clear = (d2 >= min_separation**2) | (jnp.arange(n) >= i)[None, :]
         good = jnp.all(clear, axis=1)
         choice = jnp.argmax(good)
-        return points.at[i].set(candidates[choice]), ok & good[choice]
+        return points.at[i].set(candidates[i, choice]), ok & good[choice]
 
     init = (jnp.zeros((n, 2), jnp.float32), jnp.array(True))
     return jax.lax.fori_loop(0, n, place, init)

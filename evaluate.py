@@ -1,0 +1,36 @@
+"""Evaluates policies on cells (N, ρ) of the world: the paper's Tables I–II, Figs. 3–6.
+
+  python evaluate.py --config=configs/evaluate.py --workdir=runs/table1
+  python evaluate.py --config=configs/evaluate.py:grid --config.policies=gnn,lsap \
+      --config.checkpoint=runs/train --workdir=runs/grid
+  python evaluate.py --config=configs/evaluate.py --config.n_agents=20,50,100 \
+      --config.density=0.5,1 --config.num_sims=10 --workdir=runs/small_grid
+
+Writes DIR/results.json (SPEC §8), coverage.npz, table.md and figures (see
+umpjax/evaluation.py).
+"""
+
+import sys
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from umpjax import evaluation
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
+config_flags.DEFINE_config_file("config", None, "Evaluation configuration file.",
+                                lock_config=True)
+flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    try:
+        evaluation.evaluate(flags.FLAGS.config, _WORKDIR.value)
+    except ValueError as error:  # a bad config: one line, no traceback
+        sys.exit(f"error: {error}")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,206 @@
+"""Evaluation (SPEC §8): results.json rows, grids, pairing, validation, and the pictures."""
+
+import importlib.util
+import json
+import os
+
+import ml_collections
+import numpy as np
+import pytest
+
+from umpjax import evaluation, plots
+from umpjax.world import WorldParams
+
+
+def _load_config_module():
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "configs", "evaluate.py")
+    spec = importlib.util.spec_from_file_location("configs_evaluate", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+evaluate_config = _load_config_module()
+
+SPEC_KEYS = {"policy", "n_agents", "density", "num_sims", "discounted_coverage",
+             "discounted_coverage_std", "collisions", "collisions_std", "near_collisions",
+             "near_collisions_std"}
+
+
+def tiny_config(**overrides) -> ml_collections.ConfigDict:
+    config = evaluate_config.get_config()
+    config.update(policies="hop0", n_agents="6", density="1.0", num_sims=2, horizon=10,
+                  gif=False)
+    config.update(**overrides)
+    return config
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """hop0 on a 2×2 grid (N=6, 8 × ρ=0.5, 1), with an animation of the first cell."""
+    workdir = str(tmp_path_factory.mktemp("grid"))
+    config = tiny_config(n_agents="6,8", density="0.5,1", gif=True)
+    return workdir, evaluation.evaluate(config, workdir, log=lambda *a: None)
+
+
+def test_results_json_rows_hold_the_spec_fields(grid):
+    workdir, results = grid
+    with open(os.path.join(workdir, "results.json")) as f:
+        on_disk = json.load(f)
+    assert on_disk["rows"] == results["rows"]
+    for row in on_disk["rows"]:
+        assert SPEC_KEYS <= set(row), SPEC_KEYS - set(row)
+        assert isinstance(row["policy"], str) and isinstance(row["n_agents"], int)
+        assert isinstance(row["density"], float) and row["num_sims"] == 2
+        assert 0 <= row["discounted_coverage"] <= 1 and row["collisions"] >= 0
+        assert row["collisions_per_100"] == pytest.approx(
+            row["collisions"] / (row["n_agents"] / 100))
+
+
+def test_a_grid_has_one_row_per_policy_and_cell(grid):
+    _, results = grid
+    cells = [(r["policy"], r["n_agents"], r["density"]) for r in results["rows"]]
+    assert sorted(cells) == sorted((("hop0", n, d) for n in (6, 8) for d in (0.5, 1.0)))
+
+
+def test_a_grid_writes_tables_figures_and_curves(grid):
+    workdir, _ = grid
+    for name in ("table.md", "table2.md", "table2.csv", "coverage_grid.md",
+                 "coverage_grid.csv", "coverage.png", "coverage_by_n.png",
+                 "coverage_by_density.png", "coverage_heatmap.png", "rollout_hop0.gif"):
+        assert os.path.getsize(os.path.join(workdir, name)) > 0, name
+    with open(os.path.join(workdir, "table2.csv")) as f:
+        assert f.read().splitlines()[0] == "policy,density,N=6,N=8"
+    curves = np.load(os.path.join(workdir, "coverage.npz"))
+    assert curves["mean"].shape == curves["std"].shape == (4, 11)  # rows × (T+1)
+    assert list(curves["policy"]) == ["hop0"] * 4
+    # The curves reproduce the rows: Σ γ^t c(t) / Σ γ^t is the discounted coverage.
+    weights = 0.99 ** np.arange(11)
+    row = json.load(open(os.path.join(workdir, "results.json")))["rows"][0]
+    assert curves["mean"][0] @ weights / weights.sum() == pytest.approx(
+        row["discounted_coverage"], abs=1e-6)
+    assert evaluation.redraw_figures(workdir)
+
+
+# The next tests share one compiled cell (hop0, N=6, ρ=1, one simulation; the evaluation
+# keeps compiled baselines), so that only the seed changes between their runs.
+
+
+def _rows(tmp_path, **overrides):
+    config = tiny_config(num_sims=1, **overrides)
+    workdir = tmp_path / "_".join(f"{k}{v}" for k, v in overrides.items())
+    results = evaluation.evaluate(config, str(workdir), log=lambda *a: None)
+    return [{k: v for k, v in r.items() if "seconds" not in k} for r in results["rows"]]
+
+
+def test_the_same_seed_gives_the_same_numbers_and_a_new_seed_new_ones(tmp_path):
+    assert _rows(tmp_path, seed=0) == _rows(tmp_path, seed=0)
+    assert _rows(tmp_path, seed=0) != _rows(tmp_path, seed=1)
+
+
+def test_one_simulation_has_zero_std(tmp_path):
+    (row,) = _rows(tmp_path, seed=3)
+    assert row["num_sims"] == 1
+    assert row["discounted_coverage_std"] == row["collisions_std"] == 0.0
+    assert row["near_collisions_std"] == 0.0
+
+
+def test_simulation_keys_depend_on_the_cell_only():
+    keys = evaluation.cell_keys(0, 100, 1.0, 5)
+    np.testing.assert_array_equal(keys[:3], evaluation.cell_keys(0, 100, 1.0, 3))
+    assert not np.array_equal(keys, evaluation.cell_keys(0, 100, 2.0, 5))
+    assert not np.array_equal(keys, evaluation.cell_keys(0, 50, 1.0, 5))
+    assert not np.array_equal(keys, evaluation.cell_keys(1, 100, 1.0, 5))
+    assert evaluation._chunks(120, 50) == (3, 40)  # equal chunks: one compile per cell
+    assert evaluation._chunks(50, 50) == (1, 50)
+
+
+def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
+    """Paired comparison: every policy of a cell starts from the same worlds, so the mean
+    c(0) is the same for all."""
+    workdir = str(tmp_path)
+    results = evaluation.evaluate(tiny_config(policies="lsap,hop0"), workdir,
+                                  log=lambda *a: None)
+    rows = {r["policy"]: r for r in results["rows"]}
+    assert set(rows) == {"lsap", "hop0"}
+    assert rows["lsap"]["solver_converged"] == 1.0
+    assert rows["lsap"]["collisions"] <= rows["hop0"]["collisions"]
+    c0 = np.load(os.path.join(workdir, "coverage.npz"))["mean"][:, 0]
+    np.testing.assert_allclose(c0, c0[0])
+
+
+@pytest.mark.parametrize("overrides, named", [
+    (dict(policies="hop0,astar"), "astar"),
+    (dict(policies=""), "policies"),
+    (dict(n_agents="abc"), "abc"),
+    (dict(n_agents="10,2.5"), "2.5"),
+    (dict(n_agents=""), "n_agents"),
+    (dict(density="0.5,-1"), "-1"),
+    (dict(density="100"), "density=100.0"),
+    (dict(num_sims=0), "num_sims=0"),
+    (dict(chunk=0), "chunk=0"),
+    (dict(n_agents="3", k=3), "k=3"),
+    (dict(policies="gnn"), "checkpoint"),
+    (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
+])
+def test_bad_configs_are_refused_naming_the_value(overrides, named):
+    with pytest.raises(ValueError) as error:
+        evaluation.parse_config(tiny_config(**overrides))
+    message = str(error.value)
+    assert named in message and "\n" not in message, message
+
+
+def test_config_variants():
+    assert evaluation.parse_config(evaluate_config.get_config()).cells == [(100, 1.0)]
+    plan = evaluation.parse_config(evaluate_config.get_config("grid"))
+    assert plan.n_agents == (20, 50, 100, 200, 500)
+    assert plan.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(plan.cells) == 25
+    assert plan.policies == ("lsap", "capt", "hop0", "hop1")
+    with pytest.raises(ValueError, match="variant"):
+        evaluate_config.get_config("nope")
+
+
+def test_paper_numbers_go_beside_the_matching_cells():
+    plan = evaluation.parse_config(evaluate_config.get_config())
+    spec_world = WorldParams()
+    lsap = evaluation._paper_values("lsap", spec_world, plan)
+    assert lsap["paper_discounted_coverage"] == 0.84 and lsap["paper_reference"] == "LSAP"
+    assert evaluation._paper_values("lsap", spec_world.replace(n_agents=50), plan) == {}
+    assert evaluation._paper_values("lsap", spec_world.replace(horizon=50), plan) == {}
+    plan_rl = evaluation.Plan(**{**plan.__dict__, "stages": {"gnn": "rl"}})
+    rl = evaluation._paper_values("gnn", spec_world.replace(n_agents=500, density=0.2),
+                                  plan_rl)
+    assert rl == {"paper_collisions_per_100": 57.76, "paper_reference": "GNN (RL)"}
+
+
+def test_plots_write_files(tmp_path):
+    rng = np.random.default_rng(0)
+    mean = np.linspace(0, 0.8, 21)
+    curves = {"a": (mean, 0.1 + 0 * mean), "b": (mean / 2, 0.05 + 0 * mean)}
+    paths = [
+        plots.plot_coverage(curves, 0.1, str(tmp_path / "c.png"), title="t"),
+        plots.plot_coverage_by({"a": curves, "b": curves}, 0.1, str(tmp_path / "by.png")),
+        plots.plot_heatmap(rng.random((2, 3)), [20, 50, 100], [0.5, 1.0],
+                           str(tmp_path / "h.png")),
+        plots.plot_heatmap({"a": rng.random((2, 3)), "b": rng.random((2, 3))},
+                           [20, 50, 100], [0.5, 1.0], str(tmp_path / "h2.png")),
+    ]
+    csv_path = tmp_path / "log.csv"
+    csv_path.write_text("epoch,stage,loss,coverage,collisions\n" + "".join(
+        f"{e},il,{1 / (e + 1)},{e / 20},{20 - e}\n" for e in range(20)))
+    paths.append(plots.plot_training_curves(str(csv_path), str(tmp_path / "train.png")))
+    paths.append(plots.plot_training_curves({"epoch": range(5), "loss": [3, 2, 1, 1, 1]},
+                                            str(tmp_path / "train2.png")))
+    positions = rng.random((9, 5, 2)) * 2
+    paths.append(plots.animate_rollout(positions, rng.random((5, 2)) * 2, 0.05, 0.2, 2.0,
+                                       2, str(tmp_path / "r.gif"), stride=4))
+    for path in paths:
+        assert os.path.getsize(path) > 0, path
+    with open(tmp_path / "r.gif", "rb") as f:
+        assert f.read(6) in (b"GIF87a", b"GIF89a")
+    with open(tmp_path / "c.png", "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rolling_mean_is_trailing():
+    np.testing.assert_allclose(plots.rolling_mean(np.arange(5.0), 3), [0, 0.5, 1, 2, 3])

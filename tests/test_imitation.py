@@ -1,0 +1,71 @@
+"""Imitation learning (§III-B): the expert schedule, the loss of eq. 16, a compiled chunk."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tiny_configs import tiny_config
+from umpjax import buffer
+from umpjax.imitation import collect, expert_probability, imitation_loss, make_imitation
+from umpjax.training import world_from_config
+
+
+@pytest.fixture(scope="module")
+def setup():
+    config = tiny_config()
+    world = world_from_config(config)
+    return config, world, make_imitation(config, world)
+
+
+def test_expert_probability_follows_the_authors_schedule(setup):
+    config = setup[0]
+    for epoch in (0, 1, 50, 160):
+        assert np.isclose(expert_probability(epoch, config.il), 0.5 * 0.99**epoch)
+
+
+def test_collected_states_are_labelled_with_the_expert_action(setup):
+    config, world, learner = setup
+    state = learner.init(jax.random.PRNGKey(0))
+    samples = collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 1.0, world, 2)
+    chex.assert_shape(samples.positions, (2 * world.horizon, world.n_agents, 2))
+    # Driven by the expert (β = 1): each next state is this state moved by the label.
+    positions = samples.positions.reshape(2, world.horizon, world.n_agents, 2)
+    labels = samples.expert_action.reshape(2, world.horizon, world.n_agents, 2)
+    np.testing.assert_allclose(positions[:, 1:], positions[:, :-1] + world.dt * labels[:, :-1],
+                               atol=1e-5)
+    speeds = np.linalg.norm(labels, axis=-1)
+    assert speeds.max() <= world.max_speed + 1e-5
+
+
+def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
+    config, world, learner = setup
+    state = learner.init(jax.random.PRNGKey(0))
+    batch = buffer.sample(state.buffer, jax.random.PRNGKey(0), 2)
+    from umpjax.world import observe
+
+    u = learner.actor.apply(state.actor_params,
+                            observe(batch.positions, batch.goals, batch.velocity, world))
+    target = jnp.ones_like(batch.expert_action) * 0.1
+    expected = jnp.mean(jnp.sum((u - target.reshape(-1, 2)) ** 2, axis=-1))
+    got = imitation_loss(learner.actor, state.actor_params, batch._replace(expert_action=target),
+                         world)
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+
+
+def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
+    config, world, learner = setup
+    config = config.copy_and_resolve_references()
+    config.il.updates_per_epoch = 25
+    learner = make_imitation(config, world)
+    state = learner.init(jax.random.PRNGKey(0))
+    state, first = learner.train_chunk(state, 1)
+    traces = learner.train_chunk._cache_size()
+    losses = []
+    for _ in range(3):
+        state, m = learner.train_chunk(state, 1)
+        losses.append(float(m["loss"][0]))
+    assert learner.train_chunk._cache_size() == traces, "a chunk recompiled"
+    assert int(state.epoch) == 4
+    assert losses[-1] < float(first["loss"][0]), (float(first["loss"][0]), losses)

@@ -1,0 +1,84 @@
+"""TD3 fine-tuning (§III-C, §IV-B): schedule, eq. 17, the clipped double-Q target."""
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs import il_rl
+from tiny_configs import tiny_config
+from umpjax import td3
+from umpjax.imitation import make_imitation
+from umpjax.training import world_from_config
+from umpjax.world import WorldParams
+
+
+@pytest.mark.parametrize("epoch, actor_lr, critic_lr", [
+    (0, 0.0, 1e-4), (99, 0.0, 1e-4), (125, 5e-6, 7.5e-5), (150, 1e-5, 5e-5),
+    (400, 1e-5, 5e-5)])
+def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
+    rl = il_rl.get_config().rl
+    got_actor, got_critic = td3.learning_rates(epoch, rl)
+    np.testing.assert_allclose([got_actor, got_critic], [actor_lr, critic_lr], rtol=1e-5,
+                               atol=1e-12)
+
+
+def test_reward_is_eq_17_on_a_hand_made_scene():
+    world = WorldParams(n_agents=3, density=0.01, min_separation=0.0)
+    positions = jnp.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
+    goals = jnp.array([[5.0, 5.1], [0.0, 0.1], [0.3, 0.0]])
+    assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0
+    r = td3.reward(positions, goals, assignment, world, alpha=30.0, beta=0.1)
+    # Robots 0 and 1 are 0.05 apart (< 2R = 0.1): one collision each.
+    expected = [np.exp(-1.0) - 30.0, np.exp(-(0.25 / 0.1) ** 2) - 30.0,
+                np.exp(-(0.1 / 0.1) ** 2)]
+    np.testing.assert_allclose(r, expected, rtol=1e-5)
+
+
+def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
+    rl = types.SimpleNamespace(gamma=0.9, target_noise=100.0, target_noise_clip=0.25)
+    nodes = 64
+    actor = types.SimpleNamespace(apply=lambda params, graph: jnp.zeros((nodes, 2)))
+    seen = {}
+
+    def critic_apply(params, graph, action):
+        seen["action"] = action
+        return jnp.stack([action[:, 0], action[:, 1]])  # Q'_1, Q'_2 read the two components
+
+    critic = types.SimpleNamespace(apply=critic_apply)
+    reward = jnp.arange(nodes, dtype=jnp.float32)
+    y = td3.td3_target(critic, None, None, actor, None, reward, jax.random.PRNGKey(0), rl,
+                       max_speed=1e6)
+    noise = seen["action"]
+    # σ = 100 ≫ c: every smoothing-noise component is clipped to exactly ±c.
+    np.testing.assert_allclose(np.abs(noise), 0.25, rtol=1e-6)
+    np.testing.assert_allclose(y, reward + 0.9 * jnp.minimum(noise[:, 0], noise[:, 1]),
+                               rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def learner_and_state():
+    config = tiny_config()
+    world = world_from_config(config)
+    il_state = make_imitation(config, world).init(jax.random.PRNGKey(0))
+    learner = td3.make_td3(config, world)
+    return learner, learner.init(jax.random.PRNGKey(1), il_state.actor_params)
+
+
+def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
+    learner, state = learner_and_state
+    before = jax.tree.map(np.array, (state.actor_params, state.critic_params))
+    state, m = learner.train_chunk(state, 1)  # epoch 0: actor lr 0
+    assert float(m["actor_lr"][0]) == 0.0
+    jax.tree.map(np.testing.assert_array_equal, before[0], state.actor_params)
+    moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), before[1], state.critic_params)
+    assert any(jax.tree.leaves(moved)), "the critic did not learn"
+    actor_after_frozen = jax.tree.map(np.array, state.actor_params)
+    state, m = learner.train_chunk(state, 1)  # epoch 1: ramp done, actor lr > 0
+    assert float(m["actor_lr"][0]) > 0.0
+    moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), actor_after_frozen,
+                         state.actor_params)
+    assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
+    assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))

@@ -1,0 +1,93 @@
+"""The training loop: IL then RL in one workdir, checkpoints, resume, restore as a policy."""
+
+import csv
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from tiny_configs import tiny_config
+from umpjax import checkpoints
+from umpjax.rollout import rollout_batch, summarize
+from umpjax.training import train_and_evaluate, world_from_config
+
+
+def _csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def il_rl_run(tmp_path_factory):
+    workdir = str(tmp_path_factory.mktemp("il_rl"))
+    config = tiny_config()
+    train_and_evaluate(config, workdir)
+    return config, workdir
+
+
+@pytest.mark.slow
+def test_il_then_rl_in_one_workdir(il_rl_run):
+    config, workdir = il_rl_run
+    for stage, epochs in (("il", config.il.epochs), ("rl", config.rl.epochs)):
+        rows = _csv(os.path.join(workdir, "logs", f"{stage}.csv"))
+        assert [int(r["epoch"]) for r in rows] == list(range(1, epochs + 1))
+        assert os.path.exists(os.path.join(workdir, f"training_{stage}.png"))
+        assert os.listdir(os.path.join(workdir, "logs", stage)), "no TensorBoard events"
+    assert checkpoints.latest_stage(workdir) == "rl"
+    rl_rows = _csv(os.path.join(workdir, "logs", "rl.csv"))
+    assert {"critic_loss", "actor_loss", "q", "reward", "discounted_coverage",
+            "collisions"} <= set(rl_rows[0])
+
+
+@pytest.mark.slow
+def test_rl_starts_from_the_final_il_actor(il_rl_run):
+    config, workdir = il_rl_run
+    _, _, il_record = checkpoints.load_actor_params(workdir, "il")
+    assert il_record["epoch"] == config.il.epochs
+    # The actor is frozen during RL's first epoch, and both stages score on the same
+    # held-out seeds: RL's first evaluation is IL's last one, number for number.
+    il_last = _csv(os.path.join(workdir, "logs", "il.csv"))[-1]
+    rl_first = _csv(os.path.join(workdir, "logs", "rl.csv"))[0]
+    for name in ("discounted_coverage", "collisions", "near_collisions"):
+        assert il_last[name] == rl_first[name], name
+
+
+@pytest.mark.slow
+def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
+    config, workdir = il_rl_run
+    world = world_from_config(config).replace(n_agents=9)
+    policy = checkpoints.load_policy(workdir, world, stage="il")
+    scores = summarize(rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world),
+                       world)
+    assert scores["discounted_coverage"].shape == (2,)
+    assert np.all((scores["discounted_coverage"] >= 0) & (scores["discounted_coverage"] <= 1))
+
+
+@pytest.mark.slow
+def test_resumed_run_equals_uninterrupted_run(il_rl_run, tmp_path):
+    config, workdir = il_rl_run
+    # Interrupted after the first IL epoch: stop, then start again with the same workdir.
+    first = config.copy_and_resolve_references()
+    first.stages, first.il.epochs = "il", 1
+    train_and_evaluate(first, str(tmp_path))
+    again = config.copy_and_resolve_references()
+    again.stages = "il"
+    train_and_evaluate(again, str(tmp_path))
+    assert _csv(os.path.join(tmp_path, "logs", "il.csv")) == \
+        _csv(os.path.join(workdir, "logs", "il.csv"))
+    _, resumed, _ = checkpoints.load_actor_params(str(tmp_path), "il")
+    _, straight, _ = checkpoints.load_actor_params(workdir, "il")
+    jax.tree.map(np.testing.assert_array_equal, resumed, straight)
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        checkpoints.load_policy(str(tmp_path), world_from_config(tiny_config()))
+
+
+def test_unknown_stage_is_a_clear_error(tmp_path):
+    config = tiny_config()
+    config.stages = "il,ppo"
+    with pytest.raises(ValueError, match="ppo"):
+        train_and_evaluate(config, str(tmp_path))

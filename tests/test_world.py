@@ -1,0 +1,353 @@
+"""Specification of umpjax.world (SPEC §1, paper §II): the square, sampling, dynamics,
+observations and the kNN communication graph.
+
+Tiny worlds only; every jitted function is compiled once per module (module fixtures).
+"""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import jraph
+import numpy as np
+import pytest
+
+from umpjax import world
+from umpjax.world import State, WorldParams
+
+# ρ = 5 is Table II's densest column: the sampling tests run where separation is hardest.
+# (The packing fraction N·π(s/2)²/w² = ρ·π(s/2)² does not depend on N.)
+SMALL = WorldParams(n_agents=16, density=5.0, horizon=10)
+NUM_SEEDS = 64
+
+
+def make_state(positions, goals, velocity=None, t=0):
+    positions = jnp.asarray(positions, jnp.float32)
+    velocity = jnp.zeros_like(positions) if velocity is None else jnp.asarray(velocity, jnp.float32)
+    return State(positions=positions, goals=jnp.asarray(goals, jnp.float32), velocity=velocity,
+                 t=jnp.array(t, jnp.int32), feasible=jnp.array(True))
+
+
+def pairwise_np(a, b):
+    return np.linalg.norm(np.asarray(a)[:, None, :] - np.asarray(b)[None, :, :], axis=-1)
+
+
+# --------------------------------------------------------------------------------------
+# WorldParams
+# --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("n, rho, width", [(100, 1.0, 10.0), (20, 0.2, 10.0), (50, 2.0, 5.0),
+                                           (500, 5.0, 10.0), (12, 3.0, 2.0)])
+def test_width_is_sqrt_of_n_over_density(n, rho, width):
+    assert WorldParams(n_agents=n, density=rho).width == pytest.approx(width)
+
+
+def test_defaults_are_the_papers_and_observation_has_2_times_1_plus_2k_numbers():
+    p = WorldParams()
+    assert (p.n_agents, p.density, p.radius, p.min_separation, p.dt, p.max_speed, p.horizon,
+            p.k, p.coverage_radius, p.gamma) == (100, 1.0, 0.05, 0.2, 0.1, 0.5, 200, 3, 0.2, 0.99)
+    assert p.width == pytest.approx(10.0)
+    assert p.obs_dim == 14
+    assert WorldParams(n_agents=10, k=2).obs_dim == 10
+
+
+def test_params_are_hashable_static_settings():
+    assert hash(WorldParams(n_agents=10)) == hash(WorldParams(n_agents=10))
+    assert WorldParams(n_agents=10) != WorldParams(n_agents=11)
+
+
+@pytest.mark.parametrize("n", [20, 50, 100, 200, 500])
+@pytest.mark.parametrize("rho", [0.2, 0.5, 1.0, 2.0, 5.0])
+def test_every_world_of_the_papers_table_ii_grid_is_accepted(n, rho):
+    assert WorldParams(n_agents=n, density=rho).width == pytest.approx(np.sqrt(n / rho))
+
+
+@pytest.mark.parametrize("changes, names", [
+    (dict(n_agents=100, density=50.0), r"density=50"),
+    (dict(n_agents=20, density=1000.0), r"density=1000"),
+    (dict(n_agents=10, k=10), r"k=10"),
+    (dict(n_agents=10, k=12), r"k=12"),
+    (dict(n_agents=10, k=0), r"k=0"),
+    (dict(n_agents=1, k=1), r"n_agents=1"),
+    (dict(n_agents=0), r"n_agents=0"),
+    (dict(dt=0.0), r"dt=0"),
+    (dict(dt=-0.1), r"dt=-0.1"),
+    (dict(radius=0.0), r"radius=0"),
+    (dict(radius=-0.05), r"radius=-0.05"),
+    (dict(max_speed=0.0), r"max_speed=0"),
+    (dict(max_speed=-0.5), r"max_speed=-0.5"),
+    (dict(horizon=0), r"horizon=0"),
+    (dict(density=0.0), r"density=0"),
+    (dict(coverage_radius=0.0), r"coverage_radius=0"),
+])
+def test_invalid_params_raise_value_error_naming_the_value(changes, names):
+    with pytest.raises(ValueError, match=names):
+        WorldParams(**changes)
+
+
+# --------------------------------------------------------------------------------------
+# Sampling (reset)
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def reset_batch():
+    """64 resets of SMALL, one jitted vmap."""
+    keys = jax.random.split(jax.random.PRNGKey(0), NUM_SEEDS)
+    states = jax.jit(jax.vmap(lambda k: world.reset(k, SMALL)))(keys)
+    return keys, jax.tree.map(np.asarray, states)
+
+
+@pytest.fixture(scope="module")
+def reset_single():
+    return jax.jit(lambda k: world.reset(k, SMALL))
+
+
+def test_reset_shapes_zero_velocity_and_t0(reset_batch):
+    _, s = reset_batch
+    n = SMALL.n_agents
+    assert s.positions.shape == (NUM_SEEDS, n, 2) and s.goals.shape == (NUM_SEEDS, n, 2)
+    assert s.velocity.shape == (NUM_SEEDS, n, 2)
+    np.testing.assert_array_equal(s.velocity, 0.0)
+    np.testing.assert_array_equal(s.t, 0)
+
+
+def test_reset_samples_robots_and_goals_inside_the_square(reset_batch):
+    _, s = reset_batch
+    w = SMALL.width
+    for pts in (s.positions, s.goals):
+        assert np.all(pts >= 0.0) and np.all(pts <= w)
+        assert np.all(np.isfinite(pts))
+
+
+def test_reset_samples_uniformly_over_the_whole_square(reset_batch):
+    _, s = reset_batch
+    w = SMALL.width
+    for pts in (s.positions, s.goals):
+        flat = pts.reshape(-1, 2)
+        np.testing.assert_allclose(flat.mean(axis=0), w / 2, atol=0.1 * w)
+        assert np.all(flat.min(axis=0) < 0.05 * w) and np.all(flat.max(axis=0) > 0.95 * w)
+        # each quadrant gets about a quarter of the points
+        quadrant = (flat[:, 0] > w / 2).astype(int) * 2 + (flat[:, 1] > w / 2)
+        counts = np.bincount(quadrant, minlength=4) / len(flat)
+        np.testing.assert_allclose(counts, 0.25, atol=0.06)
+
+
+def test_reset_keeps_robots_apart_and_goals_apart(reset_batch):
+    _, s = reset_batch
+    n = SMALL.n_agents
+    off_diagonal = ~np.eye(n, dtype=bool)
+    for b in range(NUM_SEEDS):
+        for pts in (s.positions[b], s.goals[b]):
+            d = pairwise_np(pts, pts)[off_diagonal]
+            assert d.min() >= SMALL.min_separation - 1e-5, f"seed {b}: {d.min()}"
+
+
+def test_reset_reports_feasible_sampling(reset_batch):
+    _, s = reset_batch
+    assert s.feasible.dtype == np.bool_ and np.all(s.feasible)
+
+
+def test_reset_same_key_same_world_and_vmap_matches_single(reset_batch, reset_single):
+    keys, s = reset_batch
+    for b in (0, 7):
+        one = reset_single(keys[b])
+        again = reset_single(keys[b])
+        np.testing.assert_array_equal(one.positions, again.positions)
+        np.testing.assert_array_equal(one.goals, again.goals)
+        np.testing.assert_allclose(one.positions, s.positions[b], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(one.goals, s.goals[b], rtol=0, atol=1e-6)
+
+
+def test_reset_different_keys_give_different_worlds(reset_batch):
+    _, s = reset_batch
+    assert not np.allclose(s.positions[0], s.positions[1])
+    assert not np.allclose(s.goals[0], s.goals[1])
+    # robots and goals are drawn independently
+    assert not np.allclose(s.positions[0], s.goals[0])
+
+
+def test_sampling_fails_loudly_when_separation_is_impossible():
+    """10 points 1 m apart do not fit in a 1 m square: `ok` must say so."""
+    sample = jax.jit(world.sample_separated, static_argnums=(1,))
+    points, ok = sample(jax.random.PRNGKey(0), 10, 1.0, 1.0)
+    assert points.shape == (10, 2)
+    assert not bool(ok)
+    _, ok = sample(jax.random.PRNGKey(0), 10, 10.0, 0.2)
+    assert bool(ok)
+
+
+# --------------------------------------------------------------------------------------
+# Dynamics (step)
+# --------------------------------------------------------------------------------------
+P3 = WorldParams(n_agents=3, k=1)
+
+
+def test_step_clips_speed_to_u_max_keeping_direction():
+    state = make_state([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]], np.zeros((3, 2)))
+    action = jnp.array([[3.0, 4.0], [0.0, -10.0], [-0.6, 0.8]])
+    new = world.step(state, action, P3)
+    expected_u = np.array([[0.3, 0.4], [0.0, -0.5], [-0.3, 0.4]])
+    np.testing.assert_allclose(new.velocity, expected_u, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(new.velocity, axis=1), 0.5, atol=1e-6)
+    np.testing.assert_allclose(new.positions, np.asarray(state.positions) + 0.1 * expected_u,
+                               atol=1e-6)
+
+
+def test_step_leaves_small_actions_unchanged_and_moves_x_by_dt_u():
+    state = make_state([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]], np.zeros((3, 2)))
+    action = jnp.array([[0.1, -0.2], [0.0, 0.0], [0.3, 0.4]])  # last one exactly at u_max
+    new = world.step(state, action, P3)
+    np.testing.assert_allclose(new.velocity, action, atol=1e-7)
+    np.testing.assert_allclose(new.positions, np.asarray(state.positions) + 0.1 * np.asarray(action),
+                               atol=1e-6)
+    assert np.all(np.isfinite(np.asarray(new.velocity)))
+
+
+def test_step_increments_t_and_keeps_goals():
+    goals = np.arange(6.0).reshape(3, 2)
+    state = make_state(np.ones((3, 2)), goals, t=4)
+    new = world.step(state, jnp.ones((3, 2)), P3)
+    assert int(new.t) == 5
+    np.testing.assert_array_equal(new.goals, goals)
+    new = world.step(new, jnp.ones((3, 2)), P3)
+    assert int(new.t) == 6
+
+
+def test_step_uses_params_dt_and_max_speed():
+    params = WorldParams(n_agents=3, k=1, dt=0.5, max_speed=2.0)
+    state = make_state(np.zeros((3, 2)), np.zeros((3, 2)))
+    new = world.step(state, jnp.array([[10.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), params)
+    np.testing.assert_allclose(new.positions, [[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]], atol=1e-6)
+
+
+def test_step_is_jittable():
+    f = jax.jit(lambda s, a: world.step(s, a, P3))
+    state = make_state(np.zeros((3, 2)), np.zeros((3, 2)))
+    new = f(state, jnp.array([[3.0, 4.0], [0.0, 0.0], [0.1, 0.0]]))
+    np.testing.assert_allclose(new.positions, [[0.03, 0.04], [0.0, 0.0], [0.01, 0.0]], atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------
+# Observations (sense)
+# --------------------------------------------------------------------------------------
+# Hand-made scene, k = 3. Distances from robot 0 at the origin: robots 1..4 at 1, 2, 3, 4;
+# goals 1, 2, 3, 0 at 0.5, 1.5, 2.5, 5 (goal 4 far away).
+SCENE_ROBOTS = [[0.0, 0.0], [1.0, 0.0], [0.0, 2.0], [-3.0, 0.0], [0.0, -4.0]]
+SCENE_GOALS = [[0.0, 5.0], [0.5, 0.0], [-1.5, 0.0], [0.0, -2.5], [10.0, 10.0]]
+P5 = WorldParams(n_agents=5, k=3)
+sense_jit = jax.jit(world.sense, static_argnums=1)
+
+
+def test_observation_layout_by_hand():
+    """o_i = [v_i, g_(1..k) - x_i nearest first, x_(1..k) - x_i nearest other robots first]."""
+    velocity = np.zeros((5, 2))
+    velocity[0] = [0.1, -0.2]
+    velocity[1] = [0.3, 0.0]
+    obs = sense_jit(make_state(SCENE_ROBOTS, SCENE_GOALS, velocity, t=3), P5)
+    assert obs.observation.shape == (5, 14)
+    robot0 = [0.1, -0.2,                      # own velocity
+              0.5, 0.0, -1.5, 0.0, 0.0, -2.5,  # goals 1, 2, 3 minus x_0
+              1.0, 0.0, 0.0, 2.0, -3.0, 0.0]   # robots 1, 2, 3 minus x_0
+    np.testing.assert_allclose(obs.observation[0], robot0, atol=1e-6)
+    # Robot 1 at (1, 0): robots 0 (1), 2 (√5), 3 (4), 4 (√17); goals 1 (0.5), 2 (2.5),
+    # 3 (√7.25), 0 (√26).
+    robot1 = [0.3, 0.0,
+              -0.5, 0.0, -2.5, 0.0, -1.0, -2.5,
+              -1.0, 0.0, -1.0, 2.0, -4.0, 0.0]
+    np.testing.assert_allclose(obs.observation[1], robot1, atol=1e-6)
+    np.testing.assert_array_equal(obs.neighbors[0], [1, 2, 3])
+    np.testing.assert_array_equal(obs.neighbors[1], [0, 2, 3])
+    np.testing.assert_array_equal(obs.nearest_goals[0], [1, 2, 3])
+    np.testing.assert_array_equal(obs.nearest_goals[1], [1, 2, 3])
+
+
+def test_observation_velocity_is_zero_at_reset_then_the_last_clipped_action(reset_single):
+    state = reset_single(jax.random.PRNGKey(5))
+    obs = sense_jit(state, SMALL).observation
+    np.testing.assert_array_equal(obs[:, :2], 0.0)
+    action = jnp.tile(jnp.array([[3.0, 4.0]]), (SMALL.n_agents, 1))
+    obs = sense_jit(world.step(state, action, SMALL), SMALL).observation
+    np.testing.assert_allclose(obs[:, :2], np.tile([[0.3, 0.4]], (SMALL.n_agents, 1)), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def sensed_batch(reset_batch):
+    _, s = reset_batch
+    states = jax.tree.map(jnp.asarray, s)
+    sensing = jax.jit(jax.vmap(lambda st: world.sense(st, SMALL)))(states)
+    return s, jax.tree.map(np.asarray, sensing)
+
+
+def test_sense_finds_the_true_k_nearest_others_and_goals_nearest_first(sensed_batch):
+    s, sensing = sensed_batch
+    n, k = SMALL.n_agents, SMALL.k
+    for b in range(16):
+        x, g = s.positions[b], s.goals[b]
+        d = pairwise_np(x, x)
+        np.fill_diagonal(d, np.inf)
+        np.testing.assert_array_equal(sensing.neighbors[b], np.argsort(d, axis=1)[:, :k])
+        dg = pairwise_np(x, g)
+        np.testing.assert_array_equal(sensing.nearest_goals[b], np.argsort(dg, axis=1)[:, :k])
+        assert not np.any(sensing.neighbors[b] == np.arange(n)[:, None]), "self observed"
+        obs = sensing.observation[b]
+        goal_offsets = g[sensing.nearest_goals[b]] - x[:, None, :]
+        robot_offsets = x[sensing.neighbors[b]] - x[:, None, :]
+        np.testing.assert_allclose(obs[:, 2:2 + 2 * k], goal_offsets.reshape(n, -1), atol=1e-5)
+        np.testing.assert_allclose(obs[:, 2 + 2 * k:], robot_offsets.reshape(n, -1), atol=1e-5)
+
+
+# --------------------------------------------------------------------------------------
+# Communication graph (graphs_tuple)
+# --------------------------------------------------------------------------------------
+def test_graph_edges_are_exactly_the_knn_one_sim(sensed_batch):
+    """S_ij = 1 iff j ∈ N_i: receiver i gets one edge from each of its k nearest others."""
+    s, sensing = sensed_batch
+    n, k = SMALL.n_agents, SMALL.k
+    g = world.graphs_tuple(jnp.asarray(sensing.observation[0]), jnp.asarray(sensing.neighbors[0]))
+    senders, receivers = np.asarray(g.senders), np.asarray(g.receivers)
+    assert senders.shape == receivers.shape == (n * k,)
+    d = pairwise_np(s.positions[0], s.positions[0])
+    np.fill_diagonal(d, np.inf)
+    expected = {(int(j), i) for i in range(n) for j in np.argsort(d[i])[:k]}
+    assert set(zip(senders.tolist(), receivers.tolist())) == expected
+    assert len(expected) == n * k  # no duplicate edges
+    assert not np.any(senders == receivers), "self loop"
+    assert np.all(np.diff(receivers) >= 0), "receivers not sorted"
+    np.testing.assert_array_equal(g.n_node, [n])
+    np.testing.assert_array_equal(g.n_edge, [n * k])
+    np.testing.assert_array_equal(g.nodes, sensing.observation[0])
+    # every node has in-degree exactly k
+    np.testing.assert_array_equal(np.bincount(receivers, minlength=n), k)
+
+
+def test_graph_of_a_batch_offsets_node_indices_per_sim(sensed_batch):
+    _, sensing = sensed_batch
+    n, k, b = SMALL.n_agents, SMALL.k, 3
+    obs, nbrs = sensing.observation[:b], sensing.neighbors[:b]
+    g = world.graphs_tuple(jnp.asarray(obs), jnp.asarray(nbrs))
+    assert g.nodes.shape == (b * n, SMALL.obs_dim)
+    np.testing.assert_array_equal(g.n_node, [n] * b)
+    np.testing.assert_array_equal(g.n_edge, [n * k] * b)
+    senders, receivers = np.asarray(g.senders), np.asarray(g.receivers)
+    assert np.all(np.diff(receivers) >= 0)
+    for i in range(b):
+        sl = slice(i * n * k, (i + 1) * n * k)
+        assert np.all((senders[sl] >= i * n) & (senders[sl] < (i + 1) * n)), "edge across sims"
+        single = world.graphs_tuple(jnp.asarray(obs[i]), jnp.asarray(nbrs[i]))
+        np.testing.assert_array_equal(senders[sl], np.asarray(single.senders) + i * n)
+        np.testing.assert_array_equal(receivers[sl], np.asarray(single.receivers) + i * n)
+    # the same as jraph's own batching of the single-sim graphs
+    ref = jraph.batch([world.graphs_tuple(jnp.asarray(obs[i]), jnp.asarray(nbrs[i]))
+                       for i in range(b)])
+    for field in ("nodes", "senders", "receivers", "n_node", "n_edge"):
+        np.testing.assert_array_equal(getattr(g, field), getattr(ref, field), err_msg=field)
+
+
+def test_graph_of_leading_batch_dims_flattens_them(sensed_batch):
+    _, sensing = sensed_batch
+    n, k = SMALL.n_agents, SMALL.k
+    obs = sensing.observation[:6].reshape(2, 3, n, -1)
+    nbrs = sensing.neighbors[:6].reshape(2, 3, n, k)
+    g = world.graphs_tuple(jnp.asarray(obs), jnp.asarray(nbrs))
+    flat = world.graphs_tuple(jnp.asarray(sensing.observation[:6]),
+                              jnp.asarray(sensing.neighbors[:6]))
+    for field in ("nodes", "senders", "receivers", "n_node", "n_edge"):
+        np.testing.assert_array_equal(getattr(g, field), getattr(flat, field), err_msg=field)
