@@ -26,7 +26,7 @@ def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
 
 
 def test_reward_is_eq_17_on_a_hand_made_scene():
-    world = WorldParams(n_agents=3, density=0.01, min_separation=0.0)
+    world = WorldParams(n_agents=3, density=0.01, min_separation=0.0, k=2)
     positions = jnp.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
     goals = jnp.array([[5.0, 5.1], [0.0, 0.1], [0.3, 0.0]])
     assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0

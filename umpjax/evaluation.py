@@ -236,44 +236,53 @@ class CellResult:
     goals: np.ndarray | None = None  # (N, 2) of simulation 0, if recorded
 
 
-# Compiled cells of baselines, which are pure functions of (name, params): evaluating the
-# same cell again (a notebook, a test) skips the compile. Learned policies are not cached,
-# since their checkpoint may change between calls.
+# Compiled cells, keyed by (policy name, its source, the cell's shape). Policies do not
+# depend on the density, and the square's side enters the compiled rollout as a traced
+# argument, so one compile serves every ρ of a team size. Baselines are pure functions of
+# their name; learned policies are keyed by their checkpoint and stage and kept only for
+# the duration of one `evaluate` call (a checkpoint may change between calls).
 _COMPILED: dict = {}
 
 
-def _compiled_cell(policy, params, keys, record: bool, cache_key):
-    def simulate(keys):
-        trajectory = rollout.rollout_batch(policy, keys, params, record_positions=record)
+def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
+    shape_params = params.replace(density=1.0)
+
+    def simulate(keys, width):
+        trajectory = rollout.rollout_batch(policy, keys, shape_params, record_positions=record,
+                                           width=width)
         first = (trajectory.positions[0], trajectory.goals[0]) if record else None
-        return (rollout.summarize(trajectory, params), trajectory.coverage,
+        return (rollout.summarize(trajectory, shape_params), trajectory.coverage,
                 trajectory.feasible, trajectory.policy_ok), first
 
-    if cache_key is not None and cache_key in _COMPILED:
-        return _COMPILED[cache_key], 0.0
+    full_key = (cache_key, shape_params, keys.shape[0], record)
+    if cache_key is not None and full_key in cache:
+        return cache[full_key], 0.0
     start = time.perf_counter()
-    compiled = jax.jit(simulate).lower(keys).compile()
+    compiled = jax.jit(simulate).lower(keys, jnp.float32(params.width)).compile()
     if cache_key is not None:
-        _COMPILED[cache_key] = compiled
+        cache[full_key] = compiled
     return compiled, time.perf_counter() - start
 
 
 def run_cell(policy: policies.Policy, params: WorldParams, seed: int, num_sims: int,
-             chunk: int, record_first: bool = False, cache_key=None) -> CellResult:
+             chunk: int, record_first: bool = False, cache_key=None,
+             cache: dict | None = None) -> CellResult:
     """All simulations of one cell, compiled once and run in equal chunks.
 
     record_first: also return the positions of simulation 0 (for an animation).
-    cache_key: a hashable name of `policy` under which to keep the compiled cell.
+    cache_key: a hashable name of `policy` under which to keep the compiled cell in
+    `cache` (default: the module's cache of baselines).
     """
     calls, size = _chunks(num_sims, chunk)
     keys = cell_keys(seed, params.n_agents, params.density, calls * size)
     compiled, compile_seconds = _compiled_cell(
-        policy, params, keys[:size], record_first,
-        None if cache_key is None else (cache_key, params, size, record_first))
+        policy, params, keys[:size], record_first, cache_key,
+        _COMPILED if cache is None else cache)
+    width = jnp.float32(params.width)
     start = time.perf_counter()
     outputs, first = [], None
     for i in range(calls):
-        scores, recorded = jax.device_get(compiled(keys[i * size:(i + 1) * size]))
+        scores, recorded = jax.device_get(compiled(keys[i * size:(i + 1) * size], width))
         outputs.append(scores)
         first = recorded if i == 0 else first
     seconds = time.perf_counter() - start
@@ -482,15 +491,17 @@ def evaluate(config, workdir: str, log=_print) -> dict:
     """
     plan = parse_config(config)
     os.makedirs(workdir, exist_ok=True)
-    rows, curves = [], {}
+    rows, curves, learned_cells = [], {}, {}
     total = len(plan.cells) * len(plan.policies)
     for cell, (n, density) in enumerate(plan.cells):
         params = plan.params(n, density)
         for name in plan.policies:
             record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
+            learned = name in LEARNED
             result = run_cell(make_policy(name, params, plan), params, plan.seed,
                               plan.num_sims, plan.chunk, record_first=record,
-                              cache_key=None if name in LEARNED else name)
+                              cache_key=(name, plan.checkpoint) if learned else name,
+                              cache=learned_cells if learned else None)
             row = make_row(name, params, plan, result)
             rows.append(row)
             curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))

@@ -42,10 +42,11 @@ def _policy_ok(carry) -> jax.Array:
 
 
 def rollout(policy: Policy, key: jax.Array, params: WorldParams,
-            record_positions: bool = False) -> Trajectory:
-    """Runs `policy` for T = params.horizon steps from a fresh sample of the world."""
+            record_positions: bool = False, width: jax.Array | None = None) -> Trajectory:
+    """Runs `policy` for T = params.horizon steps from a fresh sample of the world
+    (of side `width` if given, see `world.reset`)."""
     reset_key, act_key = jax.random.split(key)
-    state = reset(reset_key, params)
+    state = reset(reset_key, params, width)
     carry = policy.init(state, sense(state, params))
 
     def body(c, step_key):
@@ -66,9 +67,9 @@ def rollout(policy: Policy, key: jax.Array, params: WorldParams,
 
 
 def rollout_batch(policy: Policy, keys: jax.Array, params: WorldParams,
-                  record_positions: bool = False) -> Trajectory:
+                  record_positions: bool = False, width: jax.Array | None = None) -> Trajectory:
     """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B."""
-    return jax.vmap(lambda k: rollout(policy, k, params, record_positions))(keys)
+    return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
 
 
 def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Array]:

@@ -135,13 +135,17 @@ def sample_separated(key: jax.Array, n: int, width: float, min_separation: float
     return jax.lax.fori_loop(0, n, place, init)
 
 
-def reset(key: jax.Array, params: WorldParams) -> State:
-    """Samples robots and goals (each set separated; robot-goal pairs unconstrained)."""
+def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -> State:
+    """Samples robots and goals (each set separated; robot-goal pairs unconstrained).
+
+    width: the square's side as a traced value, overriding params.width, so that one
+    compiled rollout serves every density of a team size (nothing else uses ρ).
+    """
+    width = params.width if width is None else width
     robot_key, goal_key = jax.random.split(key)
     positions, ok_robots = sample_separated(
-        robot_key, params.n_agents, params.width, params.min_separation)
-    goals, ok_goals = sample_separated(
-        goal_key, params.n_agents, params.width, params.min_separation)
+        robot_key, params.n_agents, width, params.min_separation)
+    goals, ok_goals = sample_separated(goal_key, params.n_agents, width, params.min_separation)
     return State(positions=positions, goals=goals, velocity=jnp.zeros_like(positions),
                  t=jnp.array(0, jnp.int32), feasible=ok_robots & ok_goals)
 
