@@ -15,15 +15,24 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The main job: the quick IL -> RL pipeline on the CPU, then Table I against the baselines.
 demo: $(STAMP)
-	$(PY) evaluate.py --config=configs/evaluate.py --config.policies=lsap,capt,hop0,hop1 \
-	  --config.num_sims=20 --workdir=$(WORKDIR)/table1
+	$(PY) train.py --config=configs/il_rl.py:quick --workdir=$(WORKDIR)
+	$(PY) evaluate.py --config=configs/evaluate.py \
+	  --config.policies=lsap,capt,gnn_il,gnn_rl,hop0,hop1 --config.checkpoint=$(WORKDIR) \
+	  --workdir=$(WORKDIR)/table1
 
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# Solver and rollout benchmarks: tables on stdout, JSON under benchmarks/results/.
 bench: $(STAMP)
 	$(PY) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
+	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
+
+# Every table and figure of the paper from the checkpoints of WORKDIR, and a report.
+paper: $(STAMP)
+	$(PY) -m umpjax.report --workdir=$(WORKDIR)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -125,7 +125,7 @@ def sample_separated(key: jax.Array, n: int, width: float, min_separation: float
 
     def place(i, carry):
         points, ok = carry
-        d2 = jnp.sum((candidates[i][:, None, :] - points[None, :, :]) ** 2, axis=-1)
+        d2 = squared_distances(candidates[i], points)
         clear = (d2 >= min_separation**2) | (jnp.arange(n) >= i)[None, :]
         good = jnp.all(clear, axis=1)
         choice = jnp.argmax(good)
@@ -163,23 +163,37 @@ def step(state: State, action: jax.Array, params: WorldParams) -> State:
                           t=state.t + 1)
 
 
+def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(..., n, 2), (..., m, 2) -> (..., n, m) squared Euclidean distances.
+
+    Written per coordinate: XLA on CPU fuses this into one loop, while a reduction over a
+    trailing axis of size 2 runs about ten times slower.
+    """
+    dx = a[..., :, None, 0] - b[..., None, :, 0]
+    dy = a[..., :, None, 1] - b[..., None, :, 1]
+    return dx * dx + dy * dy
+
+
 def pairwise_distances(a: jax.Array, b: jax.Array) -> jax.Array:
     """(n, 2), (m, 2) -> (n, m) Euclidean distances."""
-    return jnp.sqrt(jnp.maximum(jnp.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=-1), 0.0))
+    return jnp.sqrt(squared_distances(a, b))
 
 
 def k_nearest(distances: jax.Array, k: int) -> jax.Array:
-    """(n, m) -> (n, k) column indices of the k smallest entries of each row, nearest first.
+    """(n, m) -> (n, k) column indices of the k smallest entries of each row, nearest first
+    (ties to the lower index).
 
-    k masked argmins: on XLA's CPU backend this beats `lax.top_k` for the small k used here.
+    k rounds of a row minimum, then the first column holding it: on XLA's CPU backend two
+    plain reductions beat `argmin` (a variadic reduction) and `lax.top_k` severalfold.
     """
-
-    def pick(d, _):
-        j = jnp.argmin(d, axis=1)
-        return jnp.where(jnp.arange(d.shape[1])[None, :] == j[:, None], jnp.inf, d), j
-
-    _, idx = jax.lax.scan(pick, distances, None, length=k)
-    return idx.T.astype(jnp.int32)
+    columns = jnp.arange(distances.shape[1])
+    picked = []
+    for _ in range(k):
+        nearest = jnp.min(distances, axis=1, keepdims=True)
+        j = jnp.min(jnp.where(distances == nearest, columns, distances.shape[1]), axis=1)
+        picked.append(j)
+        distances = jnp.where(columns == j[:, None], jnp.inf, distances)
+    return jnp.stack(picked, axis=1).astype(jnp.int32)
 
 
 def sense(state: State, params: WorldParams) -> Sensing:
