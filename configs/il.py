@@ -49,6 +49,9 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config.eval_sims = 10  # paper: 10 simulations after each epoch (Fig. 2)
     config.eval_seed = 10_000  # held-out: training draws from config.seed
     config.epochs_per_chunk = 1
+    # The expert re-solves states that the GNN visited: start each warm solve at ε = 0.01 m
+    # (see umpjax.policies.lsap_solve); the result is still ε_final-optimal.
+    config.expert_warm_eps_start = 0.01
     if variant == "quick":
         return quick(config)
     if variant not in (None, ""):

@@ -94,38 +94,33 @@ def _split(name: str, value) -> list[str]:
     return items
 
 
-def parse_ints(name: str, value) -> tuple[int, ...]:
-    """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
+def _parse_numbers(name: str, value, ok, expected: str) -> list[float]:
     out = []
     for item in _split(name, value):
         try:
             number = float(item)
         except ValueError:
             number = math.nan
-        if not (math.isfinite(number) and number.is_integer()):
-            raise ValueError(f"{name}={value!r}: {item!r} is not an integer; expected "
-                             f"comma-separated integers, e.g. 20,50,100")
-        out.append(int(number))
+        if not (math.isfinite(number) and ok(number)):
+            raise ValueError(f"{name}={value!r}: {item!r} is not {expected}")
+        out.append(number)
     if len(set(out)) != len(out):
         raise ValueError(f"{name}={value!r}: a value appears twice")
-    return tuple(out)
+    return out
+
+
+def parse_ints(name: str, value) -> tuple[int, ...]:
+    """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
+    return tuple(int(x) for x in _parse_numbers(
+        name, value, float.is_integer,
+        "an integer; expected comma-separated integers, e.g. 20,50,100"))
 
 
 def parse_floats(name: str, value) -> tuple[float, ...]:
     """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
-    out = []
-    for item in _split(name, value):
-        try:
-            number = float(item)
-        except ValueError:
-            number = math.nan
-        if not (math.isfinite(number) and number > 0):
-            raise ValueError(f"{name}={value!r}: {item!r} is not a positive number; "
-                             f"expected comma-separated numbers, e.g. 0.5,1,2")
-        out.append(number)
-    if len(set(out)) != len(out):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return tuple(out)
+    return tuple(_parse_numbers(
+        name, value, lambda x: x > 0,
+        "a positive number; expected comma-separated numbers, e.g. 0.5,1,2"))
 
 
 def parse_policies(value) -> tuple[str, ...]:

@@ -70,9 +70,10 @@ def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
 
 
 def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
-            world: WorldParams, trajectories: int) -> Sample:
+            world: WorldParams, trajectories: int,
+            expert_warm_eps_start: float | None = None) -> Sample:
     """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...)."""
-    expert = policies.lsap(world)
+    expert = policies.lsap(world, expert_warm_eps_start)
 
     def one(key):
         reset_key, driver_key = jax.random.split(key)
@@ -127,7 +128,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         key, collect_key, update_key = jax.random.split(state.key, 3)
         beta = expert_probability(state.epoch, il)
         samples = collect(actor, state.actor_params, collect_key, beta, world,
-                          il.trajectories)
+                          il.trajectories, config.expert_warm_eps_start)
         replay = buffer.add_batch(state.buffer, samples)
         (actor_params, opt_state, replay), losses = jax.lax.scan(
             update, (state.actor_params, state.opt_state, replay),

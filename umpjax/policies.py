@@ -41,25 +41,32 @@ class LsapCarry(NamedTuple):
     converged: jax.Array  # () every solve so far converged
 
 
-def lsap_solve(state: State, carry: LsapCarry | None) -> LsapCarry:
-    """P_LSAP(t) of eq. 11 on D_ij = ||x_i - g_j||, warm-started from the last solve."""
+def lsap_solve(state: State, carry: LsapCarry | None,
+               warm_eps_start: float | None = None) -> LsapCarry:
+    """P_LSAP(t) of eq. 11 on D_ij = ||x_i - g_j||, warm-started from the last solve.
+
+    warm_eps_start: first ε of a warm solve (cost units). The default (ε_final at once)
+    is fastest when robots follow the expert, whose last assignment stays optimal; for
+    states visited by another policy (IL relabelling, RL rewards) a short ε-scaling from
+    about 0.01 m re-solves several times faster.
+    """
     cost = pairwise_distances(state.positions, state.goals)
     if carry is None:
         result = assignment.auction(cost)
         return LsapCarry(result.prices, result.assignment, result.converged)
     result = assignment.auction(cost, init_prices=carry.prices,
-                                init_assignment=carry.assignment)
+                                init_assignment=carry.assignment, eps_start=warm_eps_start)
     return LsapCarry(result.prices, result.assignment, carry.converged & result.converged)
 
 
-def lsap(params: WorldParams) -> Policy:
+def lsap(params: WorldParams, warm_eps_start: float | None = None) -> Policy:
     """Centralized expert: re-solve the LSAP every step, go straight at u_max (§II)."""
 
     def init(state, sensing):
         return lsap_solve(state, None)
 
     def act(carry, state, sensing, key):
-        carry = lsap_solve(state, carry)
+        carry = lsap_solve(state, carry, warm_eps_start)
         targets = state.goals[carry.assignment]
         return carry, head_to(state.positions, targets, params.max_speed, params.dt)
 

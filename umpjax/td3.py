@@ -87,7 +87,8 @@ def td3_target(critic, target_critic_params, target_actor_params, actor, next_gr
     return reward_ + rl.gamma * jnp.min(q_next, axis=0)
 
 
-def collect(actor, actor_params, key, world: WorldParams, rl) -> Transition:
+def collect(actor, actor_params, key, world: WorldParams, rl,
+            expert_warm_eps_start: float | None = None) -> Transition:
     """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...)."""
     expert = policies.lsap(world)
 
@@ -102,7 +103,7 @@ def collect(actor, actor_params, key, world: WorldParams, rl) -> Transition:
             u = clip_speed(u + rl.explore_noise * jax.random.normal(noise_key, u.shape),
                            world.max_speed)
             next_state = step(state, u, world)
-            expert_carry = policies.lsap_solve(next_state, expert_carry)
+            expert_carry = policies.lsap_solve(next_state, expert_carry, expert_warm_eps_start)
             r = reward(next_state.positions, next_state.goals, expert_carry.assignment, world,
                        rl.alpha, rl.beta)
             transition = Transition(state.positions, state.goals, state.velocity, u, r)
@@ -205,7 +206,8 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     def epoch(state: TD3State, _):
         key, collect_key, update_key = jax.random.split(state.key, 3)
         state = set_learning_rates(state._replace(key=key))
-        transitions = collect(actor, state.actor_params, collect_key, world, rl)
+        transitions = collect(actor, state.actor_params, collect_key, world, rl,
+                              config.expert_warm_eps_start)
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(update, state,
                                      jax.random.split(update_key, rl.updates_per_epoch))
