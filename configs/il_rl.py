@@ -28,10 +28,11 @@ def rl_config() -> ml_collections.ConfigDict:
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config = il.quick(config)
     # The paper's schedule shape on a shorter clock: 10 epochs of critic only, a 10-epoch
-    # ramp, then 20 more. With ~25x fewer updates than the paper, the rates are 10x higher.
+    # ramp, then 20 more. A faster critic; the actor keeps the paper's 1e-5 (at 1e-4 the
+    # actor traded all coverage for zero collisions within 15 epochs).
     config.rl.update(epochs=40, actor_frozen_epochs=10, ramp_epochs=10, trajectories=8,
                      buffer_size=10_000, batch_size=16, updates_per_epoch=100,
-                     critic_lr=1e-3, critic_lr_final=5e-4, actor_lr_final=1e-4)
+                     critic_lr=1e-3, critic_lr_final=5e-4)
     return config
 
 

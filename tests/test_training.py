@@ -57,11 +57,13 @@ def test_rl_starts_from_the_final_il_actor(il_rl_run):
 def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
     config, workdir = il_rl_run
     world = world_from_config(config).replace(n_agents=9)
-    policy = checkpoints.load_policy(workdir, world, stage="il")
-    scores = summarize(rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world),
-                       world)
-    assert scores["discounted_coverage"].shape == (2,)
-    assert np.all((scores["discounted_coverage"] >= 0) & (scores["discounted_coverage"] <= 1))
+    for stage in ("il", None):  # None: the latest stage, here RL
+        policy = checkpoints.load_policy(workdir, world, stage=stage)
+        scores = summarize(
+            rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world), world)
+        assert scores["discounted_coverage"].shape == (2,)
+        assert np.all((scores["discounted_coverage"] >= 0)
+                      & (scores["discounted_coverage"] <= 1))
 
 
 @pytest.mark.slow

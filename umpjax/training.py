@@ -60,8 +60,8 @@ def abstract_stage_state(config, stage: str):
     if stage == "il":
         return il_learner.actor, jax.eval_shape(il_init, key)
     actor_params = jax.eval_shape(il_init, key).actor_params
-    learner, init, _ = make_stage(config, stage, world, actor_params)
-    return learner.actor, jax.eval_shape(init, key)
+    learner, _, _ = make_stage(config, stage, world)
+    return learner.actor, jax.eval_shape(learner.init, key, actor_params)
 
 
 def _format_duration(seconds: float) -> str:
