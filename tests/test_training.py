@@ -93,3 +93,29 @@ def test_unknown_stage_is_a_clear_error(tmp_path):
     config.stages = "il,ppo"
     with pytest.raises(ValueError, match="ppo"):
         train_and_evaluate(config, str(tmp_path))
+
+
+@pytest.mark.slow
+def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
+    from umpjax import report
+
+    config, workdir = il_rl_run
+    small = dict(horizon=config.world.horizon, gif=False)
+    path = report.write_report(
+        workdir, num_sims=2, log=lambda *a: None,
+        table1_overrides=dict(small, n_agents="6", density="1"),
+        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"))
+    paper = os.path.dirname(path)
+    with open(path) as f:
+        text = f.read()
+    for section in ("Table I", "Table II", "Discounted coverage", "Training"):
+        assert section in text, section
+    for policy in ("lsap", "capt", "gnn_il", "gnn_rl", "hop0", "hop1"):
+        assert f"| {policy} |" in text, policy
+    for figure in ("table1/coverage.png", "grid/coverage_heatmap.png",
+                   "grid/coverage_by_n.png", "grid/coverage_by_density.png",
+                   "training_il.png", "training_rl.png"):
+        assert os.path.exists(os.path.join(paper, figure)), figure
+        assert figure in text, figure
+    rows = _csv(os.path.join(paper, "grid", "table2.csv"))
+    assert len(rows) == 2  # one row per density, for the one learned policy

@@ -35,9 +35,14 @@ def _image(path: str, out_dir: str, caption: str) -> str:
     return f"![{caption}]({os.path.relpath(path, out_dir)})\n\n*{caption}*\n"
 
 
-def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "",
-                 log=print) -> str:
-    """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path."""
+def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=print,
+                 table1_overrides: dict | None = None,
+                 grid_overrides: dict | None = None) -> str:
+    """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path.
+
+    *_overrides: fields of configs/evaluate.py to change in each evaluation (the tests use
+    them to shrink the world).
+    """
     stages = _stages(workdir)
     if not stages:
         raise FileNotFoundError(f"workdir={workdir!r}: no checkpoints; run train.py first")
@@ -47,12 +52,14 @@ def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "",
 
     table1 = evaluate_configs.get_config()
     table1.update(policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
-                  checkpoint=workdir, num_sims=num_sims)
-    log(f"Table I: {table1.policies} at N=100, ρ=1, {num_sims} simulations")
+                  checkpoint=workdir, num_sims=num_sims, **(table1_overrides or {}))
+    log(f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
+        f"{num_sims} simulations")
     evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
 
     grid = evaluate_configs.get_config("grid")
-    grid.update(policies=grid_policy or learned[-1], checkpoint=workdir, num_sims=num_sims)
+    grid.update(policies=grid_policy or learned[-1], checkpoint=workdir, num_sims=num_sims,
+                **(grid_overrides or {}))
     log(f"grid: {grid.policies} over N={grid.n_agents} × ρ={grid.density}")
     evaluation.evaluate(grid, os.path.join(out, "grid"), log=log)
 
