@@ -5,8 +5,10 @@ in a 10 x 10 square, Euclidean cost), for several batch sizes and problem sizes.
 
 Solvers are registered in SOLVERS as `make(costs) -> run`, where `run()` solves the whole
 batch once and blocks until done; `bench_solver` times any such entry (compile excluded,
-median of repeats), so further columns (e.g. warm starts inside a rollout) plug in the
-same way.
+median of repeats). The warm column is measured apart (`bench_warm`, with the code of
+bench_rollout.py): `batch` real LSAP-expert rollouts of a world of n robots (density 1,
+w = sqrt(n)), whose cost matrices are re-solved in order, each step warm-started from the
+last, against scipy on the same matrices.
 """
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ import numpy as np
 import optax
 from scipy.optimize import linear_sum_assignment
 
+from bench_rollout import lsap_trajectories, warm_solves
 from umpjax.assignment import auction
+from umpjax.world import WorldParams
 
 
 def paper_instances(batch: int, n: int, seed: int = 0) -> np.ndarray:
@@ -83,6 +87,38 @@ def bench_solver(make, costs, *, repeats: int, budget_s: float, estimate_ms=None
     return {"ms_per_problem": ms, "status": f"median of {len(times)}"}
 
 
+WARM = "auction (warm, rollout)"
+WARM_SCIPY = "scipy (same rollout matrices)"
+
+
+def bench_warm(n: int, batch: int, *, repeats: int, budget_s: float, estimate_s=None,
+               horizon: int = 200) -> dict:
+    """The warm-started auction on `batch` LSAP-expert rollouts of n robots, and scipy.
+
+    estimate_s: wall seconds per (problem, step) of a smaller batch of the same n
+    (rollout + both solvers, compile excluded); the horizon is then cut to fit budget_s,
+    and the cell is skipped if fewer than 10 steps fit. The solves then get budget_s of
+    their own (`warm_solves` may stop earlier than the horizon). Returns `warm_solves`'
+    dict (ms_per_problem, scipy_ms_per_problem, steps, ...) with rollout_seconds and
+    seconds_per_problem_step.
+    """
+    if estimate_s is not None:
+        fit = int(budget_s / (estimate_s * batch))
+        if fit < 10:
+            return {"ms_per_problem": None, "scipy_ms_per_problem": None,
+                    "status": f"skipped (budget: est. {estimate_s * batch * horizon:.0f} s)"}
+        horizon = min(horizon, fit)
+    rollout = {}
+    positions, goals = lsap_trajectories(WorldParams(n_agents=n, horizon=horizon), batch,
+                                         timings=rollout)
+    result = warm_solves(positions, goals, repeats=repeats, budget_s=budget_s)
+    result["rollout_seconds"] = rollout
+    result["seconds_per_problem_step"] = (
+        rollout["run_seconds"] / horizon
+        + (result["seconds"] - result["compile_seconds"]) / result["steps"]) / batch
+    return result
+
+
 def auction_quality(costs):
     """Relative gap to scipy's optimum, and convergence, of the cold auction."""
     result = jax.jit(lambda c: auction(c))(costs)
@@ -121,6 +157,18 @@ def main():
                     if skipped else bench_solver(make, costs, repeats=args.repeats,
                                                  budget_s=args.budget, estimate_ms=estimate))
                 print(n, batch, name, row["solvers"][name], flush=True)
+            smaller = [r["warm"] for r in cells if r["n"] == n]
+            skipped = bool(smaller) and smaller[-1]["ms_per_problem"] is None
+            row["warm"] = (
+                {"ms_per_problem": None, "scipy_ms_per_problem": None,
+                 "status": "skipped (budget: smaller batch)"} if skipped else
+                bench_warm(n, batch, repeats=args.repeats, budget_s=args.budget,
+                           estimate_s=smaller[-1]["seconds_per_problem_step"] if smaller else None))
+            row["solvers"][WARM] = {"ms_per_problem": row["warm"]["ms_per_problem"],
+                                    "status": row["warm"]["status"]}
+            row["solvers"][WARM_SCIPY] = {"ms_per_problem": row["warm"]["scipy_ms_per_problem"],
+                                          "status": row["warm"]["status"]}
+            print(n, batch, "warm", row["warm"], flush=True)
             if batch == 64 and row["solvers"]["auction (cold)"]["ms_per_problem"] is not None:
                 row["auction_quality"] = auction_quality(costs)
             cells.append(row)
@@ -129,12 +177,16 @@ def main():
         ms = cell["ms_per_problem"]
         return cell["status"] if ms is None else f"{ms:.3f}"
 
-    lines = ["| n | batch | " + " | ".join(SOLVERS) + " |",
-             "|---|---|" + "---|" * len(SOLVERS)]
+    columns = [*SOLVERS, WARM, WARM_SCIPY]
+    lines = ["| n | batch | " + " | ".join(columns) + " | warm steps |",
+             "|---|---|" + "---|" * (len(columns) + 1)]
     for row in cells:
         lines.append(f"| {row['n']} | {row['batch']} | "
-                     + " | ".join(fmt(row["solvers"][k]) for k in SOLVERS) + " |")
-    print("\nms per problem (median, compile excluded)\n" + "\n".join(lines))
+                     + " | ".join(fmt(row["solvers"][k]) for k in columns)
+                     + f" | {row['warm'].get('steps', '-')} |")
+    print("\nms per problem (median, compile excluded); cold columns: paper instances "
+          "(w = 10); warm columns: steps 1..T of LSAP-expert rollouts (w = sqrt(n)), "
+          "each warm-started from the last\n" + "\n".join(lines))
     for row in cells:
         if "auction_quality" in row:
             print(f"n={row['n']} batch=64 auction quality: {row['auction_quality']}")

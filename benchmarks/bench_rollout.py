@@ -17,7 +17,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
@@ -79,52 +78,104 @@ def bench_rollouts(params: WorldParams, sims: int, repeats: int) -> dict:
     }
 
 
-def bench_warm_solves(params: WorldParams, sims: int, repeats: int) -> dict:
-    """Per-problem time of the warm-started auction over the cost matrices of real LSAP
-    rollouts (re-solving the sequence, each step warm-started from the last), against
-    scipy on the same matrices."""
-    keys = jax.random.split(jax.random.PRNGKey(1), sims)
+def lsap_trajectories(params: WorldParams, sims: int, seed: int = 1, timings=None):
+    """Robot positions (sims, T+1, N, 2) and goals (sims, N, 2), as NumPy arrays, of
+    `sims` LSAP-expert rollouts of umpjax (world of `params`, T = params.horizon).
+    timings: optional dict, given "compile_seconds" and "run_seconds"."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), sims)
     policy = policies.lsap(params)
-    trajectory = jax.jit(lambda k: rollout_batch(policy, k, params, record_positions=True))(keys)
-    positions, goals = np.asarray(trajectory.positions), np.asarray(trajectory.goals)
-    costs = jax.vmap(jax.vmap(pairwise_distances, in_axes=(0, None)))(
-        jnp.asarray(positions), jnp.asarray(goals))  # (sims, T+1, N, N)
-
-    def solve_sequence(costs):
-        first = assignment.auction(costs[:, 0])
-
-        def body(carry, cost):
-            prices, assign = carry
-            result = assignment.auction(cost, init_prices=prices, init_assignment=assign)
-            return (result.prices, result.assignment), (result.iterations, result.converged)
-
-        return jax.lax.scan(body, (first.prices, first.assignment),
-                            jnp.swapaxes(costs[:, 1:], 0, 1))[1]
-
-    run = jax.jit(solve_sequence)
-    iterations, converged = jax.block_until_ready(run(costs))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(run(costs))
-        times.append(time.perf_counter() - start)
-    problems = sims * params.horizon
-    host_costs = np.asarray(costs[:, 1:])
     start = time.perf_counter()
-    for s in range(sims):
-        for t in range(params.horizon):
-            linear_sum_assignment(host_costs[s, t])
-    scipy_s = time.perf_counter() - start
-    auction_ms = float(np.median(times)) / problems * 1e3
+    run = jax.jit(lambda k: rollout_batch(policy, k, params, record_positions=True)
+                  ).lower(keys).compile()
+    compiled = time.perf_counter()
+    trajectory = jax.block_until_ready(run(keys))
+    if timings is not None:
+        timings.update(compile_seconds=compiled - start,
+                       run_seconds=time.perf_counter() - compiled)
+    return np.asarray(trajectory.positions), np.asarray(trajectory.goals)
+
+
+def warm_solves(positions, goals, *, budget_s: float = float("inf"), repeats: int = 3,
+                block_bytes: int = 2**28) -> dict:
+    """The warm-started auction on the cost matrices D_ij = ||x_i(t) - g_j|| of recorded
+    rollouts, against scipy on the same matrices.
+
+    positions (S, T+1, N, 2), goals (S, N, 2). Step 0 is solved cold (untimed: that is the
+    cold column); steps t = 1, 2, ... are solved in order, each batch of S problems
+    warm-started from the prices and assignment of step t - 1, in one compiled scan per
+    block of steps (blocks of equal length, each's costs at most about `block_bytes`;
+    the remainder, fewer steps than blocks, is dropped). ms per problem = total solve time / (steps * S), median over repeats;
+    scipy solves each matrix once. Blocks stop once budget_s (wall seconds of this
+    function, compile included) is spent; `steps` says how many were measured.
+    """
+    start = time.perf_counter()
+    sims, horizon, n = positions.shape[0], positions.shape[1] - 1, positions.shape[2]
+    per_step = jax.vmap(pairwise_distances)  # (S, N, 2), (S, N, 2) -> (S, N, N)
+    block_costs = jax.jit(jax.vmap(per_step, in_axes=(1, None)))  # -> (K, S, N, N)
+    goals = jax.device_put(goals)
+    n_blocks = -(-horizon // max(1, block_bytes // (sims * n * n * 4)))
+    k = horizon // n_blocks  # steps per block; fewer than n_blocks steps are dropped
+
+    def costs_of(b):
+        return jax.block_until_ready(block_costs(positions[:, 1 + b * k:1 + (b + 1) * k], goals))
+
+    @jax.jit
+    def solve_block(carry, costs):
+        def body(carry, cost):
+            result = assignment.auction(cost, init_prices=carry[0], init_assignment=carry[1])
+            return (result.prices, result.assignment), (result.iterations, result.converged)
+        return jax.lax.scan(body, carry, costs)
+
+    first = jax.jit(lambda c: assignment.auction(c))(block_costs(positions[:, :1], goals)[0])
+    carry0 = (first.prices, first.assignment)
+    jax.block_until_ready(solve_block(carry0, costs_of(0)))  # compile
+    compile_s = time.perf_counter() - start
+
+    auction_s, scipy_s, iterations, converged, carry = 0.0, 0.0, [], [], carry0
+    for b in range(n_blocks):  # first pass: both solvers, block by block, within budget
+        costs = costs_of(b)
+        t = time.perf_counter()
+        carry, (its, conv) = jax.block_until_ready(solve_block(carry, costs))
+        auction_s += time.perf_counter() - t
+        iterations.append(np.asarray(its))
+        converged.append(np.asarray(conv))
+        host = np.asarray(costs).reshape(-1, n, n)
+        t = time.perf_counter()
+        for c in host:
+            linear_sum_assignment(c)
+        scipy_s += time.perf_counter() - t
+        done = b + 1
+        if time.perf_counter() - start > budget_s:
+            break
+    totals = [auction_s]
+    for _ in range(repeats - 1):  # further passes of the auction over the same steps
+        if time.perf_counter() - start > budget_s:
+            break
+        total, carry = 0.0, carry0
+        for b in range(done):
+            costs = costs_of(b)
+            t = time.perf_counter()
+            carry, _ = jax.block_until_ready(solve_block(carry, costs))
+            total += time.perf_counter() - t
+        totals.append(total)
+    problems = done * k * sims
+    iterations, converged = np.concatenate(iterations), np.concatenate(converged)
+    auction_ms = 1e3 * float(np.median(totals)) / problems
     return {
-        "sims": sims, "n": params.n_agents, "problems": problems,
-        "auction_warm_ms_per_problem": auction_ms,
-        "scipy_ms_per_problem": scipy_s / problems * 1e3,
-        "ratio_scipy_over_auction": scipy_s / problems * 1e3 / auction_ms,
+        "sims": sims, "n": n, "steps": done * k, "problems": problems,
+        "ms_per_problem": auction_ms, "scipy_ms_per_problem": 1e3 * scipy_s / problems,
+        "ratio_scipy_over_auction": 1e3 * scipy_s / problems / auction_ms,
+        "status": f"median of {len(totals)}, steps 1..{done * k}",
+        "compile_seconds": compile_s, "seconds": time.perf_counter() - start,
         "mean_bids_per_step": float(np.mean(iterations)),
-        "steps_with_no_bid": float(np.mean(np.asarray(iterations) == 0)),
+        "steps_with_no_bid": float(np.mean(iterations == 0)),
         "all_converged": bool(np.all(converged)),
     }
+
+
+def bench_warm_solves(params: WorldParams, sims: int, repeats: int) -> dict:
+    """`warm_solves` on the matrices of `sims` real LSAP-expert rollouts."""
+    return warm_solves(*lsap_trajectories(params, sims), repeats=repeats)
 
 
 def main():
@@ -151,7 +202,7 @@ def main():
     print()
     print("| warm-started solve in a rollout | ms per problem |")
     print("|---|---|")
-    print(f"| umpjax auction (warm) | {w['auction_warm_ms_per_problem']:.3f} |")
+    print(f"| umpjax auction (warm) | {w['ms_per_problem']:.3f} |")
     print(f"| scipy linear_sum_assignment | {w['scipy_ms_per_problem']:.3f} |")
     print(f"(mean bids per step {w['mean_bids_per_step']:.1f}, steps with no bid "
           f"{w['steps_with_no_bid']:.0%}, all converged: {w['all_converged']})")
