@@ -22,17 +22,21 @@ def rl_config() -> ml_collections.ConfigDict:
         weight_decay=1e-8, alpha=30.0, beta=0.1, gamma=0.99, tau=0.005, policy_delay=2,
         # TD3 (Fujimoto et al.): exploration σ = 0.1·a_max, target smoothing σ = 0.2·a_max
         # clipped at 0.5·a_max, with a_max = u_max = 0.5 m/s.
-        explore_noise=0.05, target_noise=0.1, target_noise_clip=0.25))
+        explore_noise=0.05, target_noise=0.1, target_noise_clip=0.25,
+        # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/td3.py).
+        bc_weight=0.0))
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config = il.quick(config)
     # The paper's schedule shape on a shorter clock: 10 epochs of critic only, a 10-epoch
-    # ramp, then 20 more. A faster critic; the actor keeps the paper's 1e-5 (at 1e-4 the
-    # actor traded all coverage for zero collisions within 15 epochs).
+    # ramp, then 20 more, with a faster critic and actor. Plain TD3 at this budget traded
+    # the coverage for fewer collisions (actor lr 1e-4: coverage 0.08 within 15 epochs;
+    # 1e-5: 0.22 after 40), so the quick actor is anchored to the expert (TD3+BC).
     config.rl.update(epochs=40, actor_frozen_epochs=10, ramp_epochs=10, trajectories=8,
                      buffer_size=10_000, batch_size=16, updates_per_epoch=100,
-                     critic_lr=1e-3, critic_lr_final=5e-4)
+                     critic_lr=1e-3, critic_lr_final=5e-4, actor_lr_final=1e-4,
+                     bc_weight=1.0)
     return config
 
 

@@ -82,3 +82,45 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
                          state.actor_params)
     assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
     assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))
+
+
+def test_transitions_record_the_lsap_expert_action_at_each_state():
+    from scipy.optimize import linear_sum_assignment
+
+    config = tiny_config()
+    world = world_from_config(config)
+    learner = td3.make_td3(config, world)
+    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor_params
+    transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.rl))(
+        actor_params, jax.random.PRNGKey(3))
+    transitions = jax.tree.map(np.asarray, transitions)
+    assert transitions.expert_action.shape == (config.rl.trajectories * world.horizon,
+                                               world.n_agents, 2)
+    for x, g, u in zip(transitions.positions, transitions.goals, transitions.expert_action):
+        _, col = linear_sum_assignment(np.linalg.norm(x[:, None] - g[None], axis=-1))
+        offset = g[col] - x
+        d = np.linalg.norm(offset, axis=-1, keepdims=True)
+        expected = offset / np.maximum(d, 1e-12) * np.minimum(world.max_speed, d / world.dt)
+        np.testing.assert_allclose(u, expected, atol=1e-5)
+
+
+def test_actor_objective_is_td3_or_td3_plus_bc():
+    nodes = 5
+    critic = types.SimpleNamespace(apply=lambda params, graph, action: jnp.stack(
+        [params * action[:, 0], -action[:, 0]]))  # Q_1 = c·u_x; Q_2 must be ignored
+    actor = types.SimpleNamespace(apply=lambda params, graph: jnp.tile(params, (nodes, 1)))
+    expert = jnp.tile(jnp.array([0.2, -0.1]), (nodes, 1))
+    u = jnp.array([0.4, 0.3])
+    loss, bc = td3.actor_objective(actor, critic, u, 2.0, None, expert, 0.0, max_speed=0.5)
+    np.testing.assert_allclose(loss, -2.0 * 0.4, rtol=1e-6)  # plain TD3: −mean Q_1
+    np.testing.assert_allclose(bc, (0.2**2 + 0.4**2) / 0.25, rtol=1e-5)
+    loss, _ = td3.actor_objective(actor, critic, u, 2.0, None, expert, 3.0, max_speed=0.5)
+    np.testing.assert_allclose(loss, -1.0 + 3.0 * bc, rtol=1e-5)  # Q/mean|Q| + w·bc
+    # The normalized Q term has a bounded pull: a large bc_weight lands on the expert.
+    step = jax.jit(jax.grad(lambda p: td3.actor_objective(
+        actor, critic, p, 2.0, None, expert, 100.0, max_speed=0.5)[0]))
+    for _ in range(500):
+        u = u - 1e-4 * step(u)
+    # Stationary: −1/u_x + 100·2(u_x − 0.2)/0.25 = 0.
+    u_x = (0.2 + np.sqrt(0.2**2 + 4 * 0.25 / 200.0)) / 2
+    np.testing.assert_allclose(u, [u_x, -0.1], atol=1e-4)

@@ -49,6 +49,18 @@ def expert_probability(epoch, config) -> jax.Array:
     return config.expert_prob * config.expert_decay ** jnp.asarray(epoch, jnp.float32)
 
 
+def learning_rate_schedule(il) -> float | optax.Schedule:
+    """IL learning rate: `learning_rate` throughout (paper), or, when `learning_rate_final`
+    differs, a cosine decay to it over all `epochs·updates_per_epoch` updates (a small
+    network's late updates then refine rather than jitter). Workdirs written before the
+    option existed have a constant rate."""
+    final = il.get("learning_rate_final", il.learning_rate)
+    if final == il.learning_rate:
+        return il.learning_rate
+    return optax.cosine_decay_schedule(il.learning_rate, il.epochs * il.updates_per_epoch,
+                                       alpha=final / il.learning_rate)
+
+
 def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample,
                    world: WorldParams) -> jax.Array:
     """Eq. 16: mean over robots of ||Φ(O, S) − U*||², batch fields (B, N, 2)."""
@@ -100,11 +112,12 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
 
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: the `il` block (trajectories, buffer_size, batch_size, updates_per_epoch,
-    learning_rate, weight_decay, expert_prob, expert_decay, eval_sims, eval_seed) and
+    learning_rate, learning_rate_final, weight_decay, expert_prob, expert_decay, eval_sims,
+    eval_seed) and
     `network` sizes at `config.network`."""
     il = config.il
     actor = gnn.actor_from_config(config.network, world.max_speed)
-    optimizer = optax.adamw(il.learning_rate, weight_decay=il.weight_decay)
+    optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
     def init(key) -> ILState:

@@ -6,6 +6,12 @@ the goal the LSAP assigns it; write the transitions (world states, actions, rewa
 replay ring buffer; take `updates_per_epoch` TD3 steps: twin per-robot critics regressed on
 the clipped double-Q target, the actor and the target networks updated every
 `policy_delay` steps. Learning rates follow the paper's epoch schedule (`learning_rates`).
+
+`bc_weight` > 0 adds a behaviour-cloning term to the actor's objective (TD3+BC, Fujimoto &
+Gu 2021): maximize Q/mean|Q| − bc_weight·||π(s) − u*(s)||²/u_max², u* the LSAP expert's
+action at s, which each transition records anyway (the reward needs the assignment). The
+critic then only bends the imitation policy where it pays, near collisions, instead of
+eroding the coverage it learned; bc_weight = 0 is the paper's plain TD3.
 """
 
 from __future__ import annotations
@@ -36,13 +42,15 @@ class TD3State(NamedTuple):
 
 class Transition(NamedTuple):
     """World state (N, 2) each before the step, the applied action (N, 2), the reward
-    (N,). The next state is step(state, action), so it is recomputed, not stored."""
+    (N,), the LSAP expert's action at the state (N, 2). The next state is step(state,
+    action), so it is recomputed, not stored."""
 
     positions: jax.Array
     goals: jax.Array
     velocity: jax.Array
     action: jax.Array
     reward: jax.Array
+    expert_action: jax.Array
 
 
 class TD3Learner(NamedTuple):
@@ -87,6 +95,20 @@ def td3_target(critic, target_critic_params, target_actor_params, actor, next_gr
     return reward_ + rl.gamma * jnp.min(q_next, axis=0)
 
 
+def actor_objective(actor, critic, actor_params, critic_params, graph, expert_action,
+                    bc_weight: float, max_speed: float) -> tuple[jax.Array, jax.Array]:
+    """(loss, bc) of the actor: −mean Q_1(s, π(s)) (plain TD3, bc_weight = 0), or TD3+BC's
+    −mean Q_1/mean|Q_1| + bc_weight·bc, bc = mean ||π(s) − u*||²/u_max² (always returned:
+    how far the actor has moved from the expert)."""
+    action = actor.apply(actor_params, graph)
+    q = critic.apply(critic_params, graph, action)[0]
+    bc = jnp.mean(jnp.sum((action - expert_action) ** 2, axis=-1)) / max_speed**2
+    if bc_weight == 0.0:
+        return -jnp.mean(q), bc
+    q_scale = jax.lax.stop_gradient(jnp.mean(jnp.abs(q))) + 1e-6
+    return -jnp.mean(q) / q_scale + bc_weight * bc, bc
+
+
 def collect(actor, actor_params, key, world: WorldParams, rl,
             expert_warm_eps_start: float | None = None) -> Transition:
     """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...)."""
@@ -97,7 +119,9 @@ def collect(actor, actor_params, key, world: WorldParams, rl,
         state = reset(reset_key, world)
 
         def body(carry, noise_key):
-            state, expert_carry = carry
+            state, expert_carry = carry  # expert_carry: the LSAP solved on `state`
+            expert_u = policies.head_to(state.positions, state.goals[expert_carry.assignment],
+                                        world.max_speed, world.dt)
             sensing = sense(state, world)
             u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
             u = clip_speed(u + rl.explore_noise * jax.random.normal(noise_key, u.shape),
@@ -106,7 +130,8 @@ def collect(actor, actor_params, key, world: WorldParams, rl,
             expert_carry = policies.lsap_solve(next_state, expert_carry, expert_warm_eps_start)
             r = reward(next_state.positions, next_state.goals, expert_carry.assignment, world,
                        rl.alpha, rl.beta)
-            transition = Transition(state.positions, state.goals, state.velocity, u, r)
+            transition = Transition(state.positions, state.goals, state.velocity, u, r,
+                                    expert_u)
             return (next_state, expert_carry), transition
 
         init = (state, expert.init(state, sense(state, world)))
@@ -121,7 +146,8 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     """`config.rl`: trajectories, buffer_size, batch_size, updates_per_epoch, epochs,
     schedule (critic_lr, critic_lr_final, actor_lr_final, actor_frozen_epochs,
     ramp_epochs), weight_decay, alpha, beta, gamma, tau, policy_delay, explore_noise,
-    target_noise, target_noise_clip; `config.network` sizes both actor and critics."""
+    target_noise, target_noise_clip, bc_weight; `config.network` sizes both actor and
+    critics."""
     rl = config.rl
     actor = gnn.actor_from_config(config.network, world.max_speed)
     critic = gnn.twin_critic_from_config(config.network)
@@ -139,7 +165,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         graph = observe(state.positions, state.goals, state.velocity, world)
         critic_params = critic.init(critic_key, graph, state.velocity)
         example = Transition(state.positions, state.goals, state.velocity, state.velocity,
-                             jnp.zeros(world.n_agents))
+                             jnp.zeros(world.n_agents), state.velocity)
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
         return TD3State(actor_params, critic_params, copy(actor_params), copy(critic_params),
@@ -151,9 +177,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         q = critic.apply(critic_params, graph, action)  # (2, nodes)
         return jnp.mean(jnp.sum((q - target[None]) ** 2, axis=0)), jnp.mean(q[0])
 
-    def actor_loss(actor_params, critic_params, graph):
-        action = actor.apply(actor_params, graph)
-        return -jnp.mean(critic.apply(critic_params, graph, action)[0])
+    bc_weight = rl.get("bc_weight", 0.0)
 
     def update(state: TD3State, key):
         sample_key, noise_key = jax.random.split(key)
@@ -172,28 +196,29 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         critic_params = optax.apply_updates(state.critic_params, updates)
 
         def delayed(_):
-            a_loss, grads = jax.value_and_grad(actor_loss)(state.actor_params, critic_params,
-                                                           graph)
+            (a_loss, bc), grads = jax.value_and_grad(actor_objective, argnums=2, has_aux=True)(
+                actor, critic, state.actor_params, critic_params, graph,
+                batch.expert_action.reshape(-1, 2), bc_weight, world.max_speed)
             updates, actor_opt_state = actor_optimizer.update(
                 grads, state.actor_opt_state, state.actor_params)
             actor_params = optax.apply_updates(state.actor_params, updates)
-            return (actor_params, actor_opt_state, a_loss,
+            return (actor_params, actor_opt_state, a_loss, bc,
                     optax.incremental_update(actor_params, state.target_actor_params, rl.tau),
                     optax.incremental_update(critic_params, state.target_critic_params,
                                              rl.tau))
 
         def skip(_):
-            return (state.actor_params, state.actor_opt_state, jnp.nan,
+            return (state.actor_params, state.actor_opt_state, jnp.nan, jnp.nan,
                     state.target_actor_params, state.target_critic_params)
 
-        actor_params, actor_opt_state, a_loss, target_actor, target_critic = jax.lax.cond(
+        actor_params, actor_opt_state, a_loss, bc, target_actor, target_critic = jax.lax.cond(
             state.updates % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None)
         state = state._replace(
             actor_params=actor_params, critic_params=critic_params,
             target_actor_params=target_actor, target_critic_params=target_critic,
             actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
             updates=state.updates + 1)
-        return state, {"critic_loss": c_loss, "actor_loss": a_loss, "q": q}
+        return state, {"critic_loss": c_loss, "actor_loss": a_loss, "bc_loss": bc, "q": q}
 
     def set_learning_rates(state: TD3State) -> TD3State:
         def with_lr(opt_state, lr):
@@ -213,7 +238,8 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
                                      jax.random.split(update_key, rl.updates_per_epoch))
         scores = evaluate_actor(actor, state.actor_params, eval_keys, world)
         scores.update(critic_loss=jnp.mean(losses["critic_loss"]),
-                      actor_loss=jnp.nanmean(losses["actor_loss"]), q=jnp.mean(losses["q"]),
+                      actor_loss=jnp.nanmean(losses["actor_loss"]),
+                      bc_loss=jnp.nanmean(losses["bc_loss"]), q=jnp.mean(losses["q"]),
                       reward=jnp.mean(transitions.reward),
                       actor_lr=state.actor_opt_state.hyperparams["learning_rate"],
                       critic_lr=state.critic_opt_state.hyperparams["learning_rate"])

@@ -81,7 +81,7 @@ def _write_csv(path: str, history: list[dict]) -> None:
 
 def _progress(stage, epoch, total, row, rate, eta):
     shown = "  ".join(f"{name} {row[name]:.4g}" for name in
-                      ("loss", "critic_loss", "actor_loss", "q", "reward",
+                      ("loss", "critic_loss", "actor_loss", "bc_loss", "q", "reward",
                        "discounted_coverage", "collisions") if name in row)
     print(f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
           f"{_format_duration(eta)}", flush=True)
