@@ -126,6 +126,8 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
         rate = done_here / (time.time() - started)
         _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
     writer.close()
+    print(f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
+          flush=True)
     plots.plot_training_curves(csv_path, os.path.join(workdir, f"training_{stage}.png"))
     return state.actor_params
 
