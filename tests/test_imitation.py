@@ -39,6 +39,28 @@ def test_collected_states_are_labelled_with_the_expert_action(setup):
     assert speeds.max() <= world.max_speed + 1e-5
 
 
+def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
+    from scipy.optimize import linear_sum_assignment
+
+    config, world, learner = setup
+    state = learner.init(jax.random.PRNGKey(0))
+    samples = collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 1.0, world, 2,
+                      action_noise=0.2)
+    velocity = np.asarray(samples.velocity).reshape(2, world.horizon, world.n_agents, 2)
+    labels = np.asarray(samples.expert_action).reshape(2, world.horizon, world.n_agents, 2)
+    applied = velocity[:, 1:]  # the observed velocity is the last applied action
+    assert np.all(np.linalg.norm(applied, axis=-1) <= world.max_speed + 1e-5)
+    assert np.mean(np.linalg.norm(applied - labels[:, :-1], axis=-1)) > 0.05
+    # The label is still the expert's clean action at the (noisily reached) state.
+    for x, g, u in zip(np.asarray(samples.positions), np.asarray(samples.goals),
+                       np.asarray(samples.expert_action)):
+        _, col = linear_sum_assignment(np.linalg.norm(x[:, None] - g[None], axis=-1))
+        offset = g[col] - x
+        d = np.linalg.norm(offset, axis=-1, keepdims=True)
+        expected = offset / np.maximum(d, 1e-12) * np.minimum(world.max_speed, d / world.dt)
+        np.testing.assert_allclose(u, expected, atol=1e-5)
+
+
 def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))

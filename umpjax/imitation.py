@@ -83,27 +83,35 @@ def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
 
 def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
             world: WorldParams, trajectories: int,
-            expert_warm_eps_start: float | None = None) -> Sample:
-    """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...)."""
+            expert_warm_eps_start: float | None = None, action_noise: float = 0.0) -> Sample:
+    """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...).
+
+    action_noise: σ (m/s) of Gaussian noise added to the driver's action before it is
+    applied (DART, Laskey et al. 2017); the label stays the expert's clean action. The
+    observed velocity is the last applied action, so without noise an expert-driven
+    trajectory lets the network copy its own velocity instead of reading the scene.
+    """
     expert = policies.lsap(world, expert_warm_eps_start)
 
     def one(key):
-        reset_key, driver_key = jax.random.split(key)
+        reset_key, driver_key, noise_key = jax.random.split(key, 3)
         state = reset(reset_key, world)
         use_expert = jax.random.uniform(driver_key) < expert_prob
 
-        def body(carry, _):
+        def body(carry, noise_key):
             state, expert_carry = carry
             sensing = sense(state, world)
             expert_carry, expert_u = expert.act(expert_carry, state, sensing, None)
             policy_u = actor.apply(actor_params,
                                    graphs_tuple(sensing.observation, sensing.neighbors))
             u = jnp.where(use_expert, expert_u, policy_u)
+            if action_noise > 0.0:
+                u = u + action_noise * jax.random.normal(noise_key, u.shape)
             sample = Sample(state.positions, state.goals, state.velocity, expert_u)
             return (step(state, u, world), expert_carry), sample
 
         init = (state, expert.init(state, sense(state, world)))
-        _, samples = jax.lax.scan(body, init, None, length=world.horizon)
+        _, samples = jax.lax.scan(body, init, jax.random.split(noise_key, world.horizon))
         return samples
 
     samples = jax.vmap(one)(jax.random.split(key, trajectories))
@@ -112,9 +120,8 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
 
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: the `il` block (trajectories, buffer_size, batch_size, updates_per_epoch,
-    learning_rate, learning_rate_final, weight_decay, expert_prob, expert_decay, eval_sims,
-    eval_seed) and
-    `network` sizes at `config.network`."""
+    learning_rate, learning_rate_final, weight_decay, expert_prob, expert_decay,
+    action_noise) with eval_sims, eval_seed, and `network` sizes at `config.network`."""
     il = config.il
     actor = gnn.actor_from_config(config.network, world.max_speed)
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
@@ -141,7 +148,8 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         key, collect_key, update_key = jax.random.split(state.key, 3)
         beta = expert_probability(state.epoch, il)
         samples = collect(actor, state.actor_params, collect_key, beta, world,
-                          il.trajectories, config.expert_warm_eps_start)
+                          il.trajectories, config.expert_warm_eps_start,
+                          il.get("action_noise", 0.0))
         replay = buffer.add_batch(state.buffer, samples)
         (actor_params, opt_state, replay), losses = jax.lax.scan(
             update, (state.actor_params, state.opt_state, replay),
