@@ -26,8 +26,7 @@ def il_config() -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(dict(
         epochs=161, trajectories=100, buffer_size=100_000, batch_size=512,
         updates_per_epoch=40, learning_rate=5e-4, learning_rate_final=5e-4,
-        weight_decay=1e-8,
-        expert_prob=0.5, expert_decay=0.99,
+        weight_decay=1e-8, expert_prob=0.5, expert_decay=0.99,
         # σ of the noise on the driver's applied action (DART); 0 in the paper.
         action_noise=0.0))
 
@@ -38,7 +37,8 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config.il.update(epochs=60, trajectories=16, buffer_size=20_000, batch_size=16,
                      updates_per_epoch=250, learning_rate=1e-3, learning_rate_final=1e-5,
                      # Without it the policy copies its observed velocity: at t = 0
-                     # (velocity 0) it started at half speed, 60° off the expert.
+                     # (velocity 0) it started at half speed, mean cosine 0.5 with
+                     # the expert's direction (README, "Imitation learning").
                      action_noise=0.15)
     config.eval_sims = 8
     config.epochs_per_chunk = 5
