@@ -28,7 +28,9 @@ def il_config() -> ml_collections.ConfigDict:
         updates_per_epoch=40, learning_rate=5e-4, learning_rate_final=5e-4,
         weight_decay=1e-8, expert_prob=0.5, expert_decay=0.99,
         # σ of the noise on the driver's applied action (DART); 0 in the paper.
-        action_noise=0.0))
+        action_noise=0.0,
+        # Fraction of the sampled states whose observed velocity is zeroed; 0 in the paper.
+        velocity_dropout=0.0))
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

@@ -8,7 +8,8 @@ import pytest
 
 from tiny_configs import tiny_config
 from umpjax import buffer
-from umpjax.imitation import collect, expert_probability, imitation_loss, make_imitation
+from umpjax.imitation import (Sample, collect, drop_velocity, expert_probability, imitation_loss,
+                              make_imitation)
 from umpjax.training import world_from_config
 
 
@@ -61,6 +62,22 @@ def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
         np.testing.assert_allclose(u, expected, atol=1e-5)
 
 
+def test_velocity_dropout_zeroes_whole_states_and_keeps_the_rest():
+    shape = (400, 5, 2)
+    fields = [jax.random.normal(jax.random.PRNGKey(i), shape) for i in range(4)]
+    batch = Sample(*fields)
+    for rate in (0.0, 1.0):
+        dropped = drop_velocity(batch, jax.random.PRNGKey(7), rate)
+        np.testing.assert_array_equal(dropped.velocity, 0.0 if rate else batch.velocity)
+    dropped = drop_velocity(batch, jax.random.PRNGKey(7), 0.25)
+    zeroed = np.all(np.asarray(dropped.velocity) == 0.0, axis=(1, 2))
+    kept = np.all(np.asarray(dropped.velocity) == np.asarray(batch.velocity), axis=(1, 2))
+    assert np.all(zeroed ^ kept), "a state was only partly zeroed"
+    assert 0.15 < zeroed.mean() < 0.35, zeroed.mean()
+    for name in ("positions", "goals", "expert_action"):
+        np.testing.assert_array_equal(getattr(dropped, name), getattr(batch, name))
+
+
 def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
@@ -80,6 +97,7 @@ def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
     config, world, learner = setup
     config = config.copy_and_resolve_references()
     config.il.updates_per_epoch = 25
+    config.il.velocity_dropout = 0.25  # the dropout path compiles into the same chunk
     learner = make_imitation(config, world)
     state = learner.init(jax.random.PRNGKey(0))
     state, first = learner.train_chunk(state, 1)

@@ -81,6 +81,15 @@ def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
     return scores
 
 
+def drop_velocity(batch: Sample, key: jax.Array, rate: float) -> Sample:
+    """Velocity dropout: zeroes the observed velocity of every robot in a fraction `rate` of
+    the states of a batch, so that states like the start of a rollout (velocity zero,
+    SPEC §1) are not rare in training. The LSAP expert's action depends on positions and goals only: the label stays
+    exact."""
+    keep = jax.random.uniform(key, (batch.velocity.shape[0],) + (1,) * (batch.velocity.ndim - 1))
+    return batch._replace(velocity=jnp.where(keep >= rate, batch.velocity, 0.0))
+
+
 def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
             world: WorldParams, trajectories: int,
             expert_warm_eps_start: float | None = None, action_noise: float = 0.0) -> Sample:
@@ -121,7 +130,8 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: the `il` block (trajectories, buffer_size, batch_size, updates_per_epoch,
     learning_rate, learning_rate_final, weight_decay, expert_prob, expert_decay,
-    action_noise) with eval_sims, eval_seed, and `network` sizes at `config.network`."""
+    action_noise, velocity_dropout) with eval_sims, eval_seed, and `network` sizes at
+    `config.network`."""
     il = config.il
     actor = gnn.actor_from_config(config.network, world.max_speed)
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
@@ -136,9 +146,15 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         return ILState(actor_params, optimizer.init(actor_params),
                        buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
 
+    velocity_dropout = il.get("velocity_dropout", 0.0)
+
     def update(carry, key):
         actor_params, opt_state, replay = carry
+        if velocity_dropout > 0.0:
+            key, dropout_key = jax.random.split(key)
         batch = buffer.sample(replay, key, il.batch_size)
+        if velocity_dropout > 0.0:
+            batch = drop_velocity(batch, dropout_key, velocity_dropout)
         loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(actor, actor_params, batch,
                                                                     world)
         updates, opt_state = optimizer.update(grads, opt_state, actor_params)
