@@ -109,3 +109,29 @@ def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
     assert learner.train_chunk._cache_size() == traces, "a chunk recompiled"
     assert int(state.epoch) == 4
     assert losses[-1] < float(first["loss"][0]), (float(first["loss"][0]), losses)
+
+
+def test_exported_policy_is_the_mean_of_the_last_epochs(setup):
+    config, world, _ = setup
+    config = config.copy_and_resolve_references()
+    config.il.update(epochs=4, average_epochs=3)
+    learner = make_imitation(config, world)
+    state = learner.init(jax.random.PRNGKey(0))
+    iterates = []
+    for epoch in range(4):
+        state, _ = learner.train_chunk(state, 1)
+        iterates.append(jax.device_get(state.actor_params))  # the next chunk donates state
+        if epoch == 0:  # before the window the policy is the iterate itself
+            chex.assert_trees_all_equal(state.policy_params, state.actor_params)
+    mean = jax.tree.map(lambda *x: sum(x) / 3, *iterates[1:])
+    chex.assert_trees_all_close(state.policy_params, mean, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(jax.tree.leaves(iterates[-1])[0], jax.tree.leaves(mean)[0])
+
+
+@pytest.mark.parametrize("average_epochs", [0, 3])
+def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_epochs):
+    config, world, _ = setup
+    config = config.copy_and_resolve_references()
+    config.il.average_epochs = average_epochs
+    with pytest.raises(ValueError, match=f"il.average_epochs={average_epochs}.*il.epochs=2"):
+        make_imitation(config, world)

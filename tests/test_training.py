@@ -71,7 +71,9 @@ def test_resumed_run_equals_uninterrupted_run(il_rl_run, tmp_path):
     config, workdir = il_rl_run
     # Interrupted after the first IL epoch: stop, then start again with the same workdir.
     first = config.copy_and_resolve_references()
-    first.stages, first.il.epochs = "il", 1
+    # (Averaging starts at epoch 1 in both, so epoch 1 leaves the same state.)
+    first.stages, first.il.epochs, first.il.average_epochs = "il", 1, 1
+    assert config.il.average_epochs == config.il.epochs
     train_and_evaluate(first, str(tmp_path))
     again = config.copy_and_resolve_references()
     again.stages = "il"
@@ -86,6 +88,19 @@ def test_resumed_run_equals_uninterrupted_run(il_rl_run, tmp_path):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="config.json"):
         checkpoints.load_policy(str(tmp_path), world_from_config(tiny_config()))
+
+
+def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
+    from umpjax.imitation import make_imitation
+
+    config = tiny_config()
+    learner = make_imitation(config, world_from_config(config))
+    checkpoints.save(checkpoints.manager(str(tmp_path), "il"), 1,
+                     learner.init(jax.random.PRNGKey(0)), {"epoch": 1, "history": []})
+    config.network.num_layers = 2  # config.json now describes a network with another layer
+    checkpoints.write_config(str(tmp_path), config)
+    with pytest.raises(ValueError, match=r"il/1: its state does not fit .*layer_1"):
+        checkpoints.load_actor_params(str(tmp_path), "il")
 
 
 def test_unknown_stage_is_a_clear_error(tmp_path):

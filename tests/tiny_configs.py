@@ -10,7 +10,7 @@ def tiny_config():
                           mlp_features=8)
     config.il.update(epochs=2, trajectories=2, buffer_size=64, batch_size=4,
                      updates_per_epoch=3, learning_rate=3e-3,
-                     learning_rate_final=3e-3)
+                     learning_rate_final=3e-3, average_epochs=2)
     config.rl.update(epochs=2, actor_frozen_epochs=0, ramp_epochs=1, trajectories=2,
                      buffer_size=64, batch_size=4, updates_per_epoch=2,
                      actor_lr_final=1e-3, critic_lr=1e-3, critic_lr_final=1e-3)

@@ -40,8 +40,14 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None):
     """(state, record) at `epoch` (default the latest), shaped like the pytree `like`."""
     epoch = mngr.latest_step() if epoch is None else epoch
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    restored = mngr.restore(epoch, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()))
+    try:
+        restored = mngr.restore(epoch, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()))
+    except ValueError as error:  # orbax lists every key of both trees: keep the first line
+        reason = str(error).split(". Expected", 1)[0].split("\n", 1)[0]
+        raise ValueError(f"checkpoint {mngr.directory}/{epoch}: its state does not fit this "
+                         f"version's learner ({reason}); it was written by another version "
+                         f"or config: train again in a new workdir") from None
     return restored.state, restored.record
 
 
@@ -77,7 +83,8 @@ def latest_stage(workdir: str) -> str:
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
-    """(actor module, actor params, record) of the stage's latest checkpoint."""
+    """(actor module, params of the policy the stage exports, record) of the stage's latest
+    checkpoint."""
     from umpjax import training  # the trainers define what a stage's state looks like
 
     config = read_config(workdir)
@@ -88,7 +95,7 @@ def load_actor_params(workdir: str, stage: str | None = None):
                                 f"{stage_dir(workdir, stage)}")
     actor, like = training.abstract_stage_state(config, stage)
     state, record = restore(mngr, like)
-    return actor, state.actor_params, record
+    return actor, state.policy_params, record
 
 
 def load_policy(workdir: str, params, stage: str | None = None):

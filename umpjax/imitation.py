@@ -3,7 +3,9 @@
 One epoch: roll out `trajectories` simulations, each driven by the expert with
 probability β(epoch) = β₀·decay^epoch and by the GNN otherwise (online DAgger); label every
 visited state with the expert's action; write the states into a replay ring buffer; take
-`updates_per_epoch` AdamW steps on ||Φ(O, S) − U*||². `train_chunk` scans a chunk of epochs
+`updates_per_epoch` AdamW steps on ||Φ(O, S) − U*||². The policy the stage exports is the
+mean of the actor's parameters after each of its last `average_epochs` epochs (stochastic
+weight averaging; the last epoch's parameters when 1). `train_chunk` scans a chunk of epochs
 into one compiled call; Python only runs between chunks.
 """
 
@@ -21,7 +23,8 @@ from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
 
 
 class ILState(NamedTuple):
-    actor_params: dict
+    actor_params: dict  # the AdamW iterate; it drives the policy's rollouts
+    policy_params: dict  # the exported policy: see `tail_average`
     opt_state: optax.OptState
     buffer: buffer.BufferState
     key: jax.Array
@@ -59,6 +62,15 @@ def learning_rate_schedule(il) -> float | optax.Schedule:
         return il.learning_rate
     return optax.cosine_decay_schedule(il.learning_rate, il.epochs * il.updates_per_epoch,
                                        alpha=final / il.learning_rate)
+
+
+def tail_average(average, params, epoch, epochs: int, average_epochs: int):
+    """Running mean of the end-of-epoch `params` over the last `average_epochs` of `epochs`
+    epochs (stochastic weight averaging, Izmailov et al. 2018); before that window it is
+    `params` itself. `epoch`: epochs completed, this one included (1-based)."""
+    k = epoch - (epochs - average_epochs)  # 1 on the window's first epoch
+    return jax.tree.map(
+        lambda a, p: jnp.where(k <= 1, p, a + (p - a) / jnp.asarray(k, p.dtype)), average, params)
 
 
 def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample,
@@ -128,9 +140,9 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
 
 
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
-    """`config`: the `il` block (trajectories, buffer_size, batch_size, updates_per_epoch,
-    learning_rate, learning_rate_final, weight_decay, expert_prob, expert_decay,
-    action_noise, velocity_dropout) with eval_sims, eval_seed, and `network` sizes at
+    """`config`: the `il` block (epochs, trajectories, buffer_size, batch_size,
+    updates_per_epoch, learning_rate, learning_rate_final, weight_decay, expert_prob,
+    expert_decay, action_noise, velocity_dropout, average_epochs) with eval_sims, eval_seed, and `network` sizes at
     `config.network`."""
     il = config.il
     actor = gnn.actor_from_config(config.network, world.max_speed)
@@ -143,10 +155,16 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         sensing = sense(state, world)
         actor_params = actor.init(init_key, graphs_tuple(sensing.observation, sensing.neighbors))
         example = Sample(state.positions, state.goals, state.velocity, state.velocity)
-        return ILState(actor_params, optimizer.init(actor_params),
+        # Two buffers: a chunk donates its input state.
+        return ILState(actor_params, jax.tree.map(jnp.copy, actor_params),
+                       optimizer.init(actor_params),
                        buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
 
     velocity_dropout = il.get("velocity_dropout", 0.0)
+    average_epochs = il.get("average_epochs", 1)
+    if not 1 <= average_epochs <= il.epochs:
+        raise ValueError(f"il.average_epochs={average_epochs!r}: must be between 1 (export the "
+                         f"last epoch's parameters) and il.epochs={il.epochs}")
 
     def update(carry, key):
         actor_params, opt_state, replay = carry
@@ -170,9 +188,12 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         (actor_params, opt_state, replay), losses = jax.lax.scan(
             update, (state.actor_params, state.opt_state, replay),
             jax.random.split(update_key, il.updates_per_epoch))
-        metrics = evaluate_actor(actor, actor_params, eval_keys, world)
+        policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
+                                     il.epochs, average_epochs)
+        metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
-        return ILState(actor_params, opt_state, replay, key, state.epoch + 1), metrics
+        return ILState(actor_params, policy_params, opt_state, replay, key,
+                       state.epoch + 1), metrics
 
     def train_chunk(state: ILState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)

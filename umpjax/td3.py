@@ -39,6 +39,11 @@ class TD3State(NamedTuple):
     epoch: jax.Array  # () int32, epochs completed
     updates: jax.Array  # () int32, critic updates so far (sets the policy delay's phase)
 
+    @property
+    def policy_params(self) -> dict:
+        """The policy this stage exports: the actor itself."""
+        return self.actor_params
+
 
 class Transition(NamedTuple):
     """World state (N, 2) each before the step, the applied action (N, 2), the reward

@@ -89,7 +89,7 @@ def _progress(stage, epoch, total, row, rate, eta):
 
 def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_params=None):
     """Trains one stage to its last epoch, resuming from its latest checkpoint. Returns the
-    final actor params."""
+    params of the policy it exports."""
     learner, init, total = make_stage(config, stage, world, init_actor_params)
     state = init(jax.random.fold_in(jax.random.PRNGKey(config.seed), len(stage)))
     mngr = checkpoints.manager(workdir, stage)
@@ -101,7 +101,7 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     epoch = int(state.epoch)
     if epoch >= total:
         print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
-        return state.actor_params
+        return state.policy_params
 
     logdir = os.path.join(workdir, "logs")
     os.makedirs(logdir, exist_ok=True)
@@ -129,7 +129,7 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     print(f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
           flush=True)
     plots.plot_training_curves(csv_path, os.path.join(workdir, f"training_{stage}.png"))
-    return state.actor_params
+    return state.policy_params
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> None:
