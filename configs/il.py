@@ -30,7 +30,10 @@ def il_config() -> ml_collections.ConfigDict:
         # σ of the noise on the driver's applied action (DART); 0 in the paper.
         action_noise=0.0,
         # Fraction of the sampled states whose observed velocity is zeroed; 0 in the paper.
-        velocity_dropout=0.0))
+        velocity_dropout=0.0,
+        # The exported policy averages the parameters after each of the last this many
+        # epochs (stochastic weight averaging); 1 in the paper: the last epoch's.
+        average_epochs=1))
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -41,7 +44,10 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
                      # Without it the policy copies its observed velocity: at t = 0
                      # (velocity 0) it started at half speed, mean cosine 0.5 with
                      # the expert's direction (README, "Imitation learning").
-                     action_noise=0.15, velocity_dropout=0.1)
+                     action_noise=0.15, velocity_dropout=0.1,
+                     # Averaging epochs 53, 63 and 70 of one run gave 0.654 on the 50
+                     # Table I simulations; the last epoch alone 0.646 (README).
+                     average_epochs=20)
     config.eval_sims = 8
     config.epochs_per_chunk = 5
     return config
