@@ -40,6 +40,23 @@ def test_collected_states_are_labelled_with_the_expert_action(setup):
     assert speeds.max() <= world.max_speed + 1e-5
 
 
+def test_collecting_in_groups_gives_the_same_states(setup):
+    config, world, learner = setup
+    state = learner.init(jax.random.PRNGKey(0))
+    # β = 0.5: some trajectories driven by the expert, some by the policy.
+    whole, grouped = (collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 0.5,
+                              world, 4, action_noise=0.1, group=group) for group in (0, 2))
+    chex.assert_trees_all_equal(whole, grouped)
+
+
+def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
+    config, world, _ = setup
+    config = config.copy_and_resolve_references()
+    config.il.rollout_group = 3
+    with pytest.raises(ValueError, match="il.rollout_group=3.*il.trajectories=2"):
+        make_imitation(config, world)
+
+
 def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
     from scipy.optimize import linear_sum_assignment
 

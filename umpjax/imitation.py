@@ -96,16 +96,22 @@ def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
 def drop_velocity(batch: Sample, key: jax.Array, rate: float) -> Sample:
     """Velocity dropout: zeroes the observed velocity of every robot in a fraction `rate` of
     the states of a batch, so that states like the start of a rollout (velocity zero,
-    SPEC §1) are not rare in training. The LSAP expert's action depends on positions and goals only: the label stays
-    exact."""
+    SPEC §1) are not rare in training. The LSAP expert's action depends on positions and
+    goals only: the label stays exact."""
     keep = jax.random.uniform(key, (batch.velocity.shape[0],) + (1,) * (batch.velocity.ndim - 1))
     return batch._replace(velocity=jnp.where(keep >= rate, batch.velocity, 0.0))
 
 
 def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
             world: WorldParams, trajectories: int,
-            expert_warm_eps_start: float | None = None, action_noise: float = 0.0) -> Sample:
+            expert_warm_eps_start: float | None = None, action_noise: float = 0.0,
+            group: int = 0) -> Sample:
     """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...).
+
+    group: roll out the trajectories `group` at a time, one batch after the other (0: all
+    in one batch; it must divide `trajectories`). The states are the same either way. On a
+    CPU small batches are faster: the expert's auction is a while loop in which a batch
+    bids until its slowest problem is solved.
 
     action_noise: σ (m/s) of Gaussian noise added to the driver's action before it is
     applied (DART, Laskey et al. 2017); the label stays the expert's clean action. The
@@ -135,15 +141,17 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
         _, samples = jax.lax.scan(body, init, jax.random.split(noise_key, world.horizon))
         return samples
 
-    samples = jax.vmap(one)(jax.random.split(key, trajectories))
-    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), samples)
+    keys = jax.random.split(key, trajectories)
+    group = group or trajectories
+    samples = jax.lax.map(jax.vmap(one), keys.reshape(-1, group, *keys.shape[1:]))
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[3:]), samples)
 
 
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: the `il` block (epochs, trajectories, buffer_size, batch_size,
     updates_per_epoch, learning_rate, learning_rate_final, weight_decay, expert_prob,
-    expert_decay, action_noise, velocity_dropout, average_epochs) with eval_sims, eval_seed, and `network` sizes at
-    `config.network`."""
+    expert_decay, action_noise, velocity_dropout, average_epochs, rollout_group) with eval_sims,
+    eval_seed, and `network` sizes at `config.network`."""
     il = config.il
     actor = gnn.actor_from_config(config.network, world.max_speed)
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
@@ -162,6 +170,10 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
 
     velocity_dropout = il.get("velocity_dropout", 0.0)
     average_epochs = il.get("average_epochs", 1)
+    rollout_group = il.get("rollout_group", 0)
+    if rollout_group < 0 or (rollout_group and il.trajectories % rollout_group):
+        raise ValueError(f"il.rollout_group={rollout_group!r}: must be 0 (all trajectories in "
+                         f"one batch) or divide il.trajectories={il.trajectories}")
     if not 1 <= average_epochs <= il.epochs:
         raise ValueError(f"il.average_epochs={average_epochs!r}: must be between 1 (export the "
                          f"last epoch's parameters) and il.epochs={il.epochs}")
@@ -183,7 +195,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         beta = expert_probability(state.epoch, il)
         samples = collect(actor, state.actor_params, collect_key, beta, world,
                           il.trajectories, config.expert_warm_eps_start,
-                          il.get("action_noise", 0.0))
+                          il.get("action_noise", 0.0), rollout_group)
         replay = buffer.add_batch(state.buffer, samples)
         (actor_params, opt_state, replay), losses = jax.lax.scan(
             update, (state.actor_params, state.opt_state, replay),
