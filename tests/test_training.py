@@ -10,7 +10,7 @@ import pytest
 from tiny_configs import tiny_config
 from umpjax import checkpoints
 from umpjax.rollout import rollout_batch, summarize
-from umpjax.training import train_and_evaluate, world_from_config
+from umpjax.training import stage_key, train_and_evaluate, world_from_config
 
 
 def _csv(path):
@@ -134,3 +134,10 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         assert figure in text, figure
     rows = _csv(os.path.join(paper, "grid", "table2.csv"))
     assert len(rows) == 2  # one row per density, for the one learned policy
+
+
+def test_every_stage_starts_from_its_own_key():
+    keys = [np.asarray(stage_key(0, stage)) for stage in checkpoints.STAGES]
+    assert len({k.tobytes() for k in keys}) == len(checkpoints.STAGES)
+    # and the seed still decides them
+    assert not np.array_equal(np.asarray(stage_key(1, "il")), np.asarray(stage_key(0, "il")))

@@ -64,6 +64,12 @@ def abstract_stage_state(config, stage: str):
     return learner.actor, jax.eval_shape(learner.init, key, actor_params)
 
 
+def stage_key(seed: int, stage: str) -> jax.Array:
+    """The PRNG key a stage starts from: the seed folded with the stage's index in
+    `checkpoints.STAGES`, so every stage draws its own numbers."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), checkpoints.STAGES.index(stage))
+
+
 def _format_duration(seconds: float) -> str:
     seconds = int(round(seconds))
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
@@ -91,7 +97,7 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     """Trains one stage to its last epoch, resuming from its latest checkpoint. Returns the
     params of the policy it exports."""
     learner, init, total = make_stage(config, stage, world, init_actor_params)
-    state = init(jax.random.fold_in(jax.random.PRNGKey(config.seed), len(stage)))
+    state = init(stage_key(config.seed, stage))
     mngr = checkpoints.manager(workdir, stage)
     history: list[dict] = []
     if mngr.latest_step() is not None:
