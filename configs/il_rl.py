@@ -27,6 +27,15 @@ def rl_config() -> ml_collections.ConfigDict:
         bc_weight=0.0))
 
 
+def apg_config() -> ml_collections.ConfigDict:
+    """Fine-tuning by analytic policy gradients through the world (umpjax/apg.py; not in the
+    paper): Adam on the discounted smooth coverage + collision cost, truncated every
+    `window` steps."""
+    return ml_collections.ConfigDict(dict(
+        epochs=100, trajectories=16, window=25, learning_rate=1e-4, max_grad_norm=1.0,
+        collision_weight=1.0, safe_distance=0.15, temperature=0.25))
+
+
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config = il.quick(config)
     # The paper's schedule shape on a shorter clock: 10 epochs of critic only, a 10-epoch
@@ -44,6 +53,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
     config.stages = "il,rl"
     config.rl = rl_config()
+    config.apg = apg_config()
     if variant == "quick":
         return quick(config)
     if variant not in (None, ""):

@@ -14,6 +14,7 @@ def tiny_config():
     config.rl.update(epochs=2, actor_frozen_epochs=0, ramp_epochs=1, trajectories=2,
                      buffer_size=64, batch_size=4, updates_per_epoch=2,
                      actor_lr_final=1e-3, critic_lr=1e-3, critic_lr_final=1e-3)
+    config.apg.update(epochs=2, trajectories=2, window=4)
     config.eval_sims = 2
     config.epochs_per_chunk = 1
     return config

@@ -16,7 +16,7 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-STAGES = ("il", "rl")
+STAGES = ("il", "rl", "apg")
 
 
 def stage_dir(workdir: str, stage: str) -> str:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, policies
-from umpjax.rollout import rollout_batch, summarize
+from umpjax.rollout import evaluate_actor
 from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
 
 
@@ -78,19 +78,6 @@ def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample,
     """Eq. 16: mean over robots of ||Φ(O, S) − U*||², batch fields (B, N, 2)."""
     u = actor.apply(actor_params, observe(batch.positions, batch.goals, batch.velocity, world))
     return jnp.mean(jnp.sum((u - batch.expert_action.reshape(u.shape)) ** 2, axis=-1))
-
-
-def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
-                   world: WorldParams) -> dict[str, jax.Array]:
-    """The greedy policy on held-out seeds: means of the Table I numbers, plus Fig. 2's
-    average coverage Σ_t c(t)/T and collisions per agent Σ_t Σ_i p_i(t) / (N T)."""
-    trajectory = rollout_batch(policies.learned(actor.apply, actor_params), keys, world)
-    scores = {name: jnp.mean(v) for name, v in summarize(trajectory, world).items()}
-    scores["coverage"] = jnp.mean(trajectory.coverage)
-    # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
-    scores["collisions_per_agent"] = (2.0 * jnp.sum(trajectory.collisions, axis=-1).mean()
-                                      / (world.n_agents * world.horizon))
-    return scores
 
 
 def drop_velocity(batch: Sample, key: jax.Array, rate: float) -> Sample:

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from umpjax import metrics
-from umpjax.policies import Policy
+from umpjax.policies import Policy, learned
 from umpjax.world import State, WorldParams, reset, sense, step
 
 
@@ -80,3 +80,16 @@ def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Arra
         "collisions": jnp.sum(trajectory.collisions, axis=-1),
         "near_collisions": jnp.sum(trajectory.near_collisions, axis=-1),
     }
+
+
+def evaluate_actor(actor, actor_params, keys: jax.Array,
+                   world: WorldParams) -> dict[str, jax.Array]:
+    """The greedy policy on held-out seeds: means of the Table I numbers, plus Fig. 2's
+    average coverage Σ_t c(t)/T and collisions per agent Σ_t Σ_i p_i(t) / (N T)."""
+    trajectory = rollout_batch(learned(actor.apply, actor_params), keys, world)
+    scores = {name: jnp.mean(v) for name, v in summarize(trajectory, world).items()}
+    scores["coverage"] = jnp.mean(trajectory.coverage)
+    # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
+    scores["collisions_per_agent"] = (2.0 * jnp.sum(trajectory.collisions, axis=-1).mean()
+                                      / (world.n_agents * world.horizon))
+    return scores

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, metrics, policies
-from umpjax.imitation import evaluate_actor
+from umpjax.rollout import evaluate_actor
 from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, sense, step
 
 

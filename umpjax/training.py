@@ -40,16 +40,22 @@ def stages_of(config) -> list[str]:
 
 
 def make_stage(config, stage: str, world: WorldParams, init_actor_params=None):
-    """(learner, init_fn(key), total epochs) of a stage; RL starts from `init_actor_params`."""
+    """(learner, init_fn(key), total epochs) of a stage; the fine-tuning stages start from
+    `init_actor_params`."""
     if stage == "il":
         from umpjax.imitation import make_imitation
 
         learner = make_imitation(config, world)
         return learner, learner.init, config.il.epochs
-    from umpjax.td3 import make_td3
+    if stage == "apg":
+        from umpjax.apg import make_apg
 
-    learner = make_td3(config, world)
-    return learner, lambda key: learner.init(key, init_actor_params), config.rl.epochs
+        learner, epochs = make_apg(config, world), config.apg.epochs
+    else:
+        from umpjax.td3 import make_td3
+
+        learner, epochs = make_td3(config, world), config.rl.epochs
+    return learner, lambda key: learner.init(key, init_actor_params), epochs
 
 
 def abstract_stage_state(config, stage: str):
@@ -87,7 +93,7 @@ def _write_csv(path: str, history: list[dict]) -> None:
 
 def _progress(stage, epoch, total, row, rate, eta):
     shown = "  ".join(f"{name} {row[name]:.4g}" for name in
-                      ("loss", "critic_loss", "actor_loss", "bc_loss", "q", "reward",
+                      ("loss", "critic_loss", "actor_loss", "bc_loss", "q", "reward", "cost",
                        "discounted_coverage", "collisions") if name in row)
     print(f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
           f"{_format_duration(eta)}", flush=True)
@@ -149,7 +155,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> None:
           f"on {jax.devices()[0].platform}", flush=True)
     actor_params = None
     for stage in stages:
-        if stage == "rl" and actor_params is None:
+        if stage != "il" and actor_params is None:
             _, actor_params, _ = checkpoints.load_actor_params(workdir, "il")
         actor_params = run_stage(config, stage, workdir, world, actor_params)
     sys.stdout.flush()

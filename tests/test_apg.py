@@ -1,0 +1,88 @@
+"""Analytic policy gradients: the smooth costs, finite gradients, descent, the stage."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tiny_configs import tiny_config
+from umpjax import apg
+from umpjax.imitation import make_imitation
+from umpjax.training import world_from_config
+from umpjax.world import reset
+
+
+def test_coverage_cost_is_the_softmin_distance_of_each_goal():
+    goals = jnp.array([[0.0, 0.0], [3.0, 0.0]])
+    positions = jnp.array([[0.0, 1.0], [3.0, 2.0], [9.0, 9.0]])
+    tau = 0.25
+    d = np.linalg.norm(np.asarray(goals)[:, None] - np.asarray(positions)[None], axis=-1)
+    expected = np.mean(-tau * np.log(np.sum(np.exp(-d / tau), axis=1)))
+    np.testing.assert_allclose(apg.coverage_cost(positions, goals, tau), expected, rtol=1e-4)
+    # A small temperature is the plain nearest-robot distance: here 1 m and 2 m.
+    np.testing.assert_allclose(apg.coverage_cost(positions, goals, 1e-3), 1.5, rtol=1e-3)
+
+
+def test_collision_cost_counts_each_pair_once_and_vanishes_beyond_the_safe_distance():
+    safe = 0.15
+    apart = jnp.array([[0.0, 0.0], [0.2, 0.0], [0.0, 0.2]])
+    assert float(apg.collision_cost(apart, safe)) == 0.0
+    close = jnp.array([[0.0, 0.0], [0.075, 0.0], [5.0, 5.0]])
+    np.testing.assert_allclose(apg.collision_cost(close, safe), (1 - 0.5) ** 2 / 3, rtol=1e-3)
+    closer = close.at[1, 0].set(0.03)
+    assert float(apg.collision_cost(closer, safe)) > float(apg.collision_cost(close, safe))
+
+
+def test_costs_have_finite_gradients_on_goals_and_for_coincident_robots():
+    x = jnp.array([[1.0, 1.0], [1.0, 1.0], [2.0, 2.0]])  # two robots on the same spot
+    g = x  # and every robot on a goal
+    grads = jax.grad(lambda x: apg.coverage_cost(x, g, 0.25) + apg.collision_cost(x, 0.15))(x)
+    assert np.all(np.isfinite(np.asarray(grads)))
+
+
+@pytest.fixture(scope="module")
+def tiny_apg():
+    config = tiny_config()
+    world = world_from_config(config)
+    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor_params
+    return config, world, actor_params
+
+
+def test_a_gradient_step_lowers_the_window_cost(tiny_apg):
+    config, world, actor_params = tiny_apg
+    learner = apg.make_apg(config, world)
+    states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
+    a = config.apg
+
+    def cost(params):
+        return apg.window_cost(learner.actor, params, states, world, world.horizon,
+                               a.collision_weight, a.safe_distance, a.temperature)[0]
+
+    value, grads = jax.jit(jax.value_and_grad(cost))(actor_params)
+    assert np.isfinite(float(value))
+    step = 1e-2 / float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
+    moved = jax.tree.map(lambda p, g: p - step * g, actor_params, grads)
+    assert float(jax.jit(cost)(moved)) < float(value)
+
+
+def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg):
+    config, world, actor_params = tiny_apg
+    learner = apg.make_apg(config, world)
+    state = learner.init(jax.random.PRNGKey(1), actor_params)
+    state, metrics = learner.train_chunk(state, 2)
+    assert int(state.epoch) == 2
+    for name in ("cost", "coverage_cost", "collision_cost", "grad_norm",
+                 "discounted_coverage", "collisions"):
+        assert metrics[name].shape == (2,) and np.all(np.isfinite(metrics[name])), name
+    moved = jax.tree.map(lambda a, b: np.any(np.asarray(a) != np.asarray(b)), actor_params,
+                         state.policy_params)
+    assert any(jax.tree.leaves(moved))
+
+
+def test_window_must_divide_the_horizon(tiny_apg):
+    config, world, _ = tiny_apg
+    config = config.copy_and_resolve_references()
+    config.apg.window = 3  # T = 8
+    with pytest.raises(ValueError, match=r"apg.window=3: must be a positive divisor of the "
+                                         r"horizon T=8"):
+        apg.make_apg(config, world)

@@ -1,0 +1,149 @@
+"""Analytic policy gradients through the world: fine-tuning by backpropagation in time.
+
+The world of §II is a pure, differentiable JAX function (x ← x + dt·u, observations are
+offsets of positions), so the gradient of a rollout's cost with respect to the actor's
+parameters can be taken exactly, as in Brax's APG and SHAC (Xu et al. 2022), instead of
+being estimated by a critic as in TD3. The cost is a smooth stand-in for the two Table I
+numbers, discounted like eq. 10:
+
+    J = Σ_t γ^t [ (1/N) Σ_j softmin_τ,i ||x_i(t) − g_j||            (coverage, eq. 7)
+                  + α_c (1/N) Σ_{i<l} max(0, 1 − ||x_i − x_l|| / d_safe)² ]   (collisions)
+
+The softmin over robots is −τ log Σ_i exp(−d_ij/τ): each goal pulls its nearest robot, and
+with weight exp(−Δ/τ) the robots Δ farther behind it, so that a robot that is second to a
+goal still feels the goals nobody else is taking. The collision term is a hinge on the pair
+distance below d_safe (> 2R), so robots feel each other before they touch.
+
+One epoch: `trajectories` fresh simulations run for T steps in windows of `window` steps
+(truncated backpropagation: the window's start state is a constant); after each window,
+one Adam step on the window's cost, with the gradient's global norm clipped. The next
+window starts where the last one ended. `train_chunk` scans a chunk of epochs into one
+compiled call, evaluation included.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from umpjax import gnn
+from umpjax.rollout import evaluate_actor
+from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, squared_distances, step
+
+# Smooths the distance at 0 (m): sqrt(d² + ε²) keeps its gradient finite on a goal.
+_DISTANCE_EPS = 1e-3
+
+
+class APGState(NamedTuple):
+    actor_params: dict
+    opt_state: optax.OptState
+    key: jax.Array
+    epoch: jax.Array  # () int32, epochs completed
+
+    @property
+    def policy_params(self) -> dict:
+        """The policy this stage exports: the actor itself."""
+        return self.actor_params
+
+
+class APGLearner(NamedTuple):
+    actor: gnn.Actor
+    optimizer: optax.GradientTransformation
+    init: callable  # (key, actor_params) -> APGState
+    train_chunk: callable  # (APGState, epochs static) -> (APGState, metrics per epoch)
+
+
+def coverage_cost(positions: jax.Array, goals: jax.Array, temperature: float) -> jax.Array:
+    """(1/N) Σ_j softmin_i ||x_i − g_j|| (m), the smooth stand-in for 1 − c(t).
+
+    positions, goals: (N, 2) -> ().
+    """
+    d = jnp.sqrt(squared_distances(goals, positions) + _DISTANCE_EPS**2)  # (goals, robots)
+    softmin = -temperature * jax.nn.logsumexp(-d / temperature, axis=1)
+    return jnp.mean(softmin)
+
+
+def collision_cost(positions: jax.Array, safe_distance: float) -> jax.Array:
+    """(1/N) Σ_{i<l} max(0, 1 − ||x_i − x_l|| / d_safe)², the smooth stand-in for the
+    collision count. positions: (N, 2) -> ()."""
+    n = positions.shape[0]
+    d2 = squared_distances(positions, positions)
+    off_diagonal = ~jnp.eye(n, dtype=bool)
+    d = jnp.sqrt(jnp.where(off_diagonal, d2, 1.0) + _DISTANCE_EPS**2)
+    hinge = jnp.where(off_diagonal, jnp.maximum(0.0, 1.0 - d / safe_distance) ** 2, 0.0)
+    return 0.5 * jnp.sum(hinge) / n
+
+
+def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams,
+                length: int, collision_weight: float, safe_distance: float,
+                temperature: float) -> tuple[jax.Array, tuple[State, dict]]:
+    """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of γ^t·cost, mean over
+    the batch. Returns (cost, (state after the window, mean terms))."""
+
+    def body(state, _):
+        sensing = jax.vmap(lambda s: sense(s, world))(state)
+        u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
+        state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
+        cover = jax.vmap(lambda x, g: coverage_cost(x, g, temperature))(state.positions,
+                                                                        state.goals)
+        collide = jax.vmap(lambda x: collision_cost(x, safe_distance))(state.positions)
+        discount = world.gamma ** state.t.astype(jnp.float32)
+        cost = jnp.mean(discount * (cover + collision_weight * collide))
+        return state, (cost, jnp.mean(cover), jnp.mean(collide))
+
+    state, (costs, cover, collide) = jax.lax.scan(body, state, None, length=length)
+    return jnp.sum(costs), (state, {"coverage_cost": jnp.mean(cover),
+                                    "collision_cost": jnp.mean(collide)})
+
+
+def make_apg(config, world: WorldParams) -> APGLearner:
+    """`config.apg`: epochs, trajectories, window (steps; divides the horizon),
+    learning_rate, max_grad_norm, collision_weight, safe_distance (m), temperature (m);
+    eval_sims, eval_seed; `config.network` sizes the actor."""
+    apg = config.apg
+    if apg.window < 1 or world.horizon % apg.window:
+        raise ValueError(f"apg.window={apg.window!r}: must be a positive divisor of the "
+                         f"horizon T={world.horizon}")
+    actor = gnn.actor_from_config(config.network, world.max_speed)
+    optimizer = optax.chain(optax.clip_by_global_norm(apg.max_grad_norm),
+                            optax.adam(apg.learning_rate))
+    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+    windows = world.horizon // apg.window
+
+    def init(key, actor_params) -> APGState:
+        # A copy: the training chunk donates its input state.
+        actor_params = jax.tree.map(jnp.copy, actor_params)
+        return APGState(actor_params, optimizer.init(actor_params), key,
+                        jnp.array(0, jnp.int32))
+
+    cost_and_grad = jax.value_and_grad(
+        lambda params, state: window_cost(actor, params, state, world, apg.window,
+                                          apg.collision_weight, apg.safe_distance,
+                                          apg.temperature), has_aux=True)
+
+    def update(carry, _):
+        actor_params, opt_state, state = carry
+        (cost, (state, terms)), grads = cost_and_grad(actor_params, state)
+        updates, opt_state = optimizer.update(grads, opt_state, actor_params)
+        terms.update(cost=cost, grad_norm=optax.global_norm(grads))
+        return (optax.apply_updates(actor_params, updates), opt_state,
+                jax.lax.stop_gradient(state)), terms
+
+    def epoch(state: APGState, _):
+        key, reset_key = jax.random.split(state.key)
+        worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key,
+                                                                      apg.trajectories))
+        (actor_params, opt_state, _), terms = jax.lax.scan(
+            update, (state.actor_params, state.opt_state, worlds), None, length=windows)
+        metrics = evaluate_actor(actor, actor_params, eval_keys, world)
+        metrics.update({name: jnp.mean(v) for name, v in terms.items()})
+        return APGState(actor_params, opt_state, key, state.epoch + 1), metrics
+
+    def train_chunk(state: APGState, epochs: int):
+        return jax.lax.scan(epoch, state, None, length=epochs)
+
+    return APGLearner(actor, optimizer, init,
+                      jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
