@@ -32,8 +32,9 @@ def apg_config() -> ml_collections.ConfigDict:
     paper): Adam on the discounted smooth coverage + collision cost, truncated every
     `window` steps."""
     return ml_collections.ConfigDict(dict(
-        epochs=100, trajectories=16, window=25, learning_rate=1e-4, max_grad_norm=1.0,
-        collision_weight=1.0, safe_distance=0.15, temperature=0.25))
+        epochs=100, trajectories=16, window=25, learning_rate=1e-4, learning_rate_final=1e-4,
+        max_grad_norm=1.0, average_epochs=1, collision_weight=1.0, safe_distance=0.15,
+        temperature=0.25))
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -49,6 +50,18 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The shipped policy (pretrained/cpu): the quick IL at N = 50 (the GNN is size-free;
+    the expert's solves are cheaper and twice the trajectories fit), then the APG stage
+    instead of TD3. Trains on two CPU cores in well under 90 minutes."""
+    config = il.quick(config)
+    config.stages = "il,apg"
+    config.world.n_agents = 50
+    config.il.update(trajectories=32, batch_size=32)
+    config.apg.update(epochs=100)
+    return config
+
+
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
     config.stages = "il,rl"
@@ -56,6 +69,8 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config.apg = apg_config()
     if variant == "quick":
         return quick(config)
+    if variant == "cpu":
+        return cpu(config)
     if variant not in (None, ""):
-        raise ValueError(f"variant={variant!r}: configs/il_rl.py knows '' and 'quick'")
+        raise ValueError(f"variant={variant!r}: configs/il_rl.py knows '', 'quick' and 'cpu'")
     return config

@@ -16,9 +16,11 @@ distance below d_safe (> 2R), so robots feel each other before they touch.
 
 One epoch: `trajectories` fresh simulations run for T steps in windows of `window` steps
 (truncated backpropagation: the window's start state is a constant); after each window,
-one Adam step on the window's cost, with the gradient's global norm clipped. The next
-window starts where the last one ended. `train_chunk` scans a chunk of epochs into one
-compiled call, evaluation included.
+one Adam step on the window's cost, with the gradient's global norm clipped and the
+learning rate decaying (cosine) to `learning_rate_final`. The next window starts where the
+last one ended. The exported policy is the mean of the iterates after each of the last
+`average_epochs` epochs (as in IL: single APG iterates score unevenly from epoch to
+epoch). `train_chunk` scans a chunk of epochs into one compiled call, evaluation included.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import gnn
+from umpjax.imitation import cosine_schedule, tail_average
 from umpjax.rollout import evaluate_actor
 from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, squared_distances, step
 
@@ -38,15 +41,11 @@ _DISTANCE_EPS = 1e-3
 
 
 class APGState(NamedTuple):
-    actor_params: dict
+    actor_params: dict  # the Adam iterate; it drives the training rollouts
+    policy_params: dict  # the exported policy: the mean of the last epochs' iterates
     opt_state: optax.OptState
     key: jax.Array
     epoch: jax.Array  # () int32, epochs completed
-
-    @property
-    def policy_params(self) -> dict:
-        """The policy this stage exports: the actor itself."""
-        return self.actor_params
 
 
 class APGLearner(NamedTuple):
@@ -101,23 +100,29 @@ def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams
 
 def make_apg(config, world: WorldParams) -> APGLearner:
     """`config.apg`: epochs, trajectories, window (steps; divides the horizon),
-    learning_rate, max_grad_norm, collision_weight, safe_distance (m), temperature (m);
-    eval_sims, eval_seed; `config.network` sizes the actor."""
+    learning_rate, learning_rate_final, max_grad_norm, average_epochs, collision_weight,
+    safe_distance (m), temperature (m); eval_sims, eval_seed; `config.network` sizes the
+    actor."""
     apg = config.apg
     if apg.window < 1 or world.horizon % apg.window:
         raise ValueError(f"apg.window={apg.window!r}: must be a positive divisor of the "
                          f"horizon T={world.horizon}")
-    actor = gnn.actor_from_config(config.network, world.max_speed)
-    optimizer = optax.chain(optax.clip_by_global_norm(apg.max_grad_norm),
-                            optax.adam(apg.learning_rate))
-    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+    if not 1 <= apg.average_epochs <= apg.epochs:
+        raise ValueError(f"apg.average_epochs={apg.average_epochs!r}: must be between 1 (export "
+                         f"the last epoch's parameters) and apg.epochs={apg.epochs}")
     windows = world.horizon // apg.window
+    actor = gnn.actor_from_config(config.network, world.max_speed)
+    optimizer = optax.chain(
+        optax.clip_by_global_norm(apg.max_grad_norm),
+        optax.adam(cosine_schedule(apg.learning_rate, apg.learning_rate_final,
+                                   apg.epochs * windows)))
+    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
     def init(key, actor_params) -> APGState:
         # A copy: the training chunk donates its input state.
         actor_params = jax.tree.map(jnp.copy, actor_params)
-        return APGState(actor_params, optimizer.init(actor_params), key,
-                        jnp.array(0, jnp.int32))
+        return APGState(actor_params, jax.tree.map(jnp.copy, actor_params),
+                        optimizer.init(actor_params), key, jnp.array(0, jnp.int32))
 
     cost_and_grad = jax.value_and_grad(
         lambda params, state: window_cost(actor, params, state, world, apg.window,
@@ -138,9 +143,11 @@ def make_apg(config, world: WorldParams) -> APGLearner:
                                                                       apg.trajectories))
         (actor_params, opt_state, _), terms = jax.lax.scan(
             update, (state.actor_params, state.opt_state, worlds), None, length=windows)
-        metrics = evaluate_actor(actor, actor_params, eval_keys, world)
+        policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
+                                     apg.epochs, apg.average_epochs)
+        metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update({name: jnp.mean(v) for name, v in terms.items()})
-        return APGState(actor_params, opt_state, key, state.epoch + 1), metrics
+        return APGState(actor_params, policy_params, opt_state, key, state.epoch + 1), metrics
 
     def train_chunk(state: APGState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)

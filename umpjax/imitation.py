@@ -52,16 +52,20 @@ def expert_probability(epoch, config) -> jax.Array:
     return config.expert_prob * config.expert_decay ** jnp.asarray(epoch, jnp.float32)
 
 
+def cosine_schedule(initial: float, final: float, steps: int) -> float | optax.Schedule:
+    """`initial` throughout when `final` equals it, else a cosine decay to `final` over
+    `steps` updates (a small network's late updates then refine rather than jitter)."""
+    if final == initial:
+        return initial
+    return optax.cosine_decay_schedule(initial, steps, alpha=final / initial)
+
+
 def learning_rate_schedule(il) -> float | optax.Schedule:
-    """IL learning rate: `learning_rate` throughout (paper), or, when `learning_rate_final`
-    differs, a cosine decay to it over all `epochs·updates_per_epoch` updates (a small
-    network's late updates then refine rather than jitter). Workdirs written before the
-    option existed have a constant rate."""
-    final = il.get("learning_rate_final", il.learning_rate)
-    if final == il.learning_rate:
-        return il.learning_rate
-    return optax.cosine_decay_schedule(il.learning_rate, il.epochs * il.updates_per_epoch,
-                                       alpha=final / il.learning_rate)
+    """IL learning rate: `learning_rate` throughout (paper), or a cosine decay to
+    `learning_rate_final` over all `epochs·updates_per_epoch` updates. Workdirs written
+    before the option existed have a constant rate."""
+    return cosine_schedule(il.learning_rate, il.get("learning_rate_final", il.learning_rate),
+                           il.epochs * il.updates_per_epoch)
 
 
 def tail_average(average, params, epoch, epochs: int, average_epochs: int):

@@ -1,0 +1,207 @@
+"""Where the training time goes: one epoch of each training config, part by part.
+
+    python benchmarks/bench_training.py [--configs quick,cpu,paper] [--out FILE.json]
+
+For each config (`configs/il_rl.py:<variant>`; `paper` is the default variant) and each
+of its stages, the parts of one epoch are timed apart, compile excluded (median of the
+repeats): the IL stage's collection (its trajectories driven by the GNN, the expert
+relabelling every state; "GNN + world" is the same rollouts without the expert, the
+expert's share is the difference), its updates, and the held-out evaluation; the APG
+stage's windows (forward and backward through the world); the TD3 stage's collection and
+updates. Parts too slow to run whole are timed on a slice (a group of trajectories, a few
+updates) and scaled to the epoch, which the table says. The achieved GFLOP/s of an update
+(XLA's own flop count of the compiled step over its time) is set against a float32 matmul
+peak measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from configs import il_rl
+from umpjax import apg, buffer, imitation, td3
+from umpjax.policies import learned
+from umpjax.rollout import evaluate_actor, rollout_batch
+from umpjax.training import world_from_config
+from umpjax.world import reset
+
+
+def timed(fn, *args, repeats: int = 2) -> tuple[float, float]:
+    """(median seconds of a call, compile seconds) of a jitted `fn` on `args`."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    seconds = float(np.median(times))
+    return seconds, max(0.0, first - seconds)
+
+
+def flops(fn, *args) -> float:
+    """XLA's flop count of the compiled `fn` on `args`."""
+    analysis = fn.lower(*args).compile().cost_analysis()
+    analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+    return float(analysis.get("flops", float("nan")))
+
+
+def matmul_peak(size: int = 2048) -> float:
+    """GFLOP/s of a float32 (size × size) matmul, best of five."""
+    a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    jax.block_until_ready(f(a))
+    best = min(timed(f, a, repeats=1)[0] for _ in range(5))
+    return 2 * size**3 / best / 1e9
+
+
+def part(name, seconds, scale, compile_s, work=None, flop=None):
+    row = {"part": name, "seconds_per_epoch": seconds * scale, "measured_seconds": seconds,
+           "scaled_by": scale, "compile_seconds": compile_s}
+    if work is not None:
+        row["robot_samples_per_s"] = work / seconds
+    if flop is not None:
+        row["gflops_per_s"] = flop / seconds / 1e9
+    return row
+
+
+def bench_il(config, world, actor_params, learner, max_group: int, max_updates: int):
+    il = config.il
+    group = min(il.trajectories, max_group)
+    key = jax.random.PRNGKey(1)
+    collect = jax.jit(lambda p, k: imitation.collect(
+        learner.actor, p, k, 0.0, world, group, config.expert_warm_eps_start, il.action_noise))
+    policy_only = jax.jit(lambda p, k: rollout_batch(
+        learned(learner.actor.apply, p), jax.random.split(k, group), world).coverage)
+    collect_s, collect_c = timed(collect, actor_params, key)
+    gnn_s, gnn_c = timed(policy_only, actor_params, key)
+    scale = il.trajectories / group
+    samples = collect(actor_params, key)
+    replay = buffer.add_batch(buffer.init(jax.tree.map(lambda x: x[0], samples),
+                                          il.buffer_size), samples)
+    updates = min(il.updates_per_epoch, max_updates)
+
+    def run_updates(params, opt_state, keys):
+        def one(carry, key):
+            params, opt_state = carry
+            batch = buffer.sample(replay, key, il.batch_size)
+            grads = jax.grad(imitation.imitation_loss, argnums=1)(learner.actor, params,
+                                                                  batch, world)
+            step, opt_state = learner.optimizer.update(grads, opt_state, params)
+            return (optax.apply_updates(params, step), opt_state), None
+
+        return jax.lax.scan(one, (params, opt_state), keys)[0]
+
+    run_updates = jax.jit(run_updates)
+    opt_state = learner.optimizer.init(actor_params)
+    keys = jax.random.split(key, updates)
+    update_s, update_c = timed(run_updates, actor_params, opt_state, keys)
+    one_flops = flops(run_updates, actor_params, opt_state, keys[:1])
+    eval_keys = jax.random.split(key, config.eval_sims)
+    evaluate = jax.jit(lambda p: evaluate_actor(learner.actor, p, eval_keys, world))
+    eval_s, eval_c = timed(evaluate, actor_params)
+    robot_samples = updates * il.batch_size * world.n_agents
+    return [
+        part("IL collection: GNN + world", gnn_s, scale, gnn_c),
+        part("IL collection: expert (LSAP) relabel", collect_s - gnn_s, scale, collect_c),
+        part("IL updates", update_s, il.updates_per_epoch / updates, update_c,
+             robot_samples, one_flops * updates),
+        part("IL evaluation", eval_s, 1.0, eval_c),
+    ]
+
+
+def bench_apg(config, world, actor_params):
+    learner = apg.make_apg(config, world)
+    a = config.apg
+    states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(2),
+                                                                  a.trajectories))
+    window = jax.jit(jax.grad(lambda p, s: apg.window_cost(
+        learner.actor, p, s, world, a.window, a.collision_weight, a.safe_distance,
+        a.temperature)[0]))
+    seconds, compile_s = timed(window, actor_params, states)
+    robot_steps = a.trajectories * a.window * world.n_agents
+    return [part("APG windows (forward + backward)", seconds, world.horizon // a.window,
+                 compile_s, robot_steps, flops(window, actor_params, states))]
+
+
+def bench_td3(config, world, actor_params, max_updates: int):
+    rl = config.rl
+    learner = td3.make_td3(config, world)
+    collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, rl,
+                                               config.expert_warm_eps_start))
+    collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
+    state = learner.init(jax.random.PRNGKey(4), actor_params)
+    small = config.copy_and_resolve_references()
+    small.rl.updates_per_epoch = min(rl.updates_per_epoch, max_updates)
+    small.eval_sims = 1
+    chunk = td3.make_td3(small, world).train_chunk
+    epoch_s, epoch_c = timed(lambda s: chunk(jax.tree.map(jnp.copy, s), 1)[1], state,
+                             repeats=1)
+    # The chunk's epoch also collects and evaluates one simulation: take the collection off.
+    update_s = max(epoch_s - collect_s, 1e-9)
+    robot_samples = small.rl.updates_per_epoch * rl.batch_size * world.n_agents
+    return [part("TD3 collection (actor + expert reward)", collect_s, 1.0, collect_c),
+            part("TD3 updates (+1 eval sim)", update_s,
+                 rl.updates_per_epoch / small.rl.updates_per_epoch, epoch_c, robot_samples)]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--configs", default="quick,cpu,paper")
+    parser.add_argument("--out", default="benchmarks/results/training.json")
+    parser.add_argument("--max_group", type=int, default=16,
+                        help="trajectories collected per timed call (scaled to the epoch)")
+    parser.add_argument("--max_updates", type=int, default=20,
+                        help="updates per timed call (scaled to the epoch)")
+    args = parser.parse_args()
+    peak = matmul_peak()
+    print(f"float32 matmul peak (2048²): {peak:.1f} GFLOP/s", flush=True)
+    results = {}
+    for name in args.configs.split(","):
+        config = il_rl.get_config("" if name == "paper" else name)
+        world = world_from_config(config)
+        learner = imitation.make_imitation(config, world)
+        actor_params = learner.init(jax.random.PRNGKey(0)).actor_params
+        rows = bench_il(config, world, actor_params, learner, args.max_group, args.max_updates)
+        stages = [s.strip() for s in config.stages.split(",")]
+        if "apg" in stages:
+            rows += bench_apg(config, world, actor_params)
+        if "rl" in stages:
+            rows += bench_td3(config, world, actor_params, args.max_updates)
+        results[name] = {"stages": stages, "n_agents": world.n_agents, "parts": rows}
+        for row in rows:
+            print(name, row, flush=True)
+
+    lines = ["| config | part | s / epoch | timed on | robot-samples / s | GFLOP/s "
+             "(% of peak) |", "|---|---|---|---|---|---|"]
+    for name, result in results.items():
+        for row in result["parts"]:
+            rate, gf = row.get("robot_samples_per_s"), row.get("gflops_per_s")
+            cells = [f"{name} (N={result['n_agents']})", row["part"],
+                     f"{row['seconds_per_epoch']:.2f}",
+                     "the epoch" if row["scaled_by"] == 1 else f"1/{row['scaled_by']:.3g} of it",
+                     "-" if rate is None else f"{rate:,.0f}",
+                     "-" if gf is None else f"{gf:.1f} ({100 * gf / peak:.0f}%)"]
+            lines.append("| " + " | ".join(cells) + " |")
+    table = "\n".join(lines)
+    print(f"\none epoch, compile excluded; matmul peak {peak:.1f} GFLOP/s\n{table}")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    meta = {"jax": jax.__version__, "platform": platform.platform(),
+            "cpu_count": os.cpu_count(), "loadavg_at_end": os.getloadavg(),
+            "matmul_peak_gflops": peak}
+    with open(args.out, "w") as f:
+        json.dump({"meta": meta, "configs": results, "table": table}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
