@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WORKDIR ?= runs/demo
 
-.PHONY: install demo test bench paper clean
+.PHONY: install demo lint test test-fast bench paper clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,8 +22,16 @@ demo: $(STAMP)
 	  --config.policies=lsap,capt,gnn_il,gnn_rl,hop0,hop1 --config.checkpoint=$(WORKDIR) \
 	  --workdir=$(WORKDIR)/table1
 
-test: $(STAMP)
+# ruff's lint rules are in pyproject.toml ([tool.ruff.lint]); `make test` runs them first.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+
+test: lint
 	$(PY) -m pytest -q
+
+# The suite without the end-to-end tests marked slow.
+test-fast: lint
+	$(PY) -m pytest -q -m "not slow"
 
 # Solver and rollout benchmarks: tables on stdout, JSON under benchmarks/results/.
 bench: $(STAMP)

@@ -104,9 +104,10 @@ def warm_solves(positions, goals, *, budget_s: float = float("inf"), repeats: in
     cold column); steps t = 1, 2, ... are solved in order, each batch of S problems
     warm-started from the prices and assignment of step t - 1, in one compiled scan per
     block of steps (blocks of equal length, each's costs at most about `block_bytes`;
-    the remainder, fewer steps than blocks, is dropped). ms per problem = total solve time / (steps * S), median over repeats;
-    scipy solves each matrix once. Blocks stop once budget_s (wall seconds of this
-    function, compile included) is spent; `steps` says how many were measured.
+    the remainder, fewer steps than blocks, is dropped). ms per problem = total solve time /
+    (steps * S), median over repeats; scipy solves each matrix once. Blocks stop once
+    budget_s (wall seconds of this function, compile included) is spent; `steps` says how
+    many were measured.
     """
     start = time.perf_counter()
     sims, horizon, n = positions.shape[0], positions.shape[1] - 1, positions.shape[2]
@@ -192,7 +193,7 @@ def main():
                "warm_solves": bench_warm_solves(params, args.sims, args.repeats)}
     results["meta"]["loadavg_at_end"] = os.getloadavg()
     r, w = results["rollout"], results["warm_solves"]
-    print("| LSAP-expert rollout, N=%d, %d sims | robot-steps/s | seconds |" % (args.n, args.sims))
+    print(f"| LSAP-expert rollout, N={args.n}, {args.sims} sims | robot-steps/s | seconds |")
     print("|---|---|---|")
     print(f"| umpjax (jit, vmap, scan) | {r['umpjax_robot_steps_per_s']:,.0f} | "
           f"{r['umpjax_seconds']:.2f} (+{r['umpjax_compile_seconds']:.1f} compile) |")

@@ -165,7 +165,9 @@ def test_warm_start_same_optimum_fewer_bids():
     n = 100
     robots = rng.uniform(0, 10, (n, 2))
     goals = rng.uniform(0, 10, (n, 2))
-    cost = lambda r: np.linalg.norm(r[:, None] - goals[None], axis=-1).astype(np.float32)
+    def cost(r):
+        return np.linalg.norm(r[:, None] - goals[None], axis=-1).astype(np.float32)
+
     cold = auction_jit(cost(robots))
     moved = robots + 0.05 * rng.normal(size=robots.shape) / np.sqrt(2)
     warm = auction_jit(cost(moved), init_prices=cold.prices,

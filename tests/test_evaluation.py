@@ -60,7 +60,7 @@ def test_results_json_rows_hold_the_spec_fields(grid):
 def test_a_grid_has_one_row_per_policy_and_cell(grid):
     _, results = grid
     cells = [(r["policy"], r["n_agents"], r["density"]) for r in results["rows"]]
-    assert sorted(cells) == sorted((("hop0", n, d) for n in (6, 8) for d in (0.5, 1.0)))
+    assert sorted(cells) == sorted(("hop0", n, d) for n in (6, 8) for d in (0.5, 1.0))
 
 
 def test_a_grid_writes_tables_figures_and_curves(grid):

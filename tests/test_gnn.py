@@ -165,7 +165,9 @@ def test_actor_output_norm_bounded(actor, graph):
 
 @jax.jit
 def _squash_checks(v, r):
-    f = lambda x: gnn.radial_squash(x, 0.5)
+    def f(x):
+        return gnn.radial_squash(x, 0.5)
+
     u = f(v)
     jac = jax.vmap(jax.jacfwd(f))(v)
     grad = jax.grad(lambda x: jnp.sum(f(x) ** 2))(v)
@@ -272,14 +274,16 @@ def test_from_config_and_paper_shapes():
     actor = gnn.actor_from_config(cfg, max_speed=0.5)
     critic = gnn.critic_from_config(cfg)
     twin = gnn.twin_critic_from_config(cfg)
-    assert (actor.features, actor.filter_taps, actor.num_layers, actor.max_speed) == (128, 3, 5, 0.5)
+    assert (actor.features, actor.filter_taps, actor.num_layers, actor.max_speed) == \
+        (128, 3, 5, 0.5)
     g = knn_graph(0, 6)
     a = jnp.zeros((6, 2))
     pa = jax.eval_shape(actor.init, jax.random.PRNGKey(0), g)["params"]["gnn"]
-    assert set(pa) == {"readin", "readout"} | {f"layer_{l}" for l in range(5)}
+    assert set(pa) == {"readin", "readout"} | {f"layer_{i}" for i in range(5)}
     assert pa["layer_0"]["filter"]["H"]["kernel"].shape == (3 * 128, 128)
     mlp = pa["layer_0"]["mlp"]
-    assert [mlp[f"dense_{i}"]["kernel"].shape for i in range(3)] == [(128, 256), (256, 256), (256, 128)]
+    assert [mlp[f"dense_{i}"]["kernel"].shape for i in range(3)] == \
+        [(128, 256), (256, 256), (256, 128)]
     assert pa["readin"]["dense_0"]["kernel"].shape == (F_IN, 256)
     assert pa["readout"]["dense_2"]["kernel"].shape == (256, 2)
     pc = jax.eval_shape(critic.init, jax.random.PRNGKey(0), g, a)["params"]["gnn"]

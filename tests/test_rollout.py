@@ -10,7 +10,6 @@ import pytest
 from umpjax import metrics, policies, rollout, world
 from umpjax.world import WorldParams
 
-
 # --------------------------------------------------------------------------------------
 # Metrics on hand-made scenes
 # --------------------------------------------------------------------------------------

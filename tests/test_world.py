@@ -4,8 +4,6 @@ observations and the kNN communication graph.
 Tiny worlds only; every jitted function is compiled once per module (module fixtures).
 """
 
-import itertools
-
 import jax
 import jax.numpy as jnp
 import jraph
@@ -196,8 +194,8 @@ def test_step_leaves_small_actions_unchanged_and_moves_x_by_dt_u():
     action = jnp.array([[0.1, -0.2], [0.0, 0.0], [0.3, 0.4]])  # last one exactly at u_max
     new = world.step(state, action, P3)
     np.testing.assert_allclose(new.velocity, action, atol=1e-7)
-    np.testing.assert_allclose(new.positions, np.asarray(state.positions) + 0.1 * np.asarray(action),
-                               atol=1e-6)
+    np.testing.assert_allclose(new.positions,
+                               np.asarray(state.positions) + 0.1 * np.asarray(action), atol=1e-6)
     assert np.all(np.isfinite(np.asarray(new.velocity)))
 
 

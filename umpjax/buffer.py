@@ -66,7 +66,8 @@ def init(example_item: PyTree, capacity: int) -> BufferState:
         return jnp.zeros((capacity, *jnp.shape(x)), dtype=dtype)
 
     data = jax.tree_util.tree_map(empty, example_item)
-    return BufferState(data=data, insert_pos=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+    return BufferState(data=data, insert_pos=jnp.zeros((), jnp.int32),
+                       size=jnp.zeros((), jnp.int32))
 
 
 def _batch_size(items: PyTree) -> int:

@@ -54,7 +54,8 @@ Choices where the paper is silent
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -215,7 +216,7 @@ class GNN(nn.Module):
         senders, receivers = graph.senders, graph.receivers
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation,
                 name="readin")(graph.nodes)
-        for l in range(self.num_layers):
+        for layer in range(self.num_layers):
             z = GNNLayer(
                 self.features,
                 self.filter_taps,
@@ -223,7 +224,7 @@ class GNN(nn.Module):
                 self.mlp_features,
                 self.activation,
                 residual_init_scale=1.0 / max(self.num_layers, 1),
-                name=f"layer_{l}",
+                name=f"layer_{layer}",
             )(z, senders, receivers)
         return MLP(self.mlp_features, self.out_features, self.mlp_layers, self.activation,
                    last_init_scale=self.readout_init_scale, name="readout")(z)
@@ -347,12 +348,14 @@ def _kwargs(cfg: Any) -> dict[str, int]:
 
 
 def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:
-    """``GNN`` from a config with fields ``features, filter_taps, num_layers, mlp_layers, mlp_features``."""
+    """``GNN`` from a config with fields ``features, filter_taps, num_layers, mlp_layers,
+    mlp_features``."""
     return GNN(out_features=out_features, **_kwargs(cfg))
 
 
 def actor_from_config(cfg: Any, max_speed: float = 0.5) -> Actor:
-    """``Actor`` from a config with fields ``features, filter_taps, num_layers, mlp_layers, mlp_features``."""
+    """``Actor`` from a config with fields ``features, filter_taps, num_layers, mlp_layers,
+    mlp_features``."""
     return Actor(max_speed=float(max_speed), **_kwargs(cfg))
 
 

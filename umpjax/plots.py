@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -163,7 +163,10 @@ def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
     finite = np.isfinite(values)
     sums = np.cumsum(np.where(finite, values, 0.0))
     counts = np.cumsum(finite)
-    shifted = lambda a: np.concatenate([np.zeros(window), a[:-window]])[:len(a)]
+
+    def shifted(a):
+        return np.concatenate([np.zeros(window), a[:-window]])[:len(a)]
+
     count = counts - shifted(counts)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, (sums - shifted(sums)) / count, np.nan)

@@ -8,7 +8,8 @@ prices, CAPT's plan); actions are (N, 2) velocities.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

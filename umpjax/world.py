@@ -70,11 +70,11 @@ class WorldParams:
         """2(1 + 2k): own velocity, k goals, k robots."""
         return 2 * (1 + 2 * self.k)
 
-    def replace(self, **changes) -> "WorldParams":
+    def replace(self, **changes) -> WorldParams:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def from_config(cls, config) -> "WorldParams":
+    def from_config(cls, config) -> WorldParams:
         """Builds params from any mapping that has (a subset of) the field names."""
         names = {f.name for f in dataclasses.fields(cls)}
         values = {name: config[name] for name in names if name in config}
