@@ -6,10 +6,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax import buffer
-from umpjax.imitation import (Sample, collect, drop_velocity, expert_probability, imitation_loss,
-                              make_imitation)
+from umpjax.imitation import (
+    Sample,
+    collect,
+    drop_velocity,
+    expert_probability,
+    imitation_loss,
+    make_imitation,
+)
 from umpjax.training import world_from_config
 
 
@@ -58,8 +65,6 @@ def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
 
 
 def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
-    from scipy.optimize import linear_sum_assignment
-
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
     samples = collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 1.0, world, 2,
@@ -72,11 +77,8 @@ def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
     # The label is still the expert's clean action at the (noisily reached) state.
     for x, g, u in zip(np.asarray(samples.positions), np.asarray(samples.goals),
                        np.asarray(samples.expert_action)):
-        _, col = linear_sum_assignment(np.linalg.norm(x[:, None] - g[None], axis=-1))
-        offset = g[col] - x
-        d = np.linalg.norm(offset, axis=-1, keepdims=True)
-        expected = offset / np.maximum(d, 1e-12) * np.minimum(world.max_speed, d / world.dt)
-        np.testing.assert_allclose(u, expected, atol=1e-5)
+        np.testing.assert_allclose(u, lsap_expert_action(x, g, world.max_speed, world.dt),
+                                   atol=1e-5)
 
 
 def test_velocity_dropout_zeroes_whole_states_and_keeps_the_rest():

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from configs import il_rl
+from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax import td3
 from umpjax.imitation import make_imitation
@@ -85,8 +86,6 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
 
 
 def test_transitions_record_the_lsap_expert_action_at_each_state():
-    from scipy.optimize import linear_sum_assignment
-
     config = tiny_config()
     world = world_from_config(config)
     learner = td3.make_td3(config, world)
@@ -97,11 +96,8 @@ def test_transitions_record_the_lsap_expert_action_at_each_state():
     assert transitions.expert_action.shape == (config.rl.trajectories * world.horizon,
                                                world.n_agents, 2)
     for x, g, u in zip(transitions.positions, transitions.goals, transitions.expert_action):
-        _, col = linear_sum_assignment(np.linalg.norm(x[:, None] - g[None], axis=-1))
-        offset = g[col] - x
-        d = np.linalg.norm(offset, axis=-1, keepdims=True)
-        expected = offset / np.maximum(d, 1e-12) * np.minimum(world.max_speed, d / world.dt)
-        np.testing.assert_allclose(u, expected, atol=1e-5)
+        np.testing.assert_allclose(u, lsap_expert_action(x, g, world.max_speed, world.dt),
+                                   atol=1e-5)
 
 
 def test_actor_objective_is_td3_or_td3_plus_bc():
