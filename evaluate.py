@@ -6,7 +6,7 @@
   python evaluate.py --config=configs/evaluate.py --config.n_agents=20,50,100 \
       --config.density=0.5,1 --config.num_sims=10 --workdir=runs/small_grid
 
-Writes DIR/results.json (SPEC §8), coverage.npz, table.md and figures (see
+Writes DIR/results.json (docs/design.md §14), coverage.npz, table.md and figures (see
 umpjax/evaluation.py).
 """
 

@@ -22,7 +22,7 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
     config.gif = True  # animate one rollout of each policy in the first cell
 
-    # The world of SPEC §1 (N and ρ come from the lists above).
+    # The world of docs/design.md §3 (N and ρ come from the lists above).
     config.radius = 0.05
     config.min_separation = 0.2
     config.dt = 0.1

@@ -8,7 +8,8 @@ import ml_collections
 
 
 def world_config() -> ml_collections.ConfigDict:
-    """SPEC §1 defaults: N=100 robots at density 1 (w=10), T=200 steps of 0.1 s, k=3."""
+    """The world of docs/design.md §3: N=100 robots at density 1 (w=10), T=200 steps of
+    0.1 s, k=3."""
     return ml_collections.ConfigDict(dict(
         n_agents=100, density=1.0, radius=0.05, min_separation=0.2, dt=0.1, max_speed=0.5,
         horizon=200, k=3, coverage_radius=0.2, gamma=0.99))

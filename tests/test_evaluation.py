@@ -1,4 +1,5 @@
-"""Evaluation (SPEC §8): results.json rows, grids, pairing, validation, and the pictures."""
+"""Evaluation (docs/design.md §12, §14): results.json rows, grids, pairing, validation, and
+the pictures."""
 
 import importlib.util
 import json
@@ -22,7 +23,7 @@ def _load_config_module():
 
 evaluate_config = _load_config_module()
 
-SPEC_KEYS = {"policy", "n_agents", "density", "num_sims", "discounted_coverage",
+CORE_KEYS = {"policy", "n_agents", "density", "num_sims", "discounted_coverage",
              "discounted_coverage_std", "collisions", "collisions_std", "near_collisions",
              "near_collisions_std"}
 
@@ -43,13 +44,13 @@ def grid(tmp_path_factory):
     return workdir, evaluation.evaluate(config, workdir, log=lambda *a: None)
 
 
-def test_results_json_rows_hold_the_spec_fields(grid):
+def test_results_json_rows_hold_the_core_fields(grid):
     workdir, results = grid
     with open(os.path.join(workdir, "results.json")) as f:
         on_disk = json.load(f)
     assert on_disk["rows"] == results["rows"]
     for row in on_disk["rows"]:
-        assert SPEC_KEYS <= set(row), SPEC_KEYS - set(row)
+        assert CORE_KEYS <= set(row), CORE_KEYS - set(row)
         assert isinstance(row["policy"], str) and isinstance(row["n_agents"], int)
         assert isinstance(row["density"], float) and row["num_sims"] == 2
         assert 0 <= row["discounted_coverage"] <= 1 and row["collisions"] >= 0

@@ -1,4 +1,4 @@
-"""Specification of umpjax.policies (SPEC §3, paper §II): the LSAP expert, CAPT and the
+"""Specification of umpjax.policies (docs/design.md §6, paper §II): the LSAP expert, CAPT and the
 d-hop baselines.
 
 Hand-made scenes check the decisions; short batched rollouts check the trajectories.
@@ -253,7 +253,7 @@ def test_hop1_robot_left_unassigned_by_its_local_lsap_stays_put():
 
 
 def _hop_reference(positions, goals, k, hops, max_speed, dt):
-    """SPEC §3 written out with numpy + scipy, robot by robot."""
+    """The d-hop policy of docs/design.md §6 written out with numpy + scipy, robot by robot."""
     n = len(positions)
     d = pairwise_np(positions, positions)
     np.fill_diagonal(d, np.inf)

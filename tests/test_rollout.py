@@ -1,4 +1,4 @@
-"""Specification of umpjax.metrics and umpjax.rollout (SPEC §2, paper eqs. 7, 8, 10):
+"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8, 10):
 the scores of a simulation and the compiled rollout that produces them."""
 
 import chex

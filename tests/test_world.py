@@ -1,4 +1,4 @@
-"""Specification of umpjax.world (SPEC §1, paper §II): the square, sampling, dynamics,
+"""Specification of umpjax.world (docs/design.md §3, §4, paper §II): the square, sampling, dynamics,
 observations and the kNN communication graph.
 
 Tiny worlds only; every jitted function is compiled once per module (module fixtures).

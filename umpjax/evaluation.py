@@ -5,9 +5,9 @@ chunks of `config.chunk`). The initial conditions of simulation i of a cell depe
 (seed, N, ρ, i) only, so all policies of a cell face the same worlds (a paired
 comparison), and the first m simulations of a run are those of any run with more.
 
-Outputs in `workdir` (SPEC §8): `results.json`, `coverage.npz` (the c(t) curves, so the
-figures can be redrawn without re-running), `table.md`, figures, and for grids
-`table2.{md,csv}` (collisions per 100 robots) and `coverage_grid.{md,csv}`.
+Outputs in `workdir` (docs/design.md §12, §14): `results.json`, `coverage.npz` (the c(t)
+curves, so the figures can be redrawn without re-running), `table.md`, figures, and for
+grids `table2.{md,csv}` (collisions per 100 robots) and `coverage_grid.{md,csv}`.
 """
 
 from __future__ import annotations
@@ -303,7 +303,8 @@ def paper_reference(name: str, plan: Plan) -> str | None:
 
 
 def _paper_values(name: str, params: WorldParams, plan: Plan) -> dict:
-    """The paper's numbers for this cell, where it has them (and the world is SPEC's)."""
+    """The paper's numbers for this cell, where it has them (and the world is the default
+    one, docs/design.md §3)."""
     label = paper_reference(name, plan)
     if label is None or params.replace(n_agents=100, density=1.0) != WorldParams():
         return {}
@@ -321,7 +322,7 @@ def _paper_values(name: str, params: WorldParams, plan: Plan) -> dict:
 
 
 def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> dict:
-    """One row of results.json: SPEC §8 fields first, then the extras."""
+    """One row of results.json (docs/design.md §14): the core fields first, then the extras."""
     row: dict[str, Any] = {"policy": name, "n_agents": params.n_agents,
                            "density": params.density, "num_sims": plan.num_sims}
     for metric in METRICS:

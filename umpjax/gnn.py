@@ -1,4 +1,4 @@
-"""Graph neural network policy (actor) and per-robot critics (paper §III-A, SPEC §5).
+"""Graph neural network policy (actor) and per-robot critics (paper §III-A, docs/design.md §8).
 
 Graph convention (produced by ``umpjax.world``)
 -----------------------------------------------
@@ -43,7 +43,7 @@ Choices where the paper is silent
   scaled by ``1 / num_layers`` (variance) so that the residual stream does not grow
   with depth at init; the read-out's last layer is scaled by ``0.01`` so that the
   initial policy outputs are small (near-linear region of the actor's squash). The
-  filter taps use fan-in ``K·F``. ``S`` is the raw 0/1 adjacency (SPEC §1) — no degree
+  filter taps use fan-in ``K·F``. ``S`` is the raw 0/1 adjacency (docs/design.md §4) — no degree
   normalisation; with exactly ``k`` in-edges per node ``S^k Z`` is at most ``k^k``
   times ``Z``, which the shared fan-in init and Adam absorb.
 * Actor squash: ``u = v · u_max · tanh(‖v‖) / ‖v‖`` (radial, smooth, direction

@@ -96,7 +96,7 @@ def evaluate_actor(actor: gnn.Actor, actor_params, keys: jax.Array,
 def drop_velocity(batch: Sample, key: jax.Array, rate: float) -> Sample:
     """Velocity dropout: zeroes the observed velocity of every robot in a fraction `rate` of
     the states of a batch, so that states like the start of a rollout (velocity zero,
-    SPEC §1) are not rare in training. The LSAP expert's action depends on positions and
+    docs/design.md §4) are not rare in training. The LSAP expert's action depends on positions and
     goals only: the label stays exact."""
     keep = jax.random.uniform(key, (batch.velocity.shape[0],) + (1,) * (batch.velocity.ndim - 1))
     return batch._replace(velocity=jnp.where(keep >= rate, batch.velocity, 0.0))

@@ -1,4 +1,4 @@
-"""Scores of a simulation (§II, SPEC §2): coverage, discounted coverage, collisions."""
+"""Scores of a simulation (§II, docs/design.md §5): coverage, discounted coverage, collisions."""
 
 import jax
 import jax.numpy as jnp

@@ -132,7 +132,7 @@ class HopCarry(NamedTuple):
 
 
 def hop(params: WorldParams, hops: int) -> Policy:
-    """d-hop (§II-B, SPEC §3): each robot solves a local rectangular LSAP over the robots
+    """d-hop (§II-B, docs/design.md §6): each robot solves a local rectangular LSAP over the robots
     within d hops and the k nearest goals of those within d-1 hops, then heads to its goal
     (or stays if left unassigned)."""
     if hops < 1:

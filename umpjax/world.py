@@ -25,7 +25,7 @@ _MAX_PACKING_FRACTION = 0.2
 
 @dataclasses.dataclass(frozen=True)
 class WorldParams:
-    """Static settings of the world (SPEC §1). Hashable: a valid static jit argument."""
+    """Static settings of the world (docs/design.md §3). Hashable: a valid static jit argument."""
 
     n_agents: int = 100
     density: float = 1.0
