@@ -4,8 +4,6 @@ section that exists there, and nothing cites the old out-of-tree specification."
 import os
 import re
 
-import pytest
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DESIGN = os.path.join(ROOT, "docs", "design.md")
 SOURCES = ("umpjax", "configs", "tests", "benchmarks", "docs")
@@ -24,9 +22,13 @@ def _files():
     return [p for p in paths if os.path.isfile(p)]
 
 
+def _read(path):
+    with open(path, encoding="utf-8") as f:
+        return f.read()
+
+
 def _design():
-    with open(DESIGN, encoding="utf-8") as f:
-        text = f.read()
+    text = _read(DESIGN)
     numbers = {int(n) for n in re.findall(r"^#{1,6}\s+(\d+)\.\s", text, flags=re.M)}
     anchors = set(re.findall(r'<a id="([^"]+)"></a>', text))
     return text, numbers, anchors
@@ -46,16 +48,21 @@ def test_design_sections_are_numbered_in_order_and_each_has_an_anchor():
     assert len(anchors) == len(numbers)
 
 
-@pytest.mark.parametrize("path", _files(), ids=lambda p: os.path.relpath(p, ROOT))
-def test_references_resolve_to_sections_of_docs_design_md(path):
-    with open(path, encoding="utf-8") as f:
-        text = f.read()
-    old = [i + 1 for i, line in enumerate(text.splitlines()) if OLD_SPEC.search(line)]
-    assert not old, f"lines {old} cite the old out-of-tree specification: cite docs/design.md"
+def test_nothing_cites_the_old_out_of_tree_specification():
+    cites = [f"{os.path.relpath(path, ROOT)}:{i + 1}" for path in _files()
+             for i, line in enumerate(_read(path).splitlines()) if OLD_SPEC.search(line)]
+    assert not cites, f"cite docs/design.md instead, at {', '.join(cites)}"
+
+
+def test_every_reference_to_docs_design_md_names_a_section_that_exists():
     _, numbers, anchors = _design()
-    cited, linked = _references(text)
-    if path == DESIGN:  # its own cross-references: "§9", "(#observation)"
-        cited = [int(n) for n in re.findall(r"§(\d+)", text)]
-        linked = re.findall(r"\]\(#([A-Za-z0-9_-]+)\)", text)
-    assert set(cited) <= numbers, f"no section {sorted(set(cited) - numbers)} in docs/design.md"
-    assert set(linked) <= anchors, f"no anchor {sorted(set(linked) - anchors)} in docs/design.md"
+    broken = []
+    for path in _files():
+        text = _read(path)
+        cited, linked = _references(text)
+        if path == DESIGN:  # its own cross-references: "§9", "(#observation)"
+            cited = [int(n) for n in re.findall(r"§(\d+)", text)]
+            linked = re.findall(r"\]\(#([A-Za-z0-9_-]+)\)", text)
+        broken += [f"{os.path.relpath(path, ROOT)}: §{n}" for n in sorted(set(cited) - numbers)]
+        broken += [f"{os.path.relpath(path, ROOT)}: #{a}" for a in sorted(set(linked) - anchors)]
+    assert not broken, f"no such section in docs/design.md: {'; '.join(broken)}"
