@@ -43,7 +43,7 @@ def _references(text):
 def test_design_sections_are_numbered_in_order_and_each_has_an_anchor():
     text, numbers, anchors = _design()
     assert sorted(numbers) == list(range(1, len(numbers) + 1)), sorted(numbers)
-    headings = re.findall(r'<a id="([^"]+)"></a>\n#{1,6}\s+(\d+)\.\s', text)
+    headings = re.findall(r'<a id="([^"]+)"></a>\n\n#{1,6}\s+(\d+)\.\s', text)
     assert len(headings) == len(numbers), "every numbered section needs an <a id> anchor"
     assert len(anchors) == len(numbers)
 
