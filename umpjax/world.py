@@ -25,7 +25,7 @@ _MAX_PACKING_FRACTION = 0.2
 
 @dataclasses.dataclass(frozen=True)
 class WorldParams:
-    """Static settings of the world (SPEC §1). Hashable: a valid static jit argument."""
+    """Static settings of the world (docs/design.md §3). Hashable: a valid static jit argument."""
 
     n_agents: int = 100
     density: float = 1.0
@@ -70,11 +70,11 @@ class WorldParams:
         """2(1 + 2k): own velocity, k goals, k robots."""
         return 2 * (1 + 2 * self.k)
 
-    def replace(self, **changes) -> "WorldParams":
+    def replace(self, **changes) -> WorldParams:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def from_config(cls, config) -> "WorldParams":
+    def from_config(cls, config) -> WorldParams:
         """Builds params from any mapping that has (a subset of) the field names."""
         names = {f.name for f in dataclasses.fields(cls)}
         values = {name: config[name] for name in names if name in config}
