@@ -29,7 +29,8 @@ import numpy as np
 from umpjax import plots, policies, rollout
 from umpjax.world import WorldParams
 
-LEARNED = {"gnn": None, "gnn_il": "il", "gnn_rl": "rl", "gnn_apg": "apg"}  # policy name -> checkpoint stage
+# policy name -> checkpoint stage
+LEARNED = {"gnn": None, "gnn_il": "il", "gnn_rl": "rl", "gnn_apg": "apg"}
 _ALLOWED = "lsap, capt, hop0, hopD (D >= 1, e.g. hop1), gnn, gnn_il, gnn_rl, gnn_apg"
 _WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams)
                       if f.name not in ("n_agents", "density"))
