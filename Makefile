@@ -37,10 +37,12 @@ test-fast: lint
 bench: $(STAMP)
 	$(PY) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
 	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
+	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
 
-# Every table and figure of the paper from the checkpoints of WORKDIR, and a report.
+# Every table and figure of the paper from the checkpoints of WORKDIR, and a report, in
+# runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified).
 paper: $(STAMP)
-	$(PY) -m umpjax.report --workdir=$(WORKDIR)
+	$(PY) -m umpjax.report --workdir=$(WORKDIR) --out=runs/paper/$(notdir $(abspath $(WORKDIR)))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

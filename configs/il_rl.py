@@ -52,13 +52,14 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 
 def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The shipped policy (pretrained/cpu): the quick IL at N = 50 (the GNN is size-free;
-    the expert's solves are cheaper and twice the trajectories fit), then the APG stage
-    instead of TD3. Trains on two CPU cores in well under 90 minutes."""
-    config = il.quick(config)
+    the expert's solves are cheaper, so twice the trajectories fit), then the APG stage
+    instead of TD3 (docs/experiments.md compares them)."""
+    config = quick(config)
     config.stages = "il,apg"
     config.world.n_agents = 50
     config.il.update(trajectories=32, batch_size=32)
-    config.apg.update(epochs=100)
+    config.apg.update(epochs=100, collision_weight=3.0, learning_rate_final=1e-5,
+                      average_epochs=20)
     return config
 
 

@@ -86,3 +86,14 @@ def test_window_must_divide_the_horizon(tiny_apg):
     with pytest.raises(ValueError, match=r"apg.window=3: must be a positive divisor of the "
                                          r"horizon T=8"):
         apg.make_apg(config, world)
+
+
+def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg):
+    config, world, actor_params = tiny_apg
+    learner = apg.make_apg(config, world)
+    broken = jax.tree.map(lambda p: p.at[(0,) * p.ndim].set(jnp.nan), actor_params)
+    state = learner.init(jax.random.PRNGKey(1), broken)
+    before = jax.tree.map(np.array, (state.actor_params, state.opt_state))
+    state, metrics = learner.train_chunk(state, 1)
+    assert float(metrics["skipped"][0]) == 1.0  # every window of the epoch
+    jax.tree.map(np.testing.assert_array_equal, before, (state.actor_params, state.opt_state))

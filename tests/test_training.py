@@ -141,3 +141,30 @@ def test_every_stage_starts_from_its_own_key():
     assert len({k.tobytes() for k in keys}) == len(checkpoints.STAGES)
     # and the seed still decides them
     assert not np.array_equal(np.asarray(stage_key(1, "il")), np.asarray(stage_key(0, "il")))
+
+
+@pytest.mark.slow
+def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_rl_run,
+                                                                             tmp_path):
+    from umpjax import report
+
+    config, workdir = il_rl_run
+    out = str(tmp_path / "shipped")
+    assert checkpoints.export_policies(workdir, out) == ["il", "rl"]
+    assert not os.path.exists(os.path.join(out, "checkpoints"))  # no buffers, no optimizers
+    for stage in ("il", "rl"):
+        _, exported, record = checkpoints.load_actor_params(out, stage)
+        _, trained, trained_record = checkpoints.load_actor_params(workdir, stage)
+        jax.tree.map(np.testing.assert_array_equal, exported, trained)
+        assert record == trained_record
+    assert checkpoints.latest_stage(out) == "rl"
+    before = sorted(os.walk(out))
+    small = dict(horizon=config.world.horizon, gif=False)
+    paper = str(tmp_path / "paper")
+    report.write_report(out, num_sims=2, log=lambda *a: None,
+                        table1_overrides=dict(small, n_agents="6", density="1"),
+                        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"), out=paper)
+    assert os.path.exists(os.path.join(paper, "report.md"))
+    assert sorted(os.walk(out)) == before  # the shipped folder is not modified
+    with pytest.raises(FileExistsError, match="exists"):
+        checkpoints.export_policies(workdir, out)

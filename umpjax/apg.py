@@ -132,10 +132,15 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     def update(carry, _):
         actor_params, opt_state, state = carry
         (cost, (state, terms)), grads = cost_and_grad(actor_params, state)
-        updates, opt_state = optimizer.update(grads, opt_state, actor_params)
-        terms.update(cost=cost, grad_norm=optax.global_norm(grads))
-        return (optax.apply_updates(actor_params, updates), opt_state,
-                jax.lax.stop_gradient(state)), terms
+        updates, new_opt_state = optimizer.update(grads, opt_state, actor_params)
+        # Gradients through time can blow up (a window's norm reached 490, then inf): such a
+        # window is skipped, parameters and optimizer state unchanged, and counted.
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
+        terms.update(cost=cost, grad_norm=optax.global_norm(grads),
+                     skipped=1.0 - finite.astype(jnp.float32))
+        return (keep(optax.apply_updates(actor_params, updates), actor_params),
+                keep(new_opt_state, opt_state), jax.lax.stop_gradient(state)), terms
 
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
@@ -146,7 +151,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
                                      apg.epochs, apg.average_epochs)
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
-        metrics.update({name: jnp.mean(v) for name, v in terms.items()})
+        metrics.update({name: jnp.nanmean(v) for name, v in terms.items()})
         return APGState(actor_params, policy_params, opt_state, key, state.epoch + 1), metrics
 
     def train_chunk(state: APGState, epochs: int):

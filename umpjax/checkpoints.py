@@ -1,15 +1,19 @@
 """Checkpoints with orbax: atomic saves of a training stage, resume, and restore as a policy.
 
 Layout of a workdir: `config.json` (the training config, written once), and one orbax
-`CheckpointManager` directory per stage, `checkpoints/il/<epoch>` and
-`checkpoints/rl/<epoch>`, each step holding the stage's whole learner state (so a killed
-run resumes exactly) and a JSON record of the epoch.
+`CheckpointManager` directory per stage, `checkpoints/<stage>/<epoch>`, each step holding
+the stage's whole learner state (so a killed run resumes exactly) and a JSON record of the
+epoch. An exported workdir (`export_policies`, what `pretrained/` ships) holds instead,
+per stage, only the policy the stage exports, `policies/<stage>` (a few hundred kB, no
+replay buffer or optimizer state), and its record; it evaluates and analyses like a
+training workdir but cannot resume training.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 from typing import Any
 
 import jax
@@ -21,6 +25,26 @@ STAGES = ("il", "rl", "apg")
 
 def stage_dir(workdir: str, stage: str) -> str:
     return os.path.join(os.path.abspath(workdir), "checkpoints", stage)
+
+
+def policy_dir(workdir: str, stage: str) -> str:
+    return os.path.join(os.path.abspath(workdir), "policies", stage)
+
+
+def has_checkpoint(workdir: str, stage: str) -> bool:
+    """Whether `workdir` holds a learner checkpoint of `stage`."""
+    return os.path.isdir(stage_dir(workdir, stage)) and \
+        manager(workdir, stage).latest_step() is not None
+
+
+def has_policy(workdir: str, stage: str) -> bool:
+    """Whether `workdir` holds a trained policy of `stage` (checkpoint or export)."""
+    return has_checkpoint(workdir, stage) or os.path.isdir(policy_dir(workdir, stage))
+
+
+def trained_stages(workdir: str) -> list[str]:
+    """The stages of `workdir` with a trained policy, in pipeline order."""
+    return [stage for stage in STAGES if has_policy(workdir, stage)]
 
 
 def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -73,29 +97,62 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
 
 
 def latest_stage(workdir: str) -> str:
-    """The last stage with a checkpoint ('rl' after fine-tuning, else 'il')."""
-    for stage in reversed(STAGES):
-        if os.path.isdir(stage_dir(workdir, stage)) and manager(workdir, stage).latest_step() \
-                is not None:
-            return stage
-    raise FileNotFoundError(f"checkpoint={workdir!r}: no checkpoint of any stage "
-                            f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}")
+    """The last stage with a trained policy ('rl' or 'apg' after fine-tuning, else 'il')."""
+    stages = trained_stages(workdir)
+    if not stages:
+        raise FileNotFoundError(f"checkpoint={workdir!r}: no checkpoint of any stage "
+                                f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}")
+    return stages[-1]
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
     """(actor module, params of the policy the stage exports, record) of the stage's latest
-    checkpoint."""
+    checkpoint, or of its exported policy."""
     from umpjax import training  # the trainers define what a stage's state looks like
 
     config = read_config(workdir)
     stage = latest_stage(workdir) if stage is None else stage
-    mngr = manager(workdir, stage)
-    if mngr.latest_step() is None:
+    if has_checkpoint(workdir, stage):
+        actor, like = training.abstract_stage_state(config, stage)
+        state, record = restore(manager(workdir, stage), like)
+        return actor, state.policy_params, record
+    if not os.path.isdir(policy_dir(workdir, stage)):
         raise FileNotFoundError(f"checkpoint={workdir!r}: no '{stage}' checkpoint under "
                                 f"{stage_dir(workdir, stage)}")
-    actor, like = training.abstract_stage_state(config, stage)
-    state, record = restore(mngr, like)
-    return actor, state.policy_params, record
+    actor, like = training.abstract_actor_params(config)
+    params = ocp.StandardCheckpointer().restore(os.path.join(policy_dir(workdir, stage), "params"),
+                                                jax.tree.map(ocp.utils.to_shape_dtype_struct,
+                                                             like))
+    with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
+        return actor, params, json.load(f)
+
+
+def export_policies(workdir: str, out: str) -> list[str]:
+    """Writes `out` as an exported workdir of `workdir`'s trained policies: config.json,
+    `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
+    Returns the stages exported. `out` must not exist yet (nothing is overwritten)."""
+    stages = [stage for stage in STAGES if has_checkpoint(workdir, stage)]
+    if not stages:
+        latest_stage(workdir)  # raises the one-line error
+    if os.path.exists(out):
+        raise FileExistsError(f"out={out!r}: exists; export into a new directory")
+    tmp = out.rstrip("/") + ".export-tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    shutil.copy(os.path.join(workdir, "config.json"), tmp)
+    for stage in stages:
+        _, params, record = load_actor_params(workdir, stage)
+        checkpointer = ocp.StandardCheckpointer()
+        checkpointer.save(os.path.join(policy_dir(tmp, stage), "params"), params)
+        checkpointer.wait_until_finished()
+        with open(os.path.join(policy_dir(tmp, stage), "record.json"), "w") as f:
+            json.dump(record, f)
+        for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
+            if os.path.exists(os.path.join(workdir, extra)):
+                os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
+                shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
+    os.replace(tmp, out)
+    return stages
 
 
 def load_policy(workdir: str, params, stage: str | None = None):

@@ -160,7 +160,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str) -> dict:
             stages[name] = LEARNED[name] or checkpoints.latest_stage(checkpoint)
         except FileNotFoundError as error:
             raise ValueError(str(error)) from None
-        if not os.path.isdir(checkpoints.stage_dir(checkpoint, stages[name])):
+        if not checkpoints.has_policy(checkpoint, stages[name]):
             raise ValueError(f"checkpoint={checkpoint!r}: policy {name} needs a "
                              f"'{stages[name]}' checkpoint, and there is none under "
                              f"{checkpoints.stage_dir(checkpoint, stages[name])}")

@@ -1,10 +1,11 @@
 """Every table and figure of the paper from one training workdir, and a markdown report.
 
-    python -m umpjax.report --workdir=runs/il_rl [--num_sims=50] [--grid_policy=gnn_rl]
+    python -m umpjax.report --workdir=runs/il_rl [--out=DIR] [--num_sims=50] [--grid_policy=gnn_rl]
 
-Writes under `<workdir>/paper/`: `table1/` (Table I, Fig. 3, animations), `grid/`
-(Table II, the discounted-coverage grid, Figs. 4–6), the training curves (Fig. 2) and
-`report.md` linking them all. Each evaluation is `umpjax.evaluation.evaluate`, the same
+Writes under `--out` (default `<workdir>/paper/`; `make paper` uses `runs/paper/<name>`,
+so a shipped workdir such as `pretrained/cpu` stays unmodified): `table1/` (Table I, Fig. 3,
+animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), the training
+curves (Fig. 2) and `report.md` linking them all. Each evaluation is `umpjax.evaluation.evaluate`, the same
 code as evaluate.py.
 """
 
@@ -21,14 +22,9 @@ from configs import evaluate as evaluate_configs
 from umpjax import checkpoints, evaluation
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
+flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
 flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
 flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
-
-
-def _stages(workdir: str) -> list[str]:
-    return [s for s in checkpoints.STAGES
-            if os.path.isdir(checkpoints.stage_dir(workdir, s))
-            and checkpoints.manager(workdir, s).latest_step() is not None]
 
 
 def _image(path: str, out_dir: str, caption: str) -> str:
@@ -37,16 +33,16 @@ def _image(path: str, out_dir: str, caption: str) -> str:
 
 def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=print,
                  table1_overrides: dict | None = None,
-                 grid_overrides: dict | None = None) -> str:
+                 grid_overrides: dict | None = None, out: str = "") -> str:
     """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path.
 
     *_overrides: fields of configs/evaluate.py to change in each evaluation (the tests use
     them to shrink the world).
     """
-    stages = _stages(workdir)
+    stages = checkpoints.trained_stages(workdir)
     if not stages:
         raise FileNotFoundError(f"workdir={workdir!r}: no checkpoints; run train.py first")
-    out = os.path.join(workdir, "paper")
+    out = out or os.path.join(workdir, "paper")
     learned = [f"gnn_{s}" for s in stages]
     started = time.time()
 
@@ -109,7 +105,8 @@ def main(argv):
 
     logging.set_verbosity(logging.ERROR)
     try:
-        write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy)
+        write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy,
+                     out=flags.FLAGS.out)
     except (ValueError, FileNotFoundError) as error:
         sys.exit(f"error: {error}")
 

@@ -18,9 +18,9 @@ import jax
 import ml_collections
 import numpy as np
 
-from umpjax import checkpoints, plots
+from umpjax import checkpoints, gnn, plots
 from umpjax.tensorboard import SummaryWriter
-from umpjax.world import WorldParams
+from umpjax.world import WorldParams, graphs_tuple, reset, sense
 
 
 def world_from_config(config) -> WorldParams:
@@ -68,6 +68,16 @@ def abstract_stage_state(config, stage: str):
     actor_params = jax.eval_shape(il_init, key).actor_params
     learner, _, _ = make_stage(config, stage, world)
     return learner.actor, jax.eval_shape(learner.init, key, actor_params)
+
+
+def abstract_actor_params(config):
+    """(actor module, abstract params) of the network `config` describes."""
+    world = world_from_config(config)
+    actor = gnn.actor_from_config(config.network, world.max_speed)
+    state = reset(jax.random.PRNGKey(0), world)
+    sensing = sense(state, world)
+    graph = graphs_tuple(sensing.observation, sensing.neighbors)
+    return actor, jax.eval_shape(actor.init, jax.random.PRNGKey(0), graph)
 
 
 def stage_key(seed: int, stage: str) -> jax.Array:

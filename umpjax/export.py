@@ -1,0 +1,37 @@
+"""Export a training workdir's policies into a small, shippable workdir.
+
+    python -m umpjax.export --workdir=runs/cpu --out=pretrained/cpu
+
+The result holds config.json, each stage's exported policy parameters and record, and the
+training logs (no replay buffers or optimizer states; see `umpjax.checkpoints`).
+`evaluate.py --config.checkpoint=<out>`, `checkpoints.load_policy(<out>, world)` and
+`make paper WORKDIR=<out>` work on it as on the training workdir.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from absl import app, flags
+
+from umpjax import checkpoints
+
+flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
+flags.DEFINE_string("out", None, "The directory to create.")
+
+
+def main(argv):
+    del argv
+    from absl import logging
+
+    logging.set_verbosity(logging.ERROR)
+    try:
+        stages = checkpoints.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        sys.exit(f"error: {error}")
+    print(f"exported {', '.join(stages)} of {flags.FLAGS.workdir} to {flags.FLAGS.out}")
+
+
+if __name__ == "__main__":
+    flags.mark_flags_as_required(["workdir", "out"])
+    app.run(main)
