@@ -5,8 +5,8 @@
 Writes under `--out` (default `<workdir>/paper/`; `make paper` uses `runs/paper/<name>`,
 so a shipped workdir such as `pretrained/cpu` stays unmodified): `table1/` (Table I, Fig. 3,
 animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), the training
-curves (Fig. 2) and `report.md` linking them all. Each evaluation is `umpjax.evaluation.evaluate`, the same
-code as evaluate.py.
+curves (Fig. 2) and `report.md` linking them all. Each evaluation is
+`umpjax.evaluation.evaluate`, the same code as evaluate.py.
 """
 
 from __future__ import annotations
