@@ -6,7 +6,11 @@ Figs. 4–6. Lists are comma-separated strings: `--config.n_agents=20,50,100
 --config.density=0.5,1 --config.policies=lsap,hop1,gnn --config.checkpoint=runs/train`.
 """
 
+import dataclasses
+
 import ml_collections
+
+from umpjax.world import WorldParams
 
 
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
@@ -22,15 +26,9 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
     config.gif = True  # animate one rollout of each policy in the first cell
 
-    # The world of SPEC §1 (N and ρ come from the lists above).
-    config.radius = 0.05
-    config.min_separation = 0.2
-    config.dt = 0.1
-    config.max_speed = 0.5
-    config.horizon = 200
-    config.k = 3
-    config.coverage_radius = 0.2
-    config.gamma = 0.99
+    # The world of SPEC §1 (`WorldParams`; N and ρ come from the lists above).
+    config.update({name: value for name, value in dataclasses.asdict(WorldParams()).items()
+                   if name not in ("n_agents", "density")})
 
     if variant == "grid":
         # Table II / Figs. 4–6: N = 20..500 robots at ρ = 0.2..5 robots per m².

@@ -7,24 +7,12 @@
 import ml_collections
 
 from configs import il
+from umpjax.hparams import TD3Params
 
 
 def rl_config() -> ml_collections.ConfigDict:
-    """§IV-B: actor frozen for 100 epochs (critic lr 1e-4), then 50 epochs of linear ramp to
-    actor 1e-5 / critic 5e-5, constant to epoch 500; α=30, β=0.1 (eq. 17); TD3 with
-    τ=0.005, policy delay 2, γ=0.99; the rest as in IL (AdamW, weight decay 1e-8, batch
-    512, 100 trajectories per epoch, buffer 100,000). Noise scales (unspecified in the
-    paper) are TD3's defaults relative to u_max."""
-    return ml_collections.ConfigDict(dict(
-        epochs=500, actor_frozen_epochs=100, ramp_epochs=50,
-        critic_lr=1e-4, critic_lr_final=5e-5, actor_lr_final=1e-5,
-        trajectories=100, buffer_size=100_000, batch_size=512, updates_per_epoch=40,
-        weight_decay=1e-8, alpha=30.0, beta=0.1, gamma=0.99, tau=0.005, policy_delay=2,
-        # TD3 (Fujimoto et al.): exploration σ = 0.1·a_max, target smoothing σ = 0.2·a_max
-        # clipped at 0.5·a_max, with a_max = u_max = 0.5 m/s.
-        explore_noise=0.05, target_noise=0.1, target_noise_clip=0.25,
-        # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/td3.py).
-        bc_weight=0.0))
+    """The paper's TD3 settings (`TD3Params`; the fields are documented there)."""
+    return ml_collections.ConfigDict(TD3Params().to_config_dict())
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

@@ -46,7 +46,10 @@ def test_collecting_in_groups_gives_the_same_states(setup):
     # β = 0.5: some trajectories driven by the expert, some by the policy.
     whole, grouped = (collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 0.5,
                               world, 4, action_noise=0.1, group=group) for group in (0, 2))
-    chex.assert_trees_all_equal(whole, grouped)
+    # The same numbers, computed by two differently shaped programs (a batch of 4, two of
+    # 2): XLA's CPU code for another batch shape may round differently (one float32 ulp in
+    # a few of the values on some machines), so equal up to float32 rounding, not bitwise.
+    chex.assert_trees_all_close(whole, grouped, rtol=1e-5, atol=1e-6)
 
 
 def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
@@ -145,10 +148,11 @@ def test_exported_policy_is_the_mean_of_the_last_epochs(setup):
     assert not np.allclose(jax.tree.leaves(iterates[-1])[0], jax.tree.leaves(mean)[0])
 
 
-@pytest.mark.parametrize("average_epochs", [0, 3])
-def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_epochs):
+@pytest.mark.parametrize("average_epochs, allowed", [(0, ">= 1"), (3, "and il.epochs=2")])
+def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_epochs,
+                                                                 allowed):
     config, world, _ = setup
     config = config.copy_and_resolve_references()
     config.il.average_epochs = average_epochs
-    with pytest.raises(ValueError, match=f"il.average_epochs={average_epochs}.*il.epochs=2"):
+    with pytest.raises(ValueError, match=f"il.average_epochs={average_epochs}: .*{allowed}"):
         make_imitation(config, world)

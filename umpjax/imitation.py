@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, policies
+from umpjax.hparams import ILParams
 from umpjax.rollout import rollout_batch, summarize
 from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
 
@@ -52,16 +53,14 @@ def expert_probability(epoch, config) -> jax.Array:
     return config.expert_prob * config.expert_decay ** jnp.asarray(epoch, jnp.float32)
 
 
-def learning_rate_schedule(il) -> float | optax.Schedule:
+def learning_rate_schedule(il: ILParams) -> float | optax.Schedule:
     """IL learning rate: `learning_rate` throughout (paper), or, when `learning_rate_final`
     differs, a cosine decay to it over all `epochs·updates_per_epoch` updates (a small
-    network's late updates then refine rather than jitter). Workdirs written before the
-    option existed have a constant rate."""
-    final = il.get("learning_rate_final", il.learning_rate)
-    if final == il.learning_rate:
+    network's late updates then refine rather than jitter)."""
+    if il.learning_rate_final == il.learning_rate:
         return il.learning_rate
     return optax.cosine_decay_schedule(il.learning_rate, il.epochs * il.updates_per_epoch,
-                                       alpha=final / il.learning_rate)
+                                       alpha=il.learning_rate_final / il.learning_rate)
 
 
 def tail_average(average, params, epoch, epochs: int, average_epochs: int):
@@ -148,11 +147,9 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
 
 
 def make_imitation(config, world: WorldParams) -> ImitationLearner:
-    """`config`: the `il` block (epochs, trajectories, buffer_size, batch_size,
-    updates_per_epoch, learning_rate, learning_rate_final, weight_decay, expert_prob,
-    expert_decay, action_noise, velocity_dropout, average_epochs, rollout_group) with eval_sims,
-    eval_seed, and `network` sizes at `config.network`."""
-    il = config.il
+    """`config`: a training config; its `il` block becomes `ILParams` (validated, ValueError
+    in one line), with eval_sims, eval_seed, and `network` sizes at `config.network`."""
+    il = ILParams.from_config(config.il)
     actor = gnn.actor_from_config(config.network, world.max_speed)
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
@@ -168,23 +165,13 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
                        optimizer.init(actor_params),
                        buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
 
-    velocity_dropout = il.get("velocity_dropout", 0.0)
-    average_epochs = il.get("average_epochs", 1)
-    rollout_group = il.get("rollout_group", 0)
-    if rollout_group < 0 or (rollout_group and il.trajectories % rollout_group):
-        raise ValueError(f"il.rollout_group={rollout_group!r}: must be 0 (all trajectories in "
-                         f"one batch) or divide il.trajectories={il.trajectories}")
-    if not 1 <= average_epochs <= il.epochs:
-        raise ValueError(f"il.average_epochs={average_epochs!r}: must be between 1 (export the "
-                         f"last epoch's parameters) and il.epochs={il.epochs}")
-
     def update(carry, key):
         actor_params, opt_state, replay = carry
-        if velocity_dropout > 0.0:
+        if il.velocity_dropout > 0.0:
             key, dropout_key = jax.random.split(key)
         batch = buffer.sample(replay, key, il.batch_size)
-        if velocity_dropout > 0.0:
-            batch = drop_velocity(batch, dropout_key, velocity_dropout)
+        if il.velocity_dropout > 0.0:
+            batch = drop_velocity(batch, dropout_key, il.velocity_dropout)
         loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(actor, actor_params, batch,
                                                                     world)
         updates, opt_state = optimizer.update(grads, opt_state, actor_params)
@@ -195,13 +182,13 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         beta = expert_probability(state.epoch, il)
         samples = collect(actor, state.actor_params, collect_key, beta, world,
                           il.trajectories, config.expert_warm_eps_start,
-                          il.get("action_noise", 0.0), rollout_group)
+                          il.action_noise, il.rollout_group)
         replay = buffer.add_batch(state.buffer, samples)
         (actor_params, opt_state, replay), losses = jax.lax.scan(
             update, (state.actor_params, state.opt_state, replay),
             jax.random.split(update_key, il.updates_per_epoch))
         policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
-                                     il.epochs, average_epochs)
+                                     il.epochs, il.average_epochs)
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
         return ILState(actor_params, policy_params, opt_state, replay, key,

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, metrics, policies
+from umpjax.hparams import TD3Params
 from umpjax.imitation import evaluate_actor
 from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, sense, step
 
@@ -148,12 +149,9 @@ def collect(actor, actor_params, key, world: WorldParams, rl,
 
 
 def make_td3(config, world: WorldParams) -> TD3Learner:
-    """`config.rl`: trajectories, buffer_size, batch_size, updates_per_epoch, epochs,
-    schedule (critic_lr, critic_lr_final, actor_lr_final, actor_frozen_epochs,
-    ramp_epochs), weight_decay, alpha, beta, gamma, tau, policy_delay, explore_noise,
-    target_noise, target_noise_clip, bc_weight; `config.network` sizes both actor and
-    critics."""
-    rl = config.rl
+    """`config`: a training config; its `rl` block becomes `TD3Params` (validated,
+    ValueError in one line); `config.network` sizes both actor and critics."""
+    rl = TD3Params.from_config(config.rl)
     actor = gnn.actor_from_config(config.network, world.max_speed)
     critic = gnn.twin_critic_from_config(config.network)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
@@ -182,8 +180,6 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         q = critic.apply(critic_params, graph, action)  # (2, nodes)
         return jnp.mean(jnp.sum((q - target[None]) ** 2, axis=0)), jnp.mean(q[0])
 
-    bc_weight = rl.get("bc_weight", 0.0)
-
     def update(state: TD3State, key):
         sample_key, noise_key = jax.random.split(key)
         batch = buffer.sample(state.buffer, sample_key, rl.batch_size)
@@ -203,7 +199,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         def delayed(_):
             (a_loss, bc), grads = jax.value_and_grad(actor_objective, argnums=2, has_aux=True)(
                 actor, critic, state.actor_params, critic_params, graph,
-                batch.expert_action.reshape(-1, 2), bc_weight, world.max_speed)
+                batch.expert_action.reshape(-1, 2), rl.bc_weight, world.max_speed)
             updates, actor_opt_state = actor_optimizer.update(
                 grads, state.actor_opt_state, state.actor_params)
             actor_params = optax.apply_updates(state.actor_params, updates)

@@ -18,6 +18,9 @@ import jraph
 # Random sequential adsorption: each new point draws this many uniform candidates at once
 # and keeps the first one that respects the separation.
 _SAMPLING_CANDIDATES = 128
+# Longest rollout accepted (500 times the paper's T = 200): per-step outputs of longer ones
+# fill memory without a word.
+MAX_HORIZON = 100_000
 # Area fraction (of disks of diameter `min_separation`) above which sequential sampling
 # with that many candidates can run out of room; denser requests are refused up front.
 _MAX_PACKING_FRACTION = 0.2
@@ -43,8 +46,8 @@ class WorldParams:
                  f"n_agents={self.n_agents!r}: must be an integer >= 2")
         _require(isinstance(self.k, int) and 1 <= self.k < self.n_agents,
                  f"k={self.k!r}: must be an integer with 1 <= k < n_agents={self.n_agents}")
-        _require(isinstance(self.horizon, int) and self.horizon >= 1,
-                 f"horizon={self.horizon!r}: must be an integer >= 1")
+        _require(isinstance(self.horizon, int) and 1 <= self.horizon <= MAX_HORIZON,
+                 f"horizon={self.horizon!r}: must be an integer between 1 and {MAX_HORIZON}")
         for name in ("density", "radius", "dt", "max_speed", "coverage_radius"):
             value = getattr(self, name)
             _require(isinstance(value, (int, float)) and value > 0 and math.isfinite(value),

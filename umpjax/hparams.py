@@ -1,0 +1,326 @@
+"""Typed, validated training hyperparameters: every config block becomes a frozen dataclass
+once, at the boundary, before anything is written or compiled.
+
+`TrainingParams.from_config(config)` checks a whole training config (configs/il.py,
+configs/il_rl.py): unknown fields, the run-level fields, `world` (`WorldParams`), `network`
+and the block of every stage. A bad value is one line, `<field>=<value>: <what is
+allowed>`, e.g. `rl.ramp_epochs=0: must be an integer >= 1`. The dataclasses' defaults are
+the paper's settings; configs/*.py are built from them, so each default exists once, and a
+field missing from an older workdir's config.json takes its default here (the one place
+that migrates old configs).
+
+Each field declares its check in its metadata (`_integer`, `_number`); checks between
+fields live in the block's `_check_fields`. A stage's block is registered in
+`STAGE_PARAMS` under the stage's name (the key of its block in the config): a new stage
+is validated by adding one `Block` subclass and one entry there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import ClassVar
+
+from umpjax.world import WorldParams
+
+SEED_LIMIT = 2**32  # seeds are in [0, 2**32): jax.random.PRNGKey's range on every backend
+
+
+def _integer(low: int, high: int | None = None):
+    """A check: an integer in [low, high] (high None: no upper bound)."""
+    allowed = f">= {low}" if high is None else f"between {low} and {high}"
+
+    def check(name, value):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low \
+                or (high is not None and value > high):
+            raise ValueError(f"{name}={value!r}: must be an integer {allowed}")
+
+    return check
+
+
+def _number(low: float, high: float = math.inf, low_open: bool = False,
+            high_open: bool = False):
+    """A check: a finite number in the interval from low to high (open or closed ends)."""
+    interval = ("(" if low_open else "[") + f"{low:g}, " + (
+        "inf)" if high == math.inf else f"{high:g}" + (")" if high_open else "]"))
+
+    def check(name, value):
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
+            and math.isfinite(value) and (value > low if low_open else value >= low) \
+            and (value < high if high_open else value <= high)
+        if not ok:
+            raise ValueError(f"{name}={value!r}: must be a finite number in {interval}")
+
+    return check
+
+
+def _field(default, check):
+    return dataclasses.field(default=default, metadata={"check": check})
+
+
+_COUNT = _integer(1)
+_RATE = _number(0.0, low_open=True)  # a learning rate: finite, > 0
+_NONNEGATIVE = _number(0.0)
+_FRACTION = _number(0.0, 1.0)
+check_seed = _integer(0, SEED_LIMIT - 1)
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ValueError(message)
+
+
+@dataclasses.dataclass(frozen=True)
+class Block:
+    """A config block as a frozen, hashable dataclass (a valid static jit argument).
+
+    Subclasses declare fields with `_field(default, check)` and set `name` (the block's key
+    in the config, the prefix of its error messages).
+    """
+
+    name: ClassVar[str] = ""
+    # The stage whose exported policy a stage starts from (None: from scratch).
+    starts_from: ClassVar[str | None] = None
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            field.metadata["check"](self._qualified(field.name), getattr(self, field.name))
+        self._check_fields()
+
+    def _qualified(self, field: str) -> str:
+        return f"{self.name}.{field}" if self.name else field
+
+    def _check_fields(self) -> None:
+        """Checks between fields (each field alone is checked already)."""
+
+    @classmethod
+    def _migrate(cls, values: dict) -> dict:
+        """Fills fields that configs written by older versions lack (default: the field's
+        default, which is the setting those versions used)."""
+        return values
+
+    @classmethod
+    def from_config(cls, config) -> "Block":
+        """Builds the block from a mapping of its fields; an unknown field is an error."""
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        refuse_unknown(cls.name, config, known)
+        values = {name: config[name] for name in known if name in config}
+        for name, value in values.items():  # JSON and flags may write 3.0 for 3
+            if isinstance(known[name].default, int) and isinstance(value, float) \
+                    and value.is_integer():
+                values[name] = int(value)
+        return cls(**cls._migrate(values))
+
+    def to_config_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def refuse_unknown(block: str, config, known) -> None:
+    """ValueError naming the first field of `config` not in `known` ('il.foo')."""
+    for name in config.keys():
+        if name not in known:
+            where = f"{block}.{name}" if block else name
+            raise ValueError(f"{where}: no such config field; known: "
+                             f"{', '.join(sorted(known))}")
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkParams(Block):
+    """Paper §IV-A: L=5 layers, K=3 filter taps, F=128, L_MLP=3, G=256 (actor and critics)."""
+
+    name: ClassVar[str] = "network"
+    features: int = _field(128, _COUNT)
+    filter_taps: int = _field(3, _COUNT)
+    num_layers: int = _field(5, _COUNT)
+    mlp_layers: int = _field(3, _COUNT)
+    mlp_features: int = _field(256, _COUNT)
+
+
+@dataclasses.dataclass(frozen=True)
+class ILParams(Block):
+    """Imitation learning (§III-B, §IV-A): AdamW lr 5e-4, weight decay 1e-8, batch 512
+    states, 161 epochs of 100 trajectories, a buffer of 100,000 states;
+    β(epoch) = 0.5·0.99^epoch (authors' code)."""
+
+    name: ClassVar[str] = "il"
+    epochs: int = _field(161, _COUNT)
+    trajectories: int = _field(100, _COUNT)
+    buffer_size: int = _field(100_000, _COUNT)
+    batch_size: int = _field(512, _COUNT)
+    updates_per_epoch: int = _field(40, _COUNT)
+    learning_rate: float = _field(5e-4, _RATE)
+    # != learning_rate: cosine decay to it over all updates (umpjax.imitation).
+    learning_rate_final: float = _field(5e-4, _RATE)
+    weight_decay: float = _field(1e-8, _NONNEGATIVE)
+    expert_prob: float = _field(0.5, _FRACTION)
+    expert_decay: float = _field(0.99, _FRACTION)
+    # σ of the noise on the driver's applied action (DART); 0 in the paper.
+    action_noise: float = _field(0.0, _NONNEGATIVE)
+    # Fraction of the sampled states whose observed velocity is zeroed; 0 in the paper.
+    velocity_dropout: float = _field(0.0, _FRACTION)
+    # The exported policy averages the parameters after each of the last this many
+    # epochs (stochastic weight averaging); 1 in the paper: the last epoch's.
+    average_epochs: int = _field(1, _COUNT)
+    # Trajectories rolled out per batch, batches one after the other (0: all at once).
+    rollout_group: int = _field(0, _integer(0))
+
+    def _check_fields(self):
+        _require(self.batch_size <= self.buffer_size,
+                 f"il.buffer_size={self.buffer_size!r}: must be >= "
+                 f"il.batch_size={self.batch_size} (a batch is drawn from the buffer)")
+        _require(self.average_epochs <= self.epochs,
+                 f"il.average_epochs={self.average_epochs!r}: must be between 1 (export the "
+                 f"last epoch's parameters) and il.epochs={self.epochs}")
+        _require(not self.rollout_group or self.trajectories % self.rollout_group == 0,
+                 f"il.rollout_group={self.rollout_group!r}: must be 0 (all trajectories in "
+                 f"one batch) or divide il.trajectories={self.trajectories}")
+
+    @classmethod
+    def _migrate(cls, values):
+        # Before learning_rate_final existed the rate was constant.
+        if "learning_rate" in values:
+            values.setdefault("learning_rate_final", values["learning_rate"])
+        return values
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3Params(Block):
+    """TD3 fine-tuning (§IV-B): actor frozen for 100 epochs (critic lr 1e-4), then 50
+    epochs of linear ramp to actor 1e-5 / critic 5e-5, constant to epoch 500; α=30, β=0.1
+    (eq. 17); τ=0.005, policy delay 2, γ=0.99; the rest as in IL. Noise scales
+    (unspecified in the paper) are TD3's defaults relative to u_max = 0.5 m/s:
+    exploration σ = 0.1·a_max, target smoothing σ = 0.2·a_max clipped at 0.5·a_max."""
+
+    name: ClassVar[str] = "rl"
+    starts_from: ClassVar[str | None] = "il"
+    epochs: int = _field(500, _COUNT)
+    actor_frozen_epochs: int = _field(100, _integer(0))
+    ramp_epochs: int = _field(50, _COUNT)
+    critic_lr: float = _field(1e-4, _RATE)
+    critic_lr_final: float = _field(5e-5, _RATE)
+    actor_lr_final: float = _field(1e-5, _RATE)
+    trajectories: int = _field(100, _COUNT)
+    buffer_size: int = _field(100_000, _COUNT)
+    batch_size: int = _field(512, _COUNT)
+    updates_per_epoch: int = _field(40, _COUNT)
+    weight_decay: float = _field(1e-8, _NONNEGATIVE)
+    alpha: float = _field(30.0, _NONNEGATIVE)
+    beta: float = _field(0.1, _number(0.0, low_open=True))
+    gamma: float = _field(0.99, _number(0.0, 1.0, low_open=True))
+    tau: float = _field(0.005, _number(0.0, 1.0, low_open=True))
+    policy_delay: int = _field(2, _COUNT)
+    explore_noise: float = _field(0.05, _NONNEGATIVE)
+    target_noise: float = _field(0.1, _NONNEGATIVE)
+    target_noise_clip: float = _field(0.25, _NONNEGATIVE)
+    # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/td3.py).
+    bc_weight: float = _field(0.0, _NONNEGATIVE)
+
+    def _check_fields(self):
+        _require(self.batch_size <= self.buffer_size,
+                 f"rl.buffer_size={self.buffer_size!r}: must be >= "
+                 f"rl.batch_size={self.batch_size} (a batch is drawn from the buffer)")
+        _require(self.policy_delay <= self.updates_per_epoch,
+                 f"rl.policy_delay={self.policy_delay!r}: must be <= "
+                 f"rl.updates_per_epoch={self.updates_per_epoch} (the actor updates every "
+                 f"policy_delay critic updates, at least once an epoch)")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunParams(Block):
+    """The run-level fields of a training config."""
+
+    stages: str = _field("il", lambda name, value: parse_stages(value))  # 'il', 'il,rl' 
+    seed: int = _field(0, check_seed)
+    eval_sims: int = _field(10, _COUNT)  # paper: 10 simulations after each epoch (Fig. 2)
+    eval_seed: int = _field(10_000, check_seed)  # held-out: training draws from `seed`
+    # Epochs per compiled call; Python logs and checkpoints between chunks.
+    epochs_per_chunk: int = _field(1, _COUNT)
+    # The expert re-solves states that the GNN visited: start each warm solve at ε = 0.01 m
+    # (see umpjax.policies.lsap_solve); the result is still ε_final-optimal.
+    expert_warm_eps_start: float = _field(0.01, _number(0.0, low_open=True))
+
+
+# Stage name (its key in the config and in checkpoints.STAGES) -> its block.
+STAGE_PARAMS: dict[str, type[Block]] = {"il": ILParams, "rl": TD3Params}
+_BLOCKS = ("world", "network", *STAGE_PARAMS)
+
+# Fields that change how often a run logs and checkpoints, not what it computes: a rerun of a
+# workdir may change them when asked to (train.py --allow_config_change).
+LOGGING_FIELDS = ("epochs_per_chunk",)
+
+
+def parse_stages(value) -> tuple[str, ...]:
+    """'il,rl' -> ('il', 'rl'); ValueError naming the value."""
+    stages = tuple(s.strip() for s in str(value).split(",") if s.strip())
+    allowed = ", ".join(STAGE_PARAMS)
+    for stage in stages:
+        _require(stage in STAGE_PARAMS, f"stages={value!r}: unknown stage {stage!r}; "
+                                        f"allowed: {allowed} (comma-separated, in order)")
+    _require(bool(stages), f"stages={value!r}: name at least one of {allowed}")
+    _require(len(set(stages)) == len(stages), f"stages={value!r}: a stage appears twice")
+    return stages
+
+
+def world_from_config(config) -> WorldParams:
+    """`WorldParams` of a `world` block; errors name the field as `world.<field>`."""
+    known = {f.name for f in dataclasses.fields(WorldParams)}
+    refuse_unknown("world", config, known)
+    try:
+        return WorldParams.from_config(config)
+    except ValueError as error:
+        raise ValueError(f"world.{error}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingParams:
+    """A whole validated training config."""
+
+    run: RunParams
+    world: WorldParams
+    network: NetworkParams
+    blocks: dict[str, Block]  # stage name -> its block, for every block in the config
+
+    @property
+    def stages(self) -> tuple[str, ...]:
+        return parse_stages(self.run.stages)
+
+    @classmethod
+    def from_config(cls, config) -> "TrainingParams":
+        """Validates every field of `config`; raises ValueError with one line."""
+        run_fields = {f.name for f in dataclasses.fields(RunParams)}
+        refuse_unknown("", config, run_fields | set(_BLOCKS))
+        run = RunParams.from_config({k: config[k] for k in run_fields if k in config})
+        stages = parse_stages(run.stages)
+        for stage in stages:
+            _require(stage in config, f"stages={run.stages!r}: the config has no {stage!r} "
+                                      f"block (configs/il_rl.py has every stage's)")
+        for block in ("world", "network"):
+            _require(block in config, f"{block}: the config has no {block!r} block")
+        return cls(run=run, world=world_from_config(config["world"]),
+                   network=NetworkParams.from_config(config["network"]),
+                   blocks={stage: params.from_config(config[stage])
+                           for stage, params in STAGE_PARAMS.items() if stage in config})
+
+
+def flatten(params: TrainingParams, stages) -> dict:
+    """'field' (run), 'world.field', 'network.field' and '<stage>.field' for each of
+    `stages` -> value; a stage without a block maps '<stage>' to 'absent'. The run's
+    `stages` is left out: running fewer or more stages changes no stage's numbers."""
+    flat = {name: value for name, value in dataclasses.asdict(params.run).items()
+            if name != "stages"}
+    blocks = {"world": params.world, "network": params.network} | {
+        stage: params.blocks.get(stage) for stage in stages}
+    for block, values in blocks.items():
+        if values is None:
+            flat[block] = "absent"
+        else:
+            flat.update({f"{block}.{k}": v for k, v in dataclasses.asdict(values).items()})
+    return flat
+
+
+def differences(old: TrainingParams, new: TrainingParams, stages) -> dict:
+    """name -> (old value, new value) of the fields of `flatten` that differ."""
+    a, b = flatten(old, stages), flatten(new, stages)
+    return {name: (a.get(name, "absent"), b.get(name, "absent"))
+            for name in list(a) + [n for n in b if n not in a]
+            if a.get(name, "absent") != b.get(name, "absent")}
