@@ -10,27 +10,21 @@ Writes DIR/results.json (SPEC §8), coverage.npz, table.md and figures (see
 umpjax/evaluation.py).
 """
 
-import sys
+from absl import app, flags, logging
 
-from absl import app, flags
-from ml_collections import config_flags
-
-from umpjax import evaluation
+from umpjax import cli, evaluation
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
-config_flags.DEFINE_config_file("config", None, "Evaluation configuration file.",
-                                lock_config=True)
+cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
 flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
-    try:
-        evaluation.evaluate(flags.FLAGS.config, _WORKDIR.value)
-    except ValueError as error:  # a bad config: one line, no traceback
-        sys.exit(f"error: {error}")
+    logging.set_verbosity(logging.ERROR)  # orbax logs every file it reads at INFO
+    evaluation.evaluate(flags.FLAGS.config, _WORKDIR.value)
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

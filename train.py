@@ -1,18 +1,24 @@
 """Train the GNN policy: `python train.py --config=configs/il_rl.py --workdir=runs/il_rl`.
 
 Override any number with `--config.key=value` (e.g. `--config.il.epochs=10`). A run
-killed and started again with the same workdir resumes from its last checkpoint.
+killed and started again with the same workdir resumes from its last checkpoint; a workdir
+keeps the config it was trained with (a different one is refused, naming the fields).
 """
 
-import sys
+import os
 
 from absl import app, flags, logging
-from ml_collections import config_flags
 
+from umpjax import cli
 from umpjax.training import train_and_evaluate
 
-config_flags.DEFINE_config_file("config", "configs/il_rl.py", "Training configuration.")
+cli.define_config_file(
+    "config", os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs", "il_rl.py"),
+    "Training configuration.")
 flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and plots.")
+flags.DEFINE_bool("allow_config_change", False,
+                  "Let a rerun of a workdir change the fields that only set how often it logs "
+                  "and checkpoints (umpjax.hparams.LOGGING_FIELDS).")
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -20,11 +26,9 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     logging.set_verbosity(logging.ERROR)  # orbax logs every file it writes at INFO
-    try:
-        train_and_evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
-    except (ValueError, FileNotFoundError) as error:
-        sys.exit(f"error: {error}")
+    train_and_evaluate(flags.FLAGS.config, flags.FLAGS.workdir,
+                       allow_config_change=flags.FLAGS.allow_config_change)
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -12,23 +12,16 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import time
 
-from absl import app, flags
+from absl import flags
 
 from configs import evaluate as evaluate_configs
-from umpjax import checkpoints, evaluation
+from umpjax import checkpoints, cli, evaluation
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
 flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
-
-
-def _stages(workdir: str) -> list[str]:
-    return [s for s in checkpoints.STAGES
-            if os.path.isdir(checkpoints.stage_dir(workdir, s))
-            and checkpoints.manager(workdir, s).latest_step() is not None]
 
 
 def _image(path: str, out_dir: str, caption: str) -> str:
@@ -43,7 +36,7 @@ def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=pr
     *_overrides: fields of configs/evaluate.py to change in each evaluation (the tests use
     them to shrink the world).
     """
-    stages = _stages(workdir)
+    stages = checkpoints.trained_stages(workdir)
     if not stages:
         raise FileNotFoundError(f"workdir={workdir!r}: no checkpoints; run train.py first")
     out = os.path.join(workdir, "paper")
@@ -53,13 +46,15 @@ def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=pr
     table1 = evaluate_configs.get_config()
     table1.update(policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
                   checkpoint=workdir, num_sims=num_sims, **(table1_overrides or {}))
-    log(f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
-        f"{num_sims} simulations")
-    evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
-
     grid = evaluate_configs.get_config("grid")
     grid.update(policies=grid_policy or learned[-1], checkpoint=workdir, num_sims=num_sims,
                 **(grid_overrides or {}))
+    for config in (table1, grid):  # both refused before either runs
+        evaluation.parse_config(config)
+
+    log(f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
+        f"{num_sims} simulations")
+    evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
     log(f"grid: {grid.policies} over N={grid.n_agents} × ρ={grid.density}")
     evaluation.evaluate(grid, os.path.join(out, "grid"), log=log)
 
@@ -108,12 +103,9 @@ def main(argv):
     from absl import logging
 
     logging.set_verbosity(logging.ERROR)
-    try:
-        write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy)
-    except (ValueError, FileNotFoundError) as error:
-        sys.exit(f"error: {error}")
+    write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy)
 
 
 if __name__ == "__main__":
     flags.mark_flags_as_required(["workdir"])
-    app.run(main)
+    cli.run(main)

@@ -1,0 +1,69 @@
+"""The command lines' frame: every expected failure (a bad flag, config file or field, a
+bad workdir or checkpoint) is one line `error: ...` on stderr and exit status 1, no
+traceback.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+
+from absl import app, flags
+from ml_collections import config_flags
+
+# Raised for bad input: configs, workdirs, checkpoints, files (a config file that does not
+# load surfaces as an OSError where the config is first read).
+ERRORS = (ValueError, OSError)
+
+
+def _last_line(error: BaseException) -> str:
+    """ml_collections nests a whole traceback in some messages: its last line is the cause."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return lines[-1] if lines else type(error).__name__
+
+
+def _unknown_field(argv, error: BaseException) -> str:
+    """'config.il.foo: no such config field' for ml_collections' bare AttributeError (its
+    message: the quoted field, maybe a suggestion)."""
+    missing = re.search(r"[A-Za-z_][A-Za-z0-9_]*", str(error))
+    missing = missing.group(0) if missing else str(error)
+    suggestion = re.search(r'Did you mean "([^"]+)"', str(error))
+    hint = f"; did you mean {suggestion.group(1)}?" if suggestion else ""
+    where = missing
+    for arg in argv[1:]:
+        name = arg.split("=", 1)[0].lstrip("-")
+        if name.startswith("config") and missing in name.split("."):
+            where = name
+            break
+    return f"{where}: no such config field{hint}"
+
+
+def define_config_file(name: str, default: str | None, help_string: str, **kwargs):
+    """`config_flags.DEFINE_config_file` with one-line errors: with a default file,
+    ml_collections applies the `--config.<field>=value` overrides of sys.argv here."""
+    try:
+        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
+    except (AttributeError, KeyError) as error:
+        sys.exit(f"error: {_unknown_field(sys.argv, error)}")
+
+
+def parse_flags(argv):
+    """absl's flag parsing, each error in one line."""
+    try:
+        return flags.FLAGS(argv)
+    except (AttributeError, KeyError) as error:
+        sys.exit(f"error: {_unknown_field(argv, error)}")
+    except (flags.Error, *ERRORS) as error:
+        sys.exit(f"error: {_last_line(error)}")
+
+
+def run(main) -> None:
+    """app.run(main) with one-line errors."""
+
+    def checked(argv):
+        try:
+            main(argv)
+        except ERRORS as error:
+            sys.exit(f"error: {_last_line(error)}")
+
+    app.run(checked, flags_parser=parse_flags)
