@@ -10,13 +10,20 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from typing import Any
 
 import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
+from umpjax.finite import nonfinite_leaves
+
 STAGES = ("il", "rl")
+
+
+def warn(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 def stage_dir(workdir: str, stage: str) -> str:
@@ -36,19 +43,65 @@ def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> N
     mngr.wait_until_finished()
 
 
-def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None):
-    """(state, record) at `epoch` (default the latest), shaped like the pytree `like`."""
-    epoch = mngr.latest_step() if epoch is None else epoch
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    try:
-        restored = mngr.restore(epoch, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()))
-    except ValueError as error:  # orbax lists every key of both trees: keep the first line
-        reason = str(error).split(". Expected", 1)[0].split("\n", 1)[0]
-        raise ValueError(f"checkpoint {mngr.directory}/{epoch}: its state does not fit this "
-                         f"version's learner ({reason}); it was written by another version "
-                         f"or config: train again in a new workdir") from None
+def _restore_step(mngr: ocp.CheckpointManager, abstract: Any, epoch: int):
+    restored = mngr.restore(epoch, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()))
     return restored.state, restored.record
+
+
+def _does_not_fit(error: Exception) -> bool:
+    """orbax's error for a state of another shape or structure (a plain ValueError; a
+    truncated JSON file raises its subclass JSONDecodeError, a missing item KeyError)."""
+    return type(error) is ValueError
+
+
+def _first_line(error: Exception) -> str:
+    return f"{type(error).__name__}: {str(error).strip().splitlines()[0][:160]}" \
+        if str(error).strip() else type(error).__name__
+
+
+def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None,
+            warn=warn):
+    """(state, record) at `epoch` (default: the newest intact step), shaped like the pytree
+    `like`.
+
+    A step that cannot be read (a data file deleted or truncated, `state/` removed, files
+    of 0 bytes) is skipped with one line to `warn` naming it, and the next older step is
+    tried. ValueError in one line when no step can be read, or when the steps hold a state
+    of another shape (another version or config).
+    """
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    steps = [epoch] if epoch is not None else sorted(mngr.all_steps(), reverse=True)
+    failures = []
+    for step in steps:
+        try:
+            state, record = _restore_step(mngr, abstract, step)
+        except Exception as error:  # noqa: BLE001 — orbax raises a zoo of types on bad files
+            failures.append((step, error))
+            continue
+        for bad, error in failures:
+            warn(f"warning: checkpoint {mngr.directory}/{bad} is unreadable "
+                 f"({_first_line(error)}); using step {step}")
+        return state, record
+    fit = [(step, error) for step, error in failures if _does_not_fit(error)]
+    if fit:  # orbax lists every key of both trees: keep the first line
+        step, error = fit[0]
+        reason = str(error).split(". Expected", 1)[0].split("\n", 1)[0]
+        raise ValueError(f"checkpoint {mngr.directory}/{step}: its state does not fit this "
+                         f"version's learner ({reason}); it was written by another version "
+                         f"or config: train again in a new workdir")
+    raise ValueError(f"checkpoint {mngr.directory}: no intact step ("
+                     + "; ".join(f"{step}: {_first_line(error)}" for step, error in failures)
+                     + "); train again in a new workdir")
+
+
+def discard_after(mngr: ocp.CheckpointManager, epoch: int, warn=warn) -> None:
+    """Deletes the steps newer than `epoch` (unreadable ones that a resumed run skipped),
+    so that training can write those steps again."""
+    for step in mngr.all_steps():
+        if step > epoch:
+            warn(f"warning: deleting the unreadable checkpoint {mngr.directory}/{step}")
+            mngr.delete(step)
 
 
 def write_config(workdir: str, config: ml_collections.ConfigDict) -> None:
@@ -68,18 +121,27 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: no config.json there; pass the --workdir of a "
             f"train.py run")
-    with open(path) as f:
-        return ml_collections.ConfigDict(json.load(f))
+    try:
+        with open(path) as f:
+            return ml_collections.ConfigDict(json.load(f))
+    except (OSError, ValueError, TypeError) as error:
+        raise ValueError(f"{path}: not a training config written by train.py "
+                         f"({_first_line(error)})") from None
+
+
+def trained_stages(workdir: str) -> list[str]:
+    """The stages of `STAGES` with at least one checkpoint step in `workdir`, in order."""
+    return [stage for stage in STAGES if os.path.isdir(stage_dir(workdir, stage))
+            and manager(workdir, stage).latest_step() is not None]
 
 
 def latest_stage(workdir: str) -> str:
     """The last stage with a checkpoint ('rl' after fine-tuning, else 'il')."""
-    for stage in reversed(STAGES):
-        if os.path.isdir(stage_dir(workdir, stage)) and manager(workdir, stage).latest_step() \
-                is not None:
-            return stage
-    raise FileNotFoundError(f"checkpoint={workdir!r}: no checkpoint of any stage "
-                            f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}")
+    stages = trained_stages(workdir)
+    if not stages:
+        raise FileNotFoundError(f"checkpoint={workdir!r}: no checkpoint of any stage "
+                                f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}")
+    return stages[-1]
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
@@ -95,6 +157,11 @@ def load_actor_params(workdir: str, stage: str | None = None):
                                 f"{stage_dir(workdir, stage)}")
     actor, like = training.abstract_stage_state(config, stage)
     state, record = restore(mngr, like)
+    bad = nonfinite_leaves(state.policy_params)
+    if bad:
+        raise ValueError(f"checkpoint {stage_dir(workdir, stage)}/{record['epoch']}: the "
+                         f"policy's parameters are not finite (NaN or Inf in {bad[0]}); "
+                         f"it diverged in training: train again with other settings")
     return actor, state.policy_params, record
 
 
