@@ -25,13 +25,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from umpjax import plots, policies, rollout
+from umpjax import hparams, memory, plots, policies, rollout, workdirs
 from umpjax.world import WorldParams
 
 LEARNED = {"gnn": None, "gnn_il": "il", "gnn_rl": "rl"}  # policy name -> checkpoint stage
 _ALLOWED = "lsap, capt, hop0, hopD (D >= 1, e.g. hop1), gnn, gnn_il, gnn_rl"
 _WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams)
                       if f.name not in ("n_agents", "density"))
+_FIELDS = ("policies", "checkpoint", "n_agents", "density", "num_sims", "seed", "chunk",
+           "gif", *_WORLD_FIELDS)
+# The world's fields that shape a learned policy's input: the observation holds the k
+# nearest goals and robots (SPEC §1); the radii, dt and the rest do not enter it.
+SENSING_FIELDS = ("k",)
 METRICS = ("discounted_coverage", "collisions", "near_collisions")
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
@@ -140,7 +145,9 @@ def _positive_int(config, name: str, default: int) -> int:
     return value
 
 
-def _learned_stages(names: Sequence[str], checkpoint: str) -> dict:
+def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -> dict:
+    """Learned policy name -> its checkpoint stage; refuses a world whose sensing differs
+    from the one the checkpoint was trained in."""
     learned = [n for n in names if n in LEARNED]
     if not learned:
         return {}
@@ -152,6 +159,16 @@ def _learned_stages(names: Sequence[str], checkpoint: str) -> dict:
         raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
     from umpjax import checkpoints  # only learned policies need orbax and the trainers
 
+    try:
+        trained = hparams.world_from_config(checkpoints.read_config(checkpoint).world)
+    except (FileNotFoundError, AttributeError) as error:
+        raise ValueError(f"checkpoint={checkpoint!r}: {error}") from None
+    for field in SENSING_FIELDS:
+        if getattr(world, field) != getattr(trained, field):
+            raise ValueError(f"{field}={getattr(world, field)!r}: the policies in "
+                             f"checkpoint={checkpoint!r} were trained with world.{field}="
+                             f"{getattr(trained, field)!r}; evaluate with --config.{field}="
+                             f"{getattr(trained, field)!r}")
     stages = {}
     for name in learned:
         try:
@@ -171,38 +188,44 @@ def parse_config(config) -> Plan:
     Every world of the grid is built here, so a bad N, ρ or k fails before anything runs.
     Raises ValueError with one line naming the bad value and what is allowed.
     """
+    hparams.refuse_unknown("", config, _FIELDS)
     names = parse_policies(config.get("policies", "lsap,capt,hop0,hop1"))
     ns = parse_ints("n_agents", config.get("n_agents", "100"))
     densities = parse_floats("density", config.get("density", "1.0"))
     num_sims = _positive_int(config, "num_sims", 50)
     chunk = _positive_int(config, "chunk", 50)
     seed = config.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed={seed!r}: must be an integer >= 0")
+    hparams.check_seed("seed", seed)
     world = WorldParams.from_config(
         {name: config[name] for name in _WORLD_FIELDS if name in config}
         | {"n_agents": ns[0], "density": densities[0]})
     for n in ns:
         for density in densities:
             world.replace(n_agents=n, density=density)  # validates (raises ValueError)
+    sims_per_call = _chunks(num_sims, chunk)[1]
+    memory.check(memory.rollout_bytes(max(ns), sims_per_call, world.horizon),
+                 f"n_agents={max(ns)}, horizon={world.horizon}: a compiled call of "
+                 f"{sims_per_call} simulations", "n_agents, horizon or chunk")
     checkpoint = str(config.get("checkpoint", "") or "")
     return Plan(policies=names, n_agents=ns, densities=densities, num_sims=num_sims,
                 seed=seed, chunk=chunk, gif=bool(config.get("gif", False)),
-                checkpoint=checkpoint, world=world, stages=_learned_stages(names, checkpoint))
+                checkpoint=checkpoint, world=world,
+                stages=_learned_stages(names, checkpoint, world))
 
 
 # --------------------------------------------------------------------------- running
 
 
-def make_policy(name: str, params: WorldParams, plan: Plan) -> policies.Policy:
-    if name in LEARNED:
-        from umpjax import checkpoints
+def load_learned(plan: Plan) -> dict:
+    """Learned policy name -> its `Policy`, loaded before any cell runs (a checkpoint that
+    cannot be read, or holds non-finite parameters, is refused before any work)."""
+    from umpjax import checkpoints
 
-        try:
-            return checkpoints.load_policy(plan.checkpoint, params, stage=plan.stages[name])
-        except FileNotFoundError as error:
-            raise ValueError(str(error)) from None
-    return policies.baseline(name, params)
+    try:
+        return {name: checkpoints.load_policy(plan.checkpoint, plan.world, stage=stage)
+                for name, stage in plan.stages.items()}
+    except FileNotFoundError as error:
+        raise ValueError(str(error)) from None
 
 
 def cell_keys(seed: int, n_agents: int, density: float, count: int) -> jax.Array:
@@ -449,24 +472,75 @@ def write_gif(name: str, params: WorldParams, result: CellResult, workdir: str) 
         dt=params.dt, title=f"{name} N={params.n_agents} ρ={params.density:g}")
 
 
-def write_results(rows: Sequence[dict], curves: dict, plan: Plan, workdir: str) -> str:
-    """results.json, coverage.npz and table.md of the rows so far; returns the table."""
-    results = {"rows": list(rows), "config": {
-        "seed": plan.seed, "world": dataclasses.asdict(plan.world) | {
-            "n_agents": list(plan.n_agents), "density": list(plan.densities)},
-        "checkpoint": plan.checkpoint, "stages": plan.stages}}
+def _row_key(row: dict) -> tuple:
+    return row["policy"], row["n_agents"], row["density"]
+
+
+def merge_rows(old: Sequence[dict], new: Sequence[dict]) -> list[dict]:
+    """The rows of an earlier run with each (policy, N, ρ) that `new` has replaced in place,
+    then `new`'s other rows."""
+    fresh = {_row_key(row): row for row in new}
+    merged = [fresh.pop(_row_key(row), row) for row in old]
+    return merged + [row for row in new if _row_key(row) in fresh]
+
+
+def _results_config(plan: Plan) -> dict:
+    return {"seed": plan.seed, "world": dataclasses.asdict(plan.world)}
+
+
+def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
+    """(rows, curves) that earlier runs left in `workdir`, to be merged with this run's;
+    ValueError in one line if they come from another seed, world or checkpoint."""
     path = os.path.join(workdir, "results.json")
-    with open(path + ".tmp", "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(path + ".tmp", path)  # a reader never sees half a file
-    cells = [curves[r["policy"], r["n_agents"], r["density"]] for r in rows]
-    np.savez(os.path.join(workdir, "coverage.npz"),
-             policy=np.array([r["policy"] for r in rows]),
-             n_agents=np.array([r["n_agents"] for r in rows]),
-             density=np.array([r["density"] for r in rows]),
-             mean=np.stack([mean for mean, _ in cells]),
-             std=np.stack([std for _, std in cells]),
-             time=plan.world.dt * np.arange(plan.world.horizon + 1))
+    if not os.path.exists(path):
+        return [], {}
+    try:
+        results = load_results(workdir)
+        data = np.load(os.path.join(workdir, "coverage.npz"))
+        curves = {(str(p), int(n), float(d)): (m, s) for p, n, d, m, s in zip(
+            data["policy"], data["n_agents"], data["density"], data["mean"], data["std"])}
+        before = {"seed": results["config"]["seed"], "world": {
+            k: v for k, v in results["config"]["world"].items()
+            if k not in ("n_agents", "density")}}
+        rows = list(results["rows"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{path}: not results of evaluate.py, or coverage.npz beside it "
+                         f"is missing ({type(error).__name__}: {error}); use a new "
+                         f"workdir") from None
+    now = _results_config(plan)
+    now["world"] = {k: v for k, v in now["world"].items() if k not in ("n_agents", "density")}
+    changed = [f"{k}={now['world'][k]!r} (was {v!r})" for k, v in before["world"].items()
+               if now["world"].get(k) != v]
+    if before["seed"] != plan.seed:
+        changed.insert(0, f"seed={plan.seed!r} (was {before['seed']!r})")
+    old_checkpoint = results["config"].get("checkpoint", "")
+    if plan.stages and old_checkpoint and old_checkpoint != plan.checkpoint:
+        changed.append(f"checkpoint={plan.checkpoint!r} (was {old_checkpoint!r})")
+    if changed:
+        raise ValueError(f"workdir={workdir!r}: its results.json holds an evaluation with "
+                         f"another config: {', '.join(changed)}; use a new workdir")
+    return rows, curves
+
+
+def write_results(rows: Sequence[dict], curves: dict, plan: Plan, workdir: str) -> str:
+    """results.json, coverage.npz and table.md of `rows` (each file replaced atomically);
+    returns the table."""
+    config = _results_config(plan)
+    config["world"] |= {"n_agents": sorted({r["n_agents"] for r in rows}),
+                        "density": sorted({r["density"] for r in rows})}
+    workdirs.write_json_atomic(os.path.join(workdir, "results.json"), {
+        "rows": list(rows),
+        "config": config | {"checkpoint": plan.checkpoint, "stages": plan.stages}})
+    cells = [curves[_row_key(r)] for r in rows]
+    path = os.path.join(workdir, "coverage.npz")
+    with open(path + ".tmp", "wb") as f:
+        np.savez(f, policy=np.array([r["policy"] for r in rows]),
+                 n_agents=np.array([r["n_agents"] for r in rows]),
+                 density=np.array([r["density"] for r in rows]),
+                 mean=np.stack([mean for mean, _ in cells]),
+                 std=np.stack([std for _, std in cells]),
+                 time=plan.world.dt * np.arange(plan.world.horizon + 1))
+    os.replace(path + ".tmp", path)
     table = format_table(rows)
     with open(os.path.join(workdir, "table.md"), "w") as f:
         f.write(table)
@@ -481,19 +555,27 @@ def evaluate(config, workdir: str, log=_print) -> dict:
     """Runs every (policy, N, ρ) cell of `config` and writes the reports into `workdir`.
 
     results.json, coverage.npz and table.md are rewritten after every cell, so a killed
-    run keeps what it finished. Returns the contents of results.json. Raises ValueError
-    on a bad config.
+    run keeps what it finished; rows of earlier runs in `workdir` are kept unless this
+    run replaces their (policy, N, ρ). One run at a time holds the workdir. Returns the
+    contents of results.json. Raises ValueError on a bad config.
     """
     plan = parse_config(config)
-    os.makedirs(workdir, exist_ok=True)
-    rows, curves, learned_cells = [], {}, {}
+    learned_policies = load_learned(plan)
+    with workdirs.lock(workdir):
+        return _evaluate(plan, learned_policies, workdir, log)
+
+
+def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
+    earlier, curves = previous_results(workdir, plan)
+    rows, learned_cells = [], {}
     total = len(plan.cells) * len(plan.policies)
     for cell, (n, density) in enumerate(plan.cells):
         params = plan.params(n, density)
         for name in plan.policies:
             record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
             learned = name in LEARNED
-            result = run_cell(make_policy(name, params, plan), params, plan.seed,
+            policy = learned_policies[name] if learned else policies.baseline(name, params)
+            result = run_cell(policy, params, plan.seed,
                               plan.num_sims, plan.chunk, record_first=record,
                               cache_key=(name, plan.checkpoint) if learned else name,
                               cache=learned_cells if learned else None)
@@ -511,7 +593,7 @@ def evaluate(config, workdir: str, log=_print) -> dict:
                 start = time.perf_counter()
                 path = write_gif(name, params, result, workdir)
                 log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
-            table = write_results(rows, curves, plan, workdir)
+            table = write_results(merge_rows(earlier, rows), curves, plan, workdir)
 
     if plan.is_grid:
         write_grid_tables(rows, plan, workdir, "table2", "collisions_per_100",

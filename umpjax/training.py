@@ -18,38 +18,27 @@ import jax
 import ml_collections
 import numpy as np
 
-from umpjax import checkpoints, plots
+from umpjax import checkpoints, finite, hparams, memory, plots, workdirs
 from umpjax.tensorboard import SummaryWriter
 from umpjax.world import WorldParams
 
 
 def world_from_config(config) -> WorldParams:
-    return WorldParams.from_config(config.world)
-
-
-def stages_of(config) -> list[str]:
-    stages = [s.strip() for s in str(config.stages).split(",") if s.strip()]
-    for stage in stages:
-        if stage not in checkpoints.STAGES:
-            raise ValueError(f"stages={config.stages!r}: unknown stage {stage!r}; allowed: "
-                             f"{', '.join(checkpoints.STAGES)} (comma-separated, in order)")
-    if not stages:
-        raise ValueError(f"stages={config.stages!r}: name at least one of "
-                         f"{', '.join(checkpoints.STAGES)}")
-    return stages
+    return hparams.world_from_config(config.world)
 
 
 def make_stage(config, stage: str, world: WorldParams, init_actor_params=None):
     """(learner, init_fn(key), total epochs) of a stage; RL starts from `init_actor_params`."""
+    epochs = hparams.STAGE_PARAMS[stage].from_config(config[stage]).epochs
     if stage == "il":
         from umpjax.imitation import make_imitation
 
         learner = make_imitation(config, world)
-        return learner, learner.init, config.il.epochs
+        return learner, learner.init, epochs
     from umpjax.td3 import make_td3
 
     learner = make_td3(config, world)
-    return learner, lambda key: learner.init(key, init_actor_params), config.rl.epochs
+    return learner, lambda key: learner.init(key, init_actor_params), epochs
 
 
 def abstract_stage_state(config, stage: str):
@@ -93,15 +82,46 @@ def _progress(stage, epoch, total, row, rate, eta):
           f"{_format_duration(eta)}", flush=True)
 
 
-def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_params=None):
-    """Trains one stage to its last epoch, resuming from its latest checkpoint. Returns the
-    params of the policy it exports."""
+def _divergence(stage: str, epoch: int, metrics: dict, state) -> str | None:
+    """The one-line reason to stop after a chunk that ended at `epoch`, if a metric or a
+    parameter is not finite; None if all are."""
+    first = finite.first_nonfinite_epoch(metrics)
+    epochs = len(next(iter(metrics.values())))
+    if first is not None:
+        index, name, value = first
+        return f"{stage} epoch {epoch - epochs + index + 1}: {name}={value}"
+    params = {f: getattr(state, f) for f in state._fields if f.endswith("params")}
+    bad = finite.nonfinite_leaves(params)
+    return f"{stage} epoch {epoch}: {bad[0]} holds NaN or Inf" if bad else None
+
+
+def _check_upstream(stage: str, workdir: str, recorded, upstream) -> None:
+    if recorded is not None and upstream is not None and recorded != upstream:
+        raise ValueError(
+            f"{stage}: trained from {recorded['stage']} epoch {recorded['epoch']}, but "
+            f"{upstream['stage']}'s checkpoint in {workdir} is now epoch "
+            f"{upstream['epoch']}: the stages are out of step; train {stage} in a new "
+            f"workdir")
+
+
+def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_params=None,
+              upstream: dict | None = None):
+    """Trains one stage to its last epoch, resuming from its newest intact checkpoint.
+    Returns the params of the policy it exports.
+
+    upstream: {'stage', 'epoch'} of the checkpoint `init_actor_params` come from; recorded
+    with every checkpoint, and a resumed stage refuses another upstream. Stops with a
+    one-line ValueError at the first chunk whose metrics or parameters are not finite,
+    before checkpointing it: the last finite checkpoint stays the latest.
+    """
     learner, init, total = make_stage(config, stage, world, init_actor_params)
     state = init(stage_key(config.seed, stage))
     mngr = checkpoints.manager(workdir, stage)
     history: list[dict] = []
     if mngr.latest_step() is not None:
         state, record = checkpoints.restore(mngr, state)
+        checkpoints.discard_after(mngr, record["epoch"])
+        _check_upstream(stage, workdir, record.get("upstream"), upstream)
         history = record["history"]
         print(f"[{stage}] resumed from epoch {record['epoch']} in {workdir}", flush=True)
     epoch = int(state.epoch)
@@ -113,12 +133,18 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     os.makedirs(logdir, exist_ok=True)
     writer = SummaryWriter(os.path.join(logdir, stage))
     csv_path = os.path.join(logdir, f"{stage}.csv")
-    chunk = max(1, int(config.epochs_per_chunk))
+    chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
     while epoch < total:
         epochs = min(chunk, total - epoch)
         state, metrics = learner.train_chunk(state, epochs)
         metrics = jax.device_get(metrics)
+        diverged = _divergence(stage, epoch + epochs, metrics, state)
+        if diverged:
+            writer.close()
+            raise ValueError(f"{diverged}: training diverged; stopped, and the last finite "
+                             f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                             f"the learning rates or change the config")
         for i in range(epochs):
             row = {"epoch": epoch + i + 1}
             row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
@@ -127,7 +153,8 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
                                           if k != "epoch"})
         epoch += epochs
         done_here += epochs
-        checkpoints.save(mngr, epoch, state, {"epoch": epoch, "history": history})
+        checkpoints.save(mngr, epoch, state,
+                         {"epoch": epoch, "history": history, "upstream": upstream})
         _write_csv(csv_path, history)
         rate = done_here / (time.time() - started)
         _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
@@ -138,18 +165,55 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     return state.policy_params
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> None:
-    """Runs every stage of `config.stages` in order in one workdir (resumable anywhere)."""
-    stages = stages_of(config)
-    world = world_from_config(config)
-    os.makedirs(workdir, exist_ok=True)
-    checkpoints.write_config(workdir, config)
-    print(f"training {', '.join(stages)} in {workdir}: N={world.n_agents} "
-          f"density={world.density} w={world.width:.2f} T={world.horizon} "
-          f"on {jax.devices()[0].platform}", flush=True)
-    actor_params = None
-    for stage in stages:
-        if stage == "rl" and actor_params is None:
-            _, actor_params, _ = checkpoints.load_actor_params(workdir, "il")
-        actor_params = run_stage(config, stage, workdir, world, actor_params)
+def _check_owned_config(workdir: str, params: hparams.TrainingParams,
+                        allow_config_change: bool) -> None:
+    """A workdir owns the config it was trained with: refuses a config that differs in a
+    field that changes the numbers of a stage already trained there (logging fields
+    only with `allow_config_change`). Blocks of stages not trained yet may change."""
+    path = os.path.join(workdir, "config.json")
+    if not os.path.exists(path):
+        return
+    try:
+        old = hparams.TrainingParams.from_config(checkpoints.read_config(workdir))
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+    changed = hparams.differences(old, params, checkpoints.trained_stages(workdir))
+    allowed = hparams.LOGGING_FIELDS if allow_config_change else ()
+    refused = {name: values for name, values in changed.items() if name not in allowed}
+    if refused:
+        hint = ("; --allow_config_change lets " + ", ".join(hparams.LOGGING_FIELDS)
+                + " change") if set(refused) & set(hparams.LOGGING_FIELDS) else ""
+        raise ValueError(
+            f"workdir={workdir!r} was trained with another config: "
+            + ", ".join(f"{name}={new!r} (was {old!r})" for name, (old, new) in refused.items())
+            + f"; train in a new workdir, or rerun with the config in {path}{hint}")
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str,
+                       allow_config_change: bool = False) -> None:
+    """Runs every stage of `config.stages` in order in one workdir (resumable anywhere).
+
+    Everything is checked before anything is written: every field of the config, the
+    estimated peak memory, the workdir (a writable directory, not in use by another run,
+    and trained so far with this config). Raises ValueError with one line.
+    """
+    params = hparams.TrainingParams.from_config(config)
+    world, stages = params.world, params.stages
+    memory.check(max(memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims)
+                     for stage in stages),
+                 f"world.n_agents={world.n_agents}",
+                 f"world.n_agents or the trajectories, buffer_size, batch_size of "
+                 f"{', '.join(stages)}")
+    with workdirs.lock(workdir):
+        _check_owned_config(workdir, params, allow_config_change)
+        checkpoints.write_config(workdir, config)
+        print(f"training {', '.join(stages)} in {workdir}: N={world.n_agents} "
+              f"density={world.density} w={world.width:.2f} T={world.horizon} "
+              f"on {jax.devices()[0].platform}", flush=True)
+        for stage in stages:
+            upstream, actor_params = params.blocks[stage].starts_from, None
+            if upstream is not None:
+                _, actor_params, record = checkpoints.load_actor_params(workdir, upstream)
+                upstream = {"stage": upstream, "epoch": record["epoch"]}
+            run_stage(config, stage, workdir, world, actor_params, upstream)
     sys.stdout.flush()

@@ -1,0 +1,64 @@
+"""Up-front estimates of peak memory, so that a plan too large for the machine is refused in
+one line before anything compiles (instead of XLA failing to allocate hundreds of GB).
+
+The estimates count the large arrays only and are meant to be the right order of
+magnitude, not XLA's exact peak: per simulation or state rolled out or sensed at once,
+N × N float32 arrays (robot–robot and robot–goal distances, the k-nearest rounds, the
+expert's auction: about `PAIR_BYTES` per pair); per stored world state, its (N, 2)
+fields.
+"""
+
+from __future__ import annotations
+
+import os
+
+PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation
+STATE_BYTES = 48  # per robot of a stored state: positions, goals, velocity, actions, reward
+STEP_BYTES = 16  # per simulation and time step kept: coverage, collisions, ...
+
+
+def rollout_bytes(n_agents: int, simulations: int, horizon: int) -> int:
+    """`simulations` rollouts of N robots over `horizon` steps vmapped in one call."""
+    return simulations * (PAIR_BYTES * n_agents**2 + STEP_BYTES * (horizon + 1))
+
+
+def stage_bytes(world, block, eval_sims: int) -> int:
+    """One training stage: its replay buffer, an epoch's collected states, and the largest
+    of its rollouts (collection, evaluation) and update batches. `block` is a stage's
+    params; fields it lacks (a stage without a buffer) count as 0."""
+    n, horizon = world.n_agents, world.horizon
+    trajectories = getattr(block, "trajectories", 0)
+    at_once = getattr(block, "rollout_group", 0) or trajectories
+    stored = (getattr(block, "buffer_size", 0) + trajectories * horizon) * n * STATE_BYTES
+    batch = 2 * getattr(block, "batch_size", 0) * PAIR_BYTES * n**2  # a state and the next
+    return stored + max(rollout_bytes(n, at_once, horizon),
+                        rollout_bytes(n, eval_sims, horizon), batch)
+
+
+def available_bytes() -> tuple[int, str]:
+    """(bytes, where): the default device's memory limit, or the host's available RAM."""
+    import jax
+
+    device = jax.devices()[0]
+    stats = device.memory_stats() if device.platform != "cpu" else None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"]), f"{device.platform} device memory"
+    try:
+        with open("/proc/meminfo") as f:
+            fields = dict(line.split(":", 1) for line in f)
+        return int(fields["MemAvailable"].split()[0]) * 1024, "available RAM"
+    except (OSError, KeyError, ValueError):
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "RAM"
+
+
+def check(needed: int, subject: str, remedy: str) -> None:
+    """ValueError in one line when `needed` bytes exceed what this machine has.
+
+    subject: the field and value that decide the size ('n_agents=100000'); remedy: what
+    to lower.
+    """
+    available, where = available_bytes()
+    if needed > available:
+        raise ValueError(f"{subject}: needs about {needed / 1e9:.3g} GB at its peak "
+                         f"(estimate), more than the {available / 1e9:.3g} GB of {where}; "
+                         f"lower {remedy}")
