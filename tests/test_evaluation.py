@@ -129,7 +129,8 @@ def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
     np.testing.assert_allclose(c0, c0[0])
 
 
-@pytest.mark.parametrize("overrides, named", [
+# (overrides of tiny_config, what the one-line error must name)
+BAD_EVALUATION_FIELDS = [
     (dict(policies="hop0,astar"), "astar"),
     (dict(policies=""), "policies"),
     (dict(n_agents="abc"), "abc"),
@@ -142,7 +143,15 @@ def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
     (dict(n_agents="3", k=3), "k=3"),
     (dict(policies="gnn"), "checkpoint"),
     (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
-])
+    (dict(horizon=100_000_000), "horizon=100000000: must be an integer between 1 and 100000"),
+    (dict(n_agents="100000"), "n_agents=100000, horizon=10: a compiled call of 2 simulations: "
+                              "needs about"),
+    (dict(seed=99999999999999999999), "seed=99999999999999999999: must be an integer between"),
+    (dict(nagents=5), "nagents: no such config field"),
+]
+
+
+@pytest.mark.parametrize("overrides, named", BAD_EVALUATION_FIELDS)
 def test_bad_configs_are_refused_naming_the_value(overrides, named):
     with pytest.raises(ValueError) as error:
         evaluation.parse_config(tiny_config(**overrides))
@@ -204,3 +213,55 @@ def test_plots_write_files(tmp_path):
 
 def test_rolling_mean_is_trailing():
     np.testing.assert_allclose(plots.rolling_mean(np.arange(5.0), 3), [0, 0.5, 1, 2, 3])
+
+
+def test_successive_runs_merge_their_rows_into_results_json(tmp_path):
+    workdir = str(tmp_path)
+    quiet = dict(log=lambda *a: None)
+    first = evaluation.evaluate(tiny_config(num_sims=1), workdir, **quiet)["rows"]
+    evaluation.evaluate(tiny_config(num_sims=1, policies="lsap"), workdir, **quiet)
+    again = evaluation.evaluate(tiny_config(num_sims=1), workdir, **quiet)["rows"]  # replaced
+    assert [(r["policy"], r["n_agents"]) for r in again] == [("hop0", 6), ("lsap", 6)]
+    assert again[0]["discounted_coverage"] == first[0]["discounted_coverage"]
+    curves = np.load(os.path.join(workdir, "coverage.npz"))
+    assert list(curves["policy"]) == ["hop0", "lsap"] and curves["mean"].shape == (2, 11)
+    assert "| lsap |" in open(os.path.join(workdir, "table.md")).read()
+
+
+def test_results_of_another_world_are_not_merged(tmp_path):
+    workdir = str(tmp_path)
+    evaluation.evaluate(tiny_config(num_sims=1), workdir, log=lambda *a: None)
+    before = open(os.path.join(workdir, "results.json")).read()
+    with pytest.raises(ValueError, match=r"another config: horizon=12 \(was 10\); use a new"):
+        evaluation.evaluate(tiny_config(num_sims=1, horizon=12), workdir, log=lambda *a: None)
+    assert open(os.path.join(workdir, "results.json")).read() == before
+
+
+def test_an_evaluation_workdir_in_use_is_refused(tmp_path):
+    (tmp_path / ".lock").write_text(f"{os.getpid()}\n")
+    with pytest.raises(ValueError, match=f"in use by process {os.getpid()}"):
+        evaluation.evaluate(tiny_config(num_sims=1), str(tmp_path), log=lambda *a: None)
+    assert os.listdir(tmp_path) == [".lock"]
+
+
+def _checkpoint_config(tmp_path, text=None, **world):
+    from tiny_configs import tiny_config as training_config
+
+    config = training_config()
+    config.world.update(world)
+    (tmp_path / "config.json").write_text(text if text is not None else config.to_json())
+    return str(tmp_path)
+
+
+def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
+    checkpoint = _checkpoint_config(tmp_path, k=2)
+    with pytest.raises(ValueError) as error:
+        evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+    assert str(error.value) == (f"k=3: the policies in checkpoint={checkpoint!r} were trained "
+                                f"with world.k=2; evaluate with --config.k=2")
+
+
+def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):
+    checkpoint = _checkpoint_config(tmp_path, text="garbage")
+    with pytest.raises(ValueError, match=str(tmp_path / "config.json")):
+        evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))

@@ -1,16 +1,23 @@
 """The training loop: IL then RL in one workdir, checkpoints, resume, restore as a policy."""
 
 import csv
+import glob
 import os
+import shutil
+import subprocess
+from types import SimpleNamespace
+from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
 from umpjax import checkpoints
 from umpjax.rollout import rollout_batch, summarize
-from umpjax.training import stage_key, train_and_evaluate, world_from_config
+from umpjax.training import (abstract_stage_state, stage_key, train_and_evaluate,
+                             world_from_config)
 
 
 def _csv(path):
@@ -66,23 +73,164 @@ def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
                       & (scores["discounted_coverage"] <= 1))
 
 
+class Killed(BaseException):
+    """Stands for kill -9: nothing of the run (no except, no finally) runs after it."""
+
+
 @pytest.mark.slow
-def test_resumed_run_equals_uninterrupted_run(il_rl_run, tmp_path):
+def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_one(
+        il_rl_run, tmp_path, monkeypatch):
     config, workdir = il_rl_run
-    # Interrupted after the first IL epoch: stop, then start again with the same workdir.
-    first = config.copy_and_resolve_references()
-    # (Averaging starts at epoch 1 in both, so epoch 1 leaves the same state.)
-    first.stages, first.il.epochs, first.il.average_epochs = "il", 1, 1
-    assert config.il.average_epochs == config.il.epochs
-    train_and_evaluate(first, str(tmp_path))
-    again = config.copy_and_resolve_references()
-    again.stages = "il"
-    train_and_evaluate(again, str(tmp_path))
-    assert _csv(os.path.join(tmp_path, "logs", "il.csv")) == \
-        _csv(os.path.join(workdir, "logs", "il.csv"))
-    _, resumed, _ = checkpoints.load_actor_params(str(tmp_path), "il")
-    _, straight, _ = checkpoints.load_actor_params(workdir, "il")
-    jax.tree.map(np.testing.assert_array_equal, resumed, straight)
+    save = checkpoints.save
+
+    def save_then_die(mngr, epoch, state, record):  # killed right after IL's epoch 2
+        save(mngr, epoch, state, record)
+        if str(mngr.directory).endswith("il") and epoch == 2:
+            raise Killed
+
+    monkeypatch.setattr(checkpoints, "save", save_then_die)
+    with pytest.raises(Killed):
+        train_and_evaluate(config, str(tmp_path))
+    monkeypatch.undo()
+    # What kill -9 leaves: the lock of a process that is gone; then the latest step
+    # damaged (a data chunk of IL's epoch 2 deleted).
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    (tmp_path / ".lock").write_text(f"{dead.pid}\n")
+    step = os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), "2")
+    os.remove(max(glob.glob(os.path.join(step, "state", "ocdbt.process_0", "d", "*")),
+                  key=os.path.getsize))
+
+    train_and_evaluate(config, str(tmp_path))  # the same command again
+    for stage in ("il", "rl"):
+        assert _csv(os.path.join(tmp_path, "logs", f"{stage}.csv")) == \
+            _csv(os.path.join(workdir, "logs", f"{stage}.csv")), stage
+        _, resumed, _ = checkpoints.load_actor_params(str(tmp_path), stage)
+        _, straight, _ = checkpoints.load_actor_params(workdir, stage)
+        jax.tree.map(np.testing.assert_array_equal, resumed, straight)  # same program
+    assert not os.path.exists(tmp_path / ".lock")
+
+
+def _listing(workdir):
+    """Every file under `workdir` with its bytes."""
+    out = {}
+    for root, _, files in os.walk(workdir):
+        for name in files:
+            with open(os.path.join(root, name), "rb") as f:
+                out[os.path.relpath(os.path.join(root, name), workdir)] = f.read()
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("block, field, value", [("network", "features", 16),
+                                                 ("il", "epochs", 3), ("", "seed", 1),
+                                                 ("", "epochs_per_chunk", 2)])
+def test_a_rerun_with_another_config_is_refused_before_anything_is_written(
+        il_rl_run, block, field, value):
+    config, workdir = il_rl_run
+    config = config.copy_and_resolve_references()
+    (config[block] if block else config)[field] = value
+    before = _listing(workdir)
+    name = f"{block}.{field}" if block else field
+    with pytest.raises(ValueError, match=rf"another config: {name}={value} \(was "):
+        train_and_evaluate(config, workdir)
+    assert _listing(workdir) == before
+
+
+@pytest.mark.slow
+def test_logging_fields_may_change_when_asked(il_rl_run, tmp_path, capsys):
+    config, workdir = il_rl_run
+    shutil.copytree(workdir, tmp_path / "run")
+    config = config.copy_and_resolve_references()
+    config.epochs_per_chunk = 2
+    train_and_evaluate(config, str(tmp_path / "run"), allow_config_change=True)
+    assert "[rl] already complete (2/2 epochs)" in capsys.readouterr().out
+    assert checkpoints.read_config(str(tmp_path / "run")).epochs_per_chunk == 2
+
+
+@pytest.mark.slow
+def test_a_stage_refuses_an_upstream_that_changed_under_it(il_rl_run, tmp_path):
+    config, workdir = il_rl_run
+    shutil.copytree(workdir, tmp_path / "run")
+    run = str(tmp_path / "run")
+    # IL trained on after RL finished: IL's checkpoint is now epoch 3.
+    mngr = checkpoints.manager(run, "il")
+    _, like = abstract_stage_state(config, "il")
+    state, record = checkpoints.restore(mngr, like)
+    checkpoints.save(mngr, 3, state, {**record, "epoch": 3})
+    with pytest.raises(ValueError, match="rl: trained from il epoch 2, but il's checkpoint "
+                                         ".* is now epoch 3: the stages are out of step"):
+        train_and_evaluate(config, run)
+
+
+def test_a_workdir_in_use_is_refused_and_left_alone(tmp_path):
+    (tmp_path / ".lock").write_text(f"{os.getpid()}\n")  # alive: this very process
+    with pytest.raises(ValueError, match=f"in use by process {os.getpid()}"):
+        train_and_evaluate(tiny_config(), str(tmp_path))
+    assert sorted(os.listdir(tmp_path)) == [".lock"]
+
+
+@pytest.mark.parametrize("make_bad", ["file", "unwritable"])
+def test_a_workdir_that_cannot_be_written_is_one_line(tmp_path, make_bad):
+    if make_bad == "file":
+        workdir = tmp_path / "a_file"
+        workdir.write_text("")
+        expected = "is a file, not a directory"
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root writes anywhere")
+        tmp_path.chmod(0o500)
+        workdir, expected = tmp_path / "run", "is not writable"
+    try:
+        with pytest.raises(ValueError, match=expected):
+            train_and_evaluate(tiny_config(), str(workdir))
+    finally:
+        tmp_path.chmod(0o700)
+
+
+class _FakeState(NamedTuple):
+    actor_params: dict
+    epoch: jax.Array
+
+    @property
+    def policy_params(self):
+        return self.actor_params
+
+
+def _fake_stage(nan_at_epoch: int, where: str):
+    """A stand-in learner (no GNN to compile) whose epoch `nan_at_epoch` turns `where`
+    ('loss' or 'params') into NaN."""
+
+    def train_chunk(state, epochs):
+        metrics = {"loss": []}
+        for _ in range(epochs):
+            epoch = int(state.epoch) + 1
+            poison = epoch == nan_at_epoch
+            params = {"w": state.actor_params["w"] * (np.nan if poison and where == "params"
+                                                        else 1.0)}
+            state = _FakeState(params, jnp.array(epoch, jnp.int32))
+            metrics["loss"].append(np.nan if poison and where == "loss" else 1.0 / epoch)
+        return state, {"loss": np.array(metrics["loss"])}
+
+    learner = SimpleNamespace(train_chunk=train_chunk)
+    init = lambda key: _FakeState({"w": jnp.ones(3)}, jnp.array(0, jnp.int32))  # noqa: E731
+    return lambda config, stage, world, init_actor_params=None: (learner, init, 4)
+
+
+@pytest.mark.parametrize("where, quantity", [("loss", "loss=nan"),
+                                             ("params", "actor_params/w holds NaN or Inf")])
+def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
+        tmp_path, monkeypatch, where, quantity):
+    from umpjax import training
+
+    monkeypatch.setattr(training, "make_stage", _fake_stage(3, where))
+    config = tiny_config()
+    with pytest.raises(ValueError) as error:
+        training.run_stage(config, "il", str(tmp_path), world_from_config(config))
+    assert str(error.value).startswith(f"il epoch 3: {quantity}: training diverged")
+    assert "the last finite checkpoint (il epoch 2) stays the latest" in str(error.value)
+    assert checkpoints.manager(str(tmp_path), "il").latest_step() == 2
+    assert [int(r["epoch"]) for r in _csv(os.path.join(tmp_path, "logs", "il.csv"))] == [1, 2]
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
@@ -134,6 +282,17 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         assert figure in text, figure
     rows = _csv(os.path.join(paper, "grid", "table2.csv"))
     assert len(rows) == 2  # one row per density, for the one learned policy
+
+
+@pytest.mark.slow
+def test_report_refuses_a_bad_grid_policy_before_any_work(il_rl_run, tmp_path):
+    from umpjax import report
+
+    _, workdir = il_rl_run
+    shutil.copytree(workdir, tmp_path / "run", ignore=shutil.ignore_patterns("paper"))
+    with pytest.raises(ValueError, match="unknown policy 'foo'"):
+        report.write_report(str(tmp_path / "run"), grid_policy="foo", log=lambda *a: None)
+    assert not os.path.exists(tmp_path / "run" / "paper")
 
 
 def test_every_stage_starts_from_its_own_key():

@@ -1,0 +1,104 @@
+"""Fuzzing the command lines: every bad value of a training or evaluation field is refused
+with exit status ≠ 0, one line on stderr and no traceback, and leaves an existing workdir
+as it was.
+
+The tables of bad values (tests/test_hparams.py, tests/test_evaluation.py) run in process
+through the functions that train.py and evaluate.py call (a JAX start costs seconds per
+subprocess); a handful of real command lines check the frame around them (umpjax.cli).
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from test_evaluation import BAD_EVALUATION_FIELDS
+from test_evaluation import tiny_config as evaluation_config
+from test_hparams import BAD_TRAINING_FIELDS, with_field
+from tiny_configs import tiny_config
+from umpjax import checkpoints, evaluation
+from umpjax.training import train_and_evaluate
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _listing(workdir):
+    out = {}
+    for root, _, files in os.walk(workdir):
+        for name in files:
+            with open(os.path.join(root, name), "rb") as f:
+                out[os.path.relpath(os.path.join(root, name), workdir)] = f.read()
+    return out
+
+
+@pytest.fixture(scope="module")
+def existing_workdir(tmp_path_factory):
+    """A workdir that a run already wrote into (its config and a result)."""
+    workdir = str(tmp_path_factory.mktemp("existing"))
+    checkpoints.write_config(workdir, tiny_config())
+    with open(os.path.join(workdir, "results.json"), "w") as f:
+        f.write('{"rows": []}')
+    return workdir
+
+
+@pytest.mark.parametrize("field, value, message", BAD_TRAINING_FIELDS,
+                         ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS])
+def test_train_refuses_a_bad_field_and_writes_nothing(existing_workdir, field, value,
+                                                      message):
+    before = _listing(existing_workdir)
+    with pytest.raises(ValueError) as error:
+        train_and_evaluate(with_field(tiny_config(), field, value), existing_workdir)
+    assert message in str(error.value) and "\n" not in str(error.value)
+    assert _listing(existing_workdir) == before
+
+
+@pytest.mark.parametrize("overrides, named", BAD_EVALUATION_FIELDS)
+def test_evaluate_refuses_a_bad_field_and_writes_nothing(existing_workdir, overrides, named):
+    before = _listing(existing_workdir)
+    with pytest.raises(ValueError) as error:
+        evaluation.evaluate(evaluation_config(**overrides), existing_workdir,
+                            log=lambda *a: None)
+    assert named in str(error.value) and "\n" not in str(error.value)
+    assert _listing(existing_workdir) == before
+
+
+def test_train_refuses_n_agents_it_cannot_hold_in_memory(existing_workdir):
+    config = tiny_config()
+    config.world.n_agents = 100_000
+    with pytest.raises(ValueError, match=r"world.n_agents=100000: needs about .* GB at its "
+                                         r"peak \(estimate\), more than the"):
+        train_and_evaluate(config, existing_workdir)
+
+
+# (script and arguments, cwd: None for the repository, the start of the one stderr line)
+COMMANDS = [
+    (["train.py", "--config.nagents=5"], None,
+     "error: config.nagents: no such config field"),
+    (["train.py", "--config.rl.ramp_epochs=0"], "elsewhere",  # finds configs/il_rl.py
+     "error: rl.ramp_epochs=0: must be an integer >= 1"),
+    (["train.py", "--config.seed=99999999999999999999"], None,
+     "error: seed=99999999999999999999: must be an integer between 0 and 4294967295"),
+    (["train.py", "--config.il.epochs=2.5"], None, "error: flag --config.il.epochs=2.5:"),
+    (["evaluate.py", "--config=configs/evaluate.py", "--config.horizon=100000000"], None,
+     "error: horizon=100000000: must be an integer between 1 and 100000"),
+    (["evaluate.py", "--config=configs/evaluate.py", "--config.n_agents=100000"], None,
+     "error: n_agents=100000, horizon=200: a compiled call of 50 simulations: needs about"),
+]
+
+
+def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
+    before = _listing(existing_workdir)
+    runs = []
+    for args, cwd, _ in COMMANDS:  # all at once: each pays for starting JAX
+        script = os.path.join(ROOT, args[0])
+        runs.append(subprocess.Popen(
+            [sys.executable, script, *args[1:], f"--workdir={existing_workdir}"],
+            cwd=str(tmp_path) if cwd else ROOT, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True))
+    for (args, _, expected), run in zip(COMMANDS, runs):
+        _, stderr = run.communicate(timeout=300)
+        lines = [line for line in stderr.splitlines() if line.strip()]
+        assert run.returncode != 0, args
+        assert len(lines) == 1 and lines[0].startswith(expected), (args, stderr)
+    assert _listing(existing_workdir) == before

@@ -1,0 +1,146 @@
+"""Typed hyperparameters: every training field is checked up front, in one line naming the
+field, the value and what is allowed; the configs' defaults are the dataclasses'."""
+
+import dataclasses
+
+import pytest
+
+from configs import il, il_rl
+from tiny_configs import tiny_config
+from umpjax import checkpoints, hparams
+
+# (field, bad value, what the message must say). Each case is one line naming the field.
+BAD_TRAINING_FIELDS = [
+    ("rl.ramp_epochs", 0, "rl.ramp_epochs=0: must be an integer >= 1"),
+    ("rl.policy_delay", 0, "rl.policy_delay=0: must be an integer >= 1"),
+    ("rl.policy_delay", 3, "rl.policy_delay=3: must be <= rl.updates_per_epoch=2"),
+    ("rl.batch_size", 0, "rl.batch_size=0: must be an integer >= 1"),
+    ("il.batch_size", 0, "il.batch_size=0: must be an integer >= 1"),
+    ("il.updates_per_epoch", 0, "il.updates_per_epoch=0"),
+    ("rl.updates_per_epoch", 0, "rl.updates_per_epoch=0"),
+    ("il.learning_rate", float("nan"), "il.learning_rate=nan: must be a finite number in (0"),
+    ("il.learning_rate", -1e-3, "il.learning_rate=-0.001"),
+    ("il.learning_rate_final", float("inf"), "il.learning_rate_final=inf"),
+    ("rl.critic_lr", float("nan"), "rl.critic_lr=nan"),
+    ("rl.actor_lr_final", -1e-5, "rl.actor_lr_final=-1e-05"),
+    ("rl.critic_lr_final", 0.0, "rl.critic_lr_final=0.0"),
+    ("rl.buffer_size", 2, "rl.buffer_size=2: must be >= rl.batch_size=4"),
+    ("il.buffer_size", 2, "il.buffer_size=2: must be >= il.batch_size=4"),
+    ("rl.epochs", -1, "rl.epochs=-1: must be an integer >= 1"),
+    ("rl.epochs", 0, "rl.epochs=0"),
+    ("il.epochs", 0, "il.epochs=0: must be an integer >= 1"),  # not il.average_epochs
+    ("il.trajectories", 0, "il.trajectories=0: must be an integer >= 1"),
+    ("rl.trajectories", 0, "rl.trajectories=0"),
+    ("il.average_epochs", 3, "il.average_epochs=3: must be between 1"),
+    ("il.rollout_group", 3, "il.rollout_group=3: must be 0 (all trajectories in one batch) "
+                            "or divide il.trajectories=2"),
+    ("il.expert_prob", 1.5, "il.expert_prob=1.5: must be a finite number in [0, 1]"),
+    ("il.velocity_dropout", -0.1, "il.velocity_dropout=-0.1"),
+    ("il.weight_decay", float("nan"), "il.weight_decay=nan"),
+    ("rl.gamma", 0.0, "rl.gamma=0.0: must be a finite number in (0, 1]"),
+    ("rl.tau", 2.0, "rl.tau=2.0"),
+    ("rl.beta", 0.0, "rl.beta=0.0"),
+    ("rl.alpha", -1.0, "rl.alpha=-1.0"),
+    ("rl.explore_noise", float("nan"), "rl.explore_noise=nan"),
+    ("rl.bc_weight", -1.0, "rl.bc_weight=-1.0"),
+    ("rl.actor_frozen_epochs", -1, "rl.actor_frozen_epochs=-1: must be an integer >= 0"),
+    ("eval_sims", 0, "eval_sims=0: must be an integer >= 1"),
+    ("epochs_per_chunk", 0, "epochs_per_chunk=0"),
+    ("seed", 99999999999999999999, "seed=99999999999999999999: must be an integer between 0 "
+                                   "and 4294967295"),
+    ("seed", -1, "seed=-1"),
+    ("eval_seed", 2**32, "eval_seed=4294967296"),
+    ("expert_warm_eps_start", 0.0, "expert_warm_eps_start=0.0"),
+    ("stages", "il,ppo", "stages='il,ppo': unknown stage 'ppo'; allowed: il, rl"),
+    ("stages", "", "stages='': name at least one of il, rl"),
+    ("stages", "il,il", "stages='il,il': a stage appears twice"),
+    ("network.features", 0, "network.features=0: must be an integer >= 1"),
+    ("network.num_layers", -2, "network.num_layers=-2"),
+    ("world.n_agents", 1, "world.n_agents=1: must be an integer >= 2"),
+    ("world.k", 6, "world.k=6: must be an integer with 1 <= k < n_agents=6"),
+    ("world.horizon", 100_000_000, "world.horizon=100000000: must be an integer between 1 "
+                                   "and 100000"),
+    ("world.dt", float("nan"), "world.dt=nan"),
+    ("nagents", 5, "nagents: no such config field"),
+    ("il.lr", 1e-3, "il.lr: no such config field"),
+    ("world.nagents", 5, "world.nagents: no such config field"),
+]
+
+
+def with_field(config, field: str, value):
+    """A copy of `config` with `field` ('rl.epochs', 'seed') set, or added if unknown."""
+    config = config.copy_and_resolve_references()
+    *blocks, name = field.split(".")
+    holder = config
+    for block in blocks:
+        holder = holder[block]
+    with holder.unlocked():
+        if name in holder:
+            holder[name] = None  # lift the field's type, to set any value
+        holder[name] = value
+    return config
+
+
+@pytest.mark.parametrize("field, value, message", BAD_TRAINING_FIELDS,
+                         ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS])
+def test_a_bad_training_field_is_one_line_naming_it(field, value, message):
+    with pytest.raises(ValueError) as error:
+        hparams.TrainingParams.from_config(with_field(tiny_config(), field, value))
+    assert message in str(error.value) and "\n" not in str(error.value), str(error.value)
+
+
+@pytest.mark.parametrize("config", [il.get_config(), il.get_config("quick"),
+                                    il_rl.get_config(), il_rl.get_config("quick"),
+                                    tiny_config()], ids=["il", "il:quick", "il_rl",
+                                                         "il_rl:quick", "tiny"])
+def test_the_shipped_configs_are_valid(config):
+    params = hparams.TrainingParams.from_config(config)
+    assert params.stages == tuple(config.stages.split(","))
+    assert params.blocks["il"].epochs == config.il.epochs
+
+
+def test_a_stage_needs_its_block():
+    config = il.get_config()
+    config.stages = "il,rl"
+    with pytest.raises(ValueError, match="no 'rl' block"):
+        hparams.TrainingParams.from_config(config)
+
+
+def test_the_config_defaults_are_the_dataclass_defaults():
+    config = il_rl.get_config()
+    assert dict(config.il) == dataclasses.asdict(hparams.ILParams())
+    assert dict(config.rl) == dataclasses.asdict(hparams.TD3Params())
+    assert dict(config.network) == dataclasses.asdict(hparams.NetworkParams())
+    run = hparams.RunParams.from_config({k: config[k] for k in
+                                         ("seed", "eval_sims", "eval_seed", "epochs_per_chunk",
+                                          "expert_warm_eps_start")})
+    assert run == hparams.RunParams()
+
+
+def test_a_block_from_an_older_version_takes_the_old_defaults():
+    old = dict(tiny_config().il)
+    for name in ("learning_rate_final", "velocity_dropout", "average_epochs",
+                 "rollout_group", "action_noise"):
+        del old[name]
+    params = hparams.ILParams.from_config(old)
+    assert params.learning_rate_final == params.learning_rate  # a constant rate back then
+    assert (params.velocity_dropout, params.average_epochs, params.rollout_group,
+            params.action_noise) == (0.0, 1, 0, 0.0)
+    assert hparams.ILParams.from_config({**old, "epochs": 3.0}).epochs == 3  # JSON's 3.0
+
+
+def test_every_stage_has_a_validated_block():
+    assert tuple(hparams.STAGE_PARAMS) == checkpoints.STAGES
+    for stage, block in hparams.STAGE_PARAMS.items():
+        assert block.name == stage
+        assert block.starts_from is None or block.starts_from in checkpoints.STAGES
+
+
+def test_differences_name_the_changed_fields_of_trained_stages_only():
+    old = hparams.TrainingParams.from_config(tiny_config())
+    config = tiny_config()
+    config.il.epochs, config.rl.epochs, config.stages = 3, 5, "il"
+    new = hparams.TrainingParams.from_config(config)
+    assert hparams.differences(old, new, ["il"]) == {"il.epochs": (2, 3)}
+    assert hparams.differences(old, new, ["il", "rl"]) == {"il.epochs": (2, 3),
+                                                           "rl.epochs": (2, 5)}
