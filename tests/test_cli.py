@@ -80,6 +80,8 @@ COMMANDS = [
     (["train.py", "--config.seed=99999999999999999999"], None,
      "error: seed=99999999999999999999: must be an integer between 0 and 4294967295"),
     (["train.py", "--config.il.epochs=2.5"], None, "error: flag --config.il.epochs=2.5:"),
+    (["evaluate.py", "--config=configs/evaluate.py", "--config.nagents=3"], None,
+     "error: config.nagents: no such config field; did you mean n_agents?"),
     (["evaluate.py", "--config=configs/evaluate.py", "--config.horizon=100000000"], None,
      "error: horizon=100000000: must be an integer between 1 and 100000"),
     (["evaluate.py", "--config=configs/evaluate.py", "--config.n_agents=100000"], None,

@@ -74,8 +74,9 @@ def _require(ok: bool, message: str) -> None:
 class Block:
     """A config block as a frozen, hashable dataclass (a valid static jit argument).
 
-    Subclasses declare fields with `_field(default, check)` and set `name` (the block's key
-    in the config, the prefix of its error messages).
+    Subclasses declare fields with `_field(default, check)`, set `name` (the block's key in
+    the config, the prefix of its error messages) and, for a stage that fine-tunes another
+    stage's policy, `starts_from`.
     """
 
     name: ClassVar[str] = ""
@@ -229,7 +230,7 @@ class TD3Params(Block):
 class RunParams(Block):
     """The run-level fields of a training config."""
 
-    stages: str = _field("il", lambda name, value: parse_stages(value))  # 'il', 'il,rl' 
+    stages: str = _field("il", lambda name, value: parse_stages(value))  # 'il', 'il,rl'
     seed: int = _field(0, check_seed)
     eval_sims: int = _field(10, _COUNT)  # paper: 10 simulations after each epoch (Fig. 2)
     eval_seed: int = _field(10_000, check_seed)  # held-out: training draws from `seed`

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, policies
-from umpjax.hparams import ILParams
+from umpjax.hparams import ILParams, NetworkParams
 from umpjax.rollout import rollout_batch, summarize
 from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
 
@@ -150,7 +150,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: a training config; its `il` block becomes `ILParams` (validated, ValueError
     in one line), with eval_sims, eval_seed, and `network` sizes at `config.network`."""
     il = ILParams.from_config(config.il)
-    actor = gnn.actor_from_config(config.network, world.max_speed)
+    actor = gnn.actor_from_config(NetworkParams.from_config(config.network), world.max_speed)
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 

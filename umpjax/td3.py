@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import buffer, gnn, metrics, policies
-from umpjax.hparams import TD3Params
+from umpjax.hparams import NetworkParams, TD3Params
 from umpjax.imitation import evaluate_actor
 from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, sense, step
 
@@ -152,8 +152,9 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     """`config`: a training config; its `rl` block becomes `TD3Params` (validated,
     ValueError in one line); `config.network` sizes both actor and critics."""
     rl = TD3Params.from_config(config.rl)
-    actor = gnn.actor_from_config(config.network, world.max_speed)
-    critic = gnn.twin_critic_from_config(config.network)
+    network = NetworkParams.from_config(config.network)
+    actor = gnn.actor_from_config(network, world.max_speed)
+    critic = gnn.twin_critic_from_config(network)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
     actor_optimizer = optax.inject_hyperparams(optax.adamw)(

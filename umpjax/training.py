@@ -177,7 +177,10 @@ def _check_owned_config(workdir: str, params: hparams.TrainingParams,
         old = hparams.TrainingParams.from_config(checkpoints.read_config(workdir))
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
-    changed = hparams.differences(old, params, checkpoints.trained_stages(workdir))
+    trained = checkpoints.trained_stages(workdir)
+    if not trained:  # killed before its first checkpoint: nothing to keep consistent
+        return
+    changed = hparams.differences(old, params, trained)
     allowed = hparams.LOGGING_FIELDS if allow_config_change else ()
     refused = {name: values for name, values in changed.items() if name not in allowed}
     if refused:
