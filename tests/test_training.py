@@ -4,7 +4,10 @@ import csv
 import glob
 import os
 import shutil
+import signal
 import subprocess
+import sys
+import time
 from types import SimpleNamespace
 from typing import NamedTuple
 
@@ -73,33 +76,26 @@ def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
                       & (scores["discounted_coverage"] <= 1))
 
 
-class Killed(BaseException):
-    """Stands for kill -9: nothing of the run (no except, no finally) runs after it."""
-
-
 @pytest.mark.slow
 def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_one(
-        il_rl_run, tmp_path, monkeypatch):
+        il_rl_run, tmp_path):
     config, workdir = il_rl_run
-    save = checkpoints.save
-
-    def save_then_die(mngr, epoch, state, record):  # killed right after IL's epoch 2
-        save(mngr, epoch, state, record)
-        if str(mngr.directory).endswith("il") and epoch == 2:
-            raise Killed
-
-    monkeypatch.setattr(checkpoints, "save", save_then_die)
-    with pytest.raises(Killed):
-        train_and_evaluate(config, str(tmp_path))
-    monkeypatch.undo()
-    # What kill -9 leaves: the lock of a process that is gone; then the latest step
-    # damaged (a data chunk of IL's epoch 2 deleted).
-    dead = subprocess.Popen(["true"])
-    dead.wait()
-    (tmp_path / ".lock").write_text(f"{dead.pid}\n")
-    step = os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), "2")
-    os.remove(max(glob.glob(os.path.join(step, "state", "ocdbt.process_0", "d", "*")),
-                  key=os.path.getsize))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = subprocess.Popen([sys.executable, os.path.join(root, "train.py"),
+                            f"--config={os.path.join(root, 'tests', 'tiny_configs.py')}",
+                            f"--workdir={tmp_path}"], cwd=root, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    last_il_step = os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), "2")
+    deadline = time.time() + 600
+    while not os.path.isdir(last_il_step) and run.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    run.send_signal(signal.SIGKILL)  # kill -9 once IL's last step is committed
+    _, stderr = run.communicate()
+    assert os.path.isdir(last_il_step), f"train.py stopped before IL's epoch 2: {stderr}"
+    assert os.path.exists(tmp_path / ".lock"), "kill -9 leaves the lock of a dead process"
+    # and then the latest step is damaged: a data chunk of IL's epoch 2 deleted
+    os.remove(max(glob.glob(os.path.join(last_il_step, "state", "ocdbt.process_0", "d",
+                                         "*")), key=os.path.getsize))
 
     train_and_evaluate(config, str(tmp_path))  # the same command again
     for stage in ("il", "rl"):

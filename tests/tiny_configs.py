@@ -17,3 +17,8 @@ def tiny_config():
     config.eval_sims = 2
     config.epochs_per_chunk = 1
     return config
+
+
+def get_config():
+    """`tiny_config` for the command line: `train.py --config=tests/tiny_configs.py`."""
+    return tiny_config()
