@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import time
 
-from absl import app, flags
+from absl import flags
 
 from configs import evaluate as evaluate_configs
-from umpjax import checkpoints, evaluation
+from umpjax import checkpoints, cli, evaluation
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
@@ -49,13 +48,15 @@ def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=pr
     table1 = evaluate_configs.get_config()
     table1.update(policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
                   checkpoint=workdir, num_sims=num_sims, **(table1_overrides or {}))
-    log(f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
-        f"{num_sims} simulations")
-    evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
-
     grid = evaluate_configs.get_config("grid")
     grid.update(policies=grid_policy or learned[-1], checkpoint=workdir, num_sims=num_sims,
                 **(grid_overrides or {}))
+    for config in (table1, grid):  # both refused before either runs
+        evaluation.parse_config(config)
+
+    log(f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
+        f"{num_sims} simulations")
+    evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
     log(f"grid: {grid.policies} over N={grid.n_agents} × ρ={grid.density}")
     evaluation.evaluate(grid, os.path.join(out, "grid"), log=log)
 
@@ -104,13 +105,10 @@ def main(argv):
     from absl import logging
 
     logging.set_verbosity(logging.ERROR)
-    try:
-        write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy,
-                     out=flags.FLAGS.out)
-    except (ValueError, FileNotFoundError) as error:
-        sys.exit(f"error: {error}")
+    write_report(flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy,
+                 out=flags.FLAGS.out)
 
 
 if __name__ == "__main__":
     flags.mark_flags_as_required(["workdir"])
-    app.run(main)
+    cli.run(main)
