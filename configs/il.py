@@ -13,8 +13,8 @@ from umpjax.world import WorldParams
 
 
 def world_config() -> ml_collections.ConfigDict:
-    """The world of docs/design.md §3 (`WorldParams`): N=100 robots at density 1 (w=10), T=200 steps of
-    0.1 s, k=3."""
+    """The world of docs/design.md §3 (`WorldParams`): N=100 robots at density 1 (w=10),
+    T=200 steps of 0.1 s, k=3."""
     return ml_collections.ConfigDict(dataclasses.asdict(WorldParams()))
 
 

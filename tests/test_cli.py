@@ -12,10 +12,9 @@ import subprocess
 import sys
 
 import pytest
-
-from test_evaluation import BAD_EVALUATION_FIELDS
-from test_evaluation import tiny_config as evaluation_config
+from test_evaluation import BAD_EVALUATION_FIELDS, tiny_config as evaluation_config
 from test_hparams import BAD_TRAINING_FIELDS, with_field
+
 from tiny_configs import tiny_config
 from umpjax import checkpoints, evaluation
 from umpjax.training import train_and_evaluate

@@ -19,8 +19,7 @@ import pytest
 from tiny_configs import tiny_config
 from umpjax import checkpoints
 from umpjax.rollout import rollout_batch, summarize
-from umpjax.training import (abstract_stage_state, stage_key, train_and_evaluate,
-                             world_from_config)
+from umpjax.training import abstract_stage_state, stage_key, train_and_evaluate, world_from_config
 
 
 def _csv(path):

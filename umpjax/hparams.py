@@ -101,7 +101,7 @@ class Block:
         return values
 
     @classmethod
-    def from_config(cls, config) -> "Block":
+    def from_config(cls, config) -> Block:
         """Builds the block from a mapping of its fields; an unknown field is an error."""
         known = {f.name: f for f in dataclasses.fields(cls)}
         refuse_unknown(cls.name, config, known)
@@ -311,7 +311,7 @@ class TrainingParams:
         return parse_stages(self.run.stages)
 
     @classmethod
-    def from_config(cls, config) -> "TrainingParams":
+    def from_config(cls, config) -> TrainingParams:
         """Validates every field of `config`; raises ValueError with one line."""
         run_fields = {f.name for f in dataclasses.fields(RunParams)}
         refuse_unknown("", config, run_fields | set(_BLOCKS))
