@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import optax
 
 from umpjax import gnn
+from umpjax.hparams import APGParams, NetworkParams
 from umpjax.imitation import cosine_schedule, tail_average
 from umpjax.rollout import evaluate_actor
 from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, squared_distances, step
@@ -99,19 +100,17 @@ def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams
 
 
 def make_apg(config, world: WorldParams) -> APGLearner:
-    """`config.apg`: epochs, trajectories, window (steps; divides the horizon),
-    learning_rate, learning_rate_final, max_grad_norm, average_epochs, collision_weight,
-    safe_distance (m), temperature (m); eval_sims, eval_seed; `config.network` sizes the
-    actor."""
-    apg = config.apg
+    """`config`: a training config; its `apg` block becomes `APGParams` (validated,
+    ValueError in one line; the fields are documented there), `network` sizes the actor,
+    `eval_sims` and `eval_seed` set the held-out evaluation after each epoch."""
+    apg = APGParams.from_config(config.apg)
+    if apg.n_agents:
+        world = world.replace(n_agents=apg.n_agents)
     if apg.window < 1 or world.horizon % apg.window:
         raise ValueError(f"apg.window={apg.window!r}: must be a positive divisor of the "
                          f"horizon T={world.horizon}")
-    if not 1 <= apg.average_epochs <= apg.epochs:
-        raise ValueError(f"apg.average_epochs={apg.average_epochs!r}: must be between 1 (export "
-                         f"the last epoch's parameters) and apg.epochs={apg.epochs}")
     windows = world.horizon // apg.window
-    actor = gnn.actor_from_config(config.network, world.max_speed)
+    actor = gnn.actor_from_config(NetworkParams.from_config(config.network), world.max_speed)
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(cosine_schedule(apg.learning_rate, apg.learning_rate_final,
