@@ -135,24 +135,27 @@ def bench_apg(config, world, actor_params):
 
 
 def bench_td3(config, world, actor_params, max_updates: int):
+    """TD3's collection, and its updates as the difference of two one-epoch chunks that
+    differ only in their number of updates (1 and 1 + max_updates)."""
     rl = config.rl
     learner = td3.make_td3(config, world)
     collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, rl,
                                                config.expert_warm_eps_start))
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
     state = learner.init(jax.random.PRNGKey(4), actor_params)
-    small = config.copy_and_resolve_references()
-    small.rl.updates_per_epoch = min(rl.updates_per_epoch, max_updates)
-    small.eval_sims = 1
-    chunk = td3.make_td3(small, world).train_chunk
-    epoch_s, epoch_c = timed(lambda s: chunk(jax.tree.map(jnp.copy, s), 1)[1], state,
-                             repeats=1)
-    # The chunk's epoch also collects and evaluates one simulation: take the collection off.
-    update_s = max(epoch_s - collect_s, 1e-9)
-    robot_samples = small.rl.updates_per_epoch * rl.batch_size * world.n_agents
+    seconds = {}
+    for updates in (1, 1 + max_updates):
+        small = config.copy_and_resolve_references()
+        small.rl.updates_per_epoch = updates
+        small.eval_sims = 1
+        chunk = td3.make_td3(small, world).train_chunk
+        seconds[updates], compile_s = timed(
+            lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1)
+    update_s = max(seconds[1 + max_updates] - seconds[1], 1e-9)
+    robot_samples = max_updates * rl.batch_size * world.n_agents
     return [part("TD3 collection (actor + expert reward)", collect_s, 1.0, collect_c),
-            part("TD3 updates (+1 eval sim)", update_s,
-                 rl.updates_per_epoch / small.rl.updates_per_epoch, epoch_c, robot_samples)]
+            part("TD3 updates", update_s, rl.updates_per_epoch / max_updates, compile_s,
+                 robot_samples)]
 
 
 def main():

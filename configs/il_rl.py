@@ -41,8 +41,8 @@ def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config.stages = "il,apg"
     config.world.n_agents = 50
     config.il.update(trajectories=32, batch_size=32)
-    config.apg.update(epochs=100, collision_weight=3.0, learning_rate_final=1e-5,
-                      average_epochs=20)
+    config.apg.update(epochs=150, collision_weight=5.0, safe_distance=0.25,
+                      learning_rate_final=1e-5, average_epochs=20)
     return config
 
 
