@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax import assignment
+from umpjax import assignment, policy_names
 from umpjax.world import Sensing, State, WorldParams, graphs_tuple, pairwise_distances
 
 BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
@@ -161,16 +161,17 @@ def hop(params: WorldParams, hops: int) -> Policy:
 
 def baseline(name: str, params: WorldParams) -> Policy:
     """The baseline policy called `name` ('lsap', 'capt', 'hop0', 'hopD' for D >= 1)."""
+    hops = policy_names.hops(name)
     if name == "lsap":
         return lsap(params)
     if name == "capt":
         return capt(params)
-    if name == "hop0":
+    if hops == 0:
         return hop0(params)
-    if name.startswith("hop") and name[3:].isdigit():
-        return hop(params, int(name[3:]))
-    raise ValueError(f"policy={name!r}: unknown baseline; allowed: lsap, capt, hop0, hopD "
-                     f"(D >= 1, e.g. hop1, hop2), or gnn with a checkpoint")
+    if hops is not None:
+        return hop(params, hops)
+    raise ValueError(f"policy={name!r}: unknown baseline; allowed: "
+                     f"{policy_names.BASELINES_ALLOWED}, or gnn with a checkpoint")
 
 
 def learned(apply_fn: Callable, actor_params) -> Policy:
