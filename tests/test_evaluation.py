@@ -4,12 +4,14 @@ the pictures."""
 import importlib.util
 import json
 import os
+import subprocess
+import sys
 
 import ml_collections
 import numpy as np
 import pytest
 
-from umpjax import evaluation, plots
+from umpjax import evaluation, plots, policy_names, reporting
 from umpjax.world import WorldParams
 
 
@@ -80,7 +82,9 @@ def test_a_grid_writes_tables_figures_and_curves(grid):
     row = json.load(open(os.path.join(workdir, "results.json")))["rows"][0]
     assert curves["mean"][0] @ weights / weights.sum() == pytest.approx(
         row["discounted_coverage"], abs=1e-6)
-    assert evaluation.redraw_figures(workdir)
+    os.remove(os.path.join(workdir, "coverage_heatmap.png"))
+    assert os.path.join(workdir, "coverage_heatmap.png") in reporting.redraw_figures(workdir)
+    assert os.path.getsize(os.path.join(workdir, "coverage_heatmap.png")) > 0
 
 
 # The next tests share one compiled cell (hop0, N=6, ρ=1, one simulation; the evaluation
@@ -112,8 +116,19 @@ def test_simulation_keys_depend_on_the_cell_only():
     assert not np.array_equal(keys, evaluation.cell_keys(0, 100, 2.0, 5))
     assert not np.array_equal(keys, evaluation.cell_keys(0, 50, 1.0, 5))
     assert not np.array_equal(keys, evaluation.cell_keys(1, 100, 1.0, 5))
-    assert evaluation._chunks(120, 50) == (3, 40)  # equal chunks: one compile per cell
-    assert evaluation._chunks(50, 50) == (1, 50)
+
+
+def test_a_cell_runs_in_equal_chunks_compiled_once(tmp_path):
+    """5 simulations in chunks of at most 4 are two calls of 3 (one compiled shape): a
+    later cell of 3 simulations in one call of 3 finds it compiled."""
+    def row(name, **overrides):
+        config = tiny_config(n_agents="7", **overrides)
+        (row,) = evaluation.evaluate(config, str(tmp_path / name), log=lambda *a: None)["rows"]
+        return row
+
+    first = row("a", num_sims=5, chunk=4)
+    assert first["num_sims"] == 5 and first["compile_seconds"] > 0
+    assert row("b", num_sims=3, chunk=3)["compile_seconds"] == 0.0
 
 
 def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
@@ -171,16 +186,36 @@ def test_config_variants():
 
 
 def test_paper_numbers_go_beside_the_matching_cells():
-    plan = evaluation.parse_config(evaluate_config.get_config())
     spec_world = WorldParams()
-    lsap = evaluation._paper_values("lsap", spec_world, plan)
+    lsap = reporting.paper_values("LSAP", spec_world)
     assert lsap["paper_discounted_coverage"] == 0.84 and lsap["paper_reference"] == "LSAP"
-    assert evaluation._paper_values("lsap", spec_world.replace(n_agents=50), plan) == {}
-    assert evaluation._paper_values("lsap", spec_world.replace(horizon=50), plan) == {}
-    plan_rl = evaluation.Plan(**{**plan.__dict__, "stages": {"gnn": "rl"}})
-    rl = evaluation._paper_values("gnn", spec_world.replace(n_agents=500, density=0.2),
-                                  plan_rl)
+    assert reporting.paper_values("LSAP", spec_world.replace(n_agents=50)) == {}
+    assert reporting.paper_values("LSAP", spec_world.replace(horizon=50)) == {}
+    assert reporting.paper_values(None, spec_world) == {}
+    rl = reporting.paper_values("GNN (RL)", spec_world.replace(n_agents=500, density=0.2))
     assert rl == {"paper_collisions_per_100": 57.76, "paper_reference": "GNN (RL)"}
+
+
+def test_policy_names_parse_label_and_map_stages():
+    assert policy_names.hops("hop0") == 0 and policy_names.hops("hop12") == 12
+    assert policy_names.hops("hop01") is policy_names.hops("hopx") is None
+    assert policy_names.is_baseline("capt") and not policy_names.is_baseline("gnn")
+    assert policy_names.learned_name("apg") == "gnn_apg"
+    with pytest.raises(ValueError, match="stage='foo'"):
+        policy_names.learned_name("foo")
+    # gnn is labelled by the stage it loaded; gnn_<stage> by its own
+    assert policy_names.paper_label("gnn", "rl") == policy_names.paper_label("gnn_rl")
+    assert policy_names.paper_label("gnn_rl") == "GNN (RL)"
+    assert policy_names.paper_label("hop1") == "1-Hop"
+    assert policy_names.paper_label("hop2") is None
+    assert "gnn_apg" in policy_names.unknown("astar")
+
+
+def test_the_report_and_the_evaluation_do_not_import_the_configs_package():
+    code = ("import sys, umpjax.report, umpjax.evaluation; "
+            "assert not [m for m in sys.modules if m.split('.')[0] == 'configs'], 'configs'")
+    subprocess.run([sys.executable, "-c", code], check=True,
+                   cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_plots_write_files(tmp_path):

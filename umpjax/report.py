@@ -17,8 +17,7 @@ import time
 
 from absl import flags
 
-from configs import evaluate as evaluate_configs
-from umpjax import checkpoints, cli, evaluation
+from umpjax import checkpoints, cli, evaluation, policy_names
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
@@ -35,20 +34,20 @@ def write_report(workdir: str, num_sims: int = 50, grid_policy: str = "", log=pr
                  grid_overrides: dict | None = None, out: str = "") -> str:
     """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path.
 
-    *_overrides: fields of configs/evaluate.py to change in each evaluation (the tests use
-    them to shrink the world).
+    *_overrides: fields of the evaluation config (`evaluation.default_config`) to change
+    in each evaluation (the tests use them to shrink the world).
     """
     stages = checkpoints.trained_stages(workdir)
     if not stages:
         raise FileNotFoundError(f"workdir={workdir!r}: no checkpoints; run train.py first")
     out = out or os.path.join(workdir, "paper")
-    learned = [f"gnn_{s}" for s in stages]
+    learned = [policy_names.learned_name(s) for s in stages]
     started = time.time()
 
-    table1 = evaluate_configs.get_config()
+    table1 = evaluation.default_config()
     table1.update(policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
                   checkpoint=workdir, num_sims=num_sims, **(table1_overrides or {}))
-    grid = evaluate_configs.get_config("grid")
+    grid = evaluation.default_config("grid")
     grid.update(policies=grid_policy or learned[-1], checkpoint=workdir, num_sims=num_sims,
                 **(grid_overrides or {}))
     for config in (table1, grid):  # both refused before either runs
