@@ -1,5 +1,7 @@
 """Imitation learning (§III-B): the expert schedule, the loss of eq. 16, a compiled chunk."""
 
+import contextlib
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -115,6 +117,22 @@ def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     np.testing.assert_allclose(got, expected, rtol=1e-6)
 
 
+@contextlib.contextmanager
+def xla_compiles():
+    """The names of the functions XLA compiles inside the block (`jax.monitoring`)."""
+    names = []
+
+    def listen(event, seconds, fun_name="", **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            names.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield names
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
 def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
     config, world, learner = setup
     config = config.copy_and_resolve_references()
@@ -122,13 +140,15 @@ def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
     config.il.velocity_dropout = 0.25  # the dropout path compiles into the same chunk
     learner = make_imitation(config, world)
     state = learner.init(jax.random.PRNGKey(0))
-    state, first = learner.train_chunk(state, 1)
-    traces = learner.train_chunk._cache_size()
+    with xla_compiles() as compiled:
+        state, first = learner.train_chunk(state, 1)
+    assert [name for name in compiled if "train_chunk" in name], compiled  # the guard sees it
     losses = []
-    for _ in range(3):
-        state, m = learner.train_chunk(state, 1)
-        losses.append(float(m["loss"][0]))
-    assert learner.train_chunk._cache_size() == traces, "a chunk recompiled"
+    with xla_compiles() as compiled:
+        for _ in range(3):
+            state, m = learner.train_chunk(state, 1)
+            losses.append(float(m["loss"][0]))
+    assert not [name for name in compiled if "train_chunk" in name], "a chunk recompiled"
     assert int(state.epoch) == 4
     assert losses[-1] < float(first["loss"][0]), (float(first["loss"][0]), losses)
 
