@@ -193,10 +193,11 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
 
 
 def parse_config(config) -> Plan:
-    """Validates an evaluation config (configs/evaluate.py) in one place.
+    """Validates an evaluation config (`default_config`'s fields) in one place.
 
-    Every world of the grid is built here, so a bad N, ρ or k fails before anything runs.
-    Raises ValueError with one line naming the bad value and what is allowed.
+    A field the config lacks takes `default_config()`'s value. Every world of the grid is
+    built here, so a bad N, ρ or k fails before anything runs. Raises ValueError with one
+    line naming the bad value and what is allowed.
     """
     defaults = default_config()
     hparams.refuse_unknown("", config, defaults)
@@ -241,7 +242,8 @@ def load_learned(plan: Plan) -> dict:
 
 
 def cell_keys(seed: int, n_agents: int, density: float, count: int) -> jax.Array:
-    """(count, 2) keys of simulations 0..count-1 of the cell (N, ρ); policy-independent."""
+    """The keys of simulations 0..count-1 of the cell (N, ρ), `(count, 2)`; the same for
+    every policy."""
     key = jax.random.fold_in(jax.random.PRNGKey(seed), n_agents)
     key = jax.random.fold_in(key, int(round(density * 1_000_000)) % 2**32)
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(count, dtype=jnp.uint32))
@@ -255,7 +257,7 @@ def _chunks(num_sims: int, chunk: int) -> tuple[int, int]:
 
 @dataclasses.dataclass
 class CellResult:
-    """Per-simulation numbers of one cell, NumPy, leading dim num_sims."""
+    """Per-simulation numbers of one cell, NumPy arrays with a leading axis of num_sims."""
 
     summary: dict  # METRICS -> (S,)
     coverage: np.ndarray  # (S, T+1)

@@ -38,9 +38,12 @@ PAPER_TABLE2 = {
 
 
 def paper_values(label: str | None, params: WorldParams) -> dict:
-    """The paper's numbers for the cell `params` of the policy it calls `label` ('LSAP',
-    'GNN (RL)', see `policy_names.paper_label`), where it has them and the world is the
-    default one (docs/design.md §3); the extra fields of a results.json row (§14)."""
+    """The paper's numbers for the cell `params` of the policy it calls `label`.
+
+    label: 'LSAP', 'GNN (RL)', ... (`policy_names.paper_label`), or None. The numbers are
+    the `paper_*` fields of a results.json row, given only where the paper has the cell
+    and the world is the default one (docs/design.md §3, §14).
+    """
     if label is None or params.replace(n_agents=100, density=1.0) != WorldParams():
         return {}
     out = {}
