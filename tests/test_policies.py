@@ -38,17 +38,11 @@ def first_action(policy, state, params):
 @functools.partial(jax.jit, static_argnames=("name", "params", "steps"))
 def simulate(state, name, params, steps):
     """Positions (steps+1, N, 2) of baseline `name` run from a hand-made `state`."""
-    policy = policies.baseline(name, params)
-    carry = policy.init(state, world.sense(state, params))
+    def record(memory, state, action, extras, next_state):
+        return memory, next_state.positions
 
-    def body(c, key):
-        state, carry = c
-        carry, action = policy.act(carry, state, world.sense(state, params), key)
-        state = world.step(state, action, params)
-        return (state, carry), state.positions
-
-    keys = jax.random.split(jax.random.PRNGKey(0), steps)
-    _, positions = jax.lax.scan(body, (state, carry), keys)
+    _, positions = rollout.unroll(policies.baseline(name, params), state,
+                                  jax.random.PRNGKey(0), params, steps, record)
     return jnp.concatenate([state.positions[None], positions])
 
 

@@ -1,5 +1,5 @@
-"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8, 10):
-the scores of a simulation and the compiled rollout that produces them."""
+"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8,
+10, 17): the scores of a simulation and the compiled rollout that produces them."""
 
 import chex
 import jax
@@ -56,6 +56,17 @@ def test_pair_at_exactly_the_threshold_is_not_a_collision():
 def test_robot_never_collides_with_itself():
     robots = jnp.array([[0.0, 0.0], [3.0, 0.0]])
     np.testing.assert_array_equal(metrics.robot_collisions(robots, 0.1), [0, 0])
+
+
+def test_reward_is_eq_17_on_a_hand_made_scene():
+    positions = jnp.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
+    goals = jnp.array([[5.0, 5.1], [0.0, 0.1], [0.3, 0.0]])
+    assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0
+    r = metrics.reward(positions, goals, assignment, radius=0.05, alpha=30.0, beta=0.1)
+    # Robots 0 and 1 are 0.05 apart (< 2R = 0.1): one collision each.
+    expected = [np.exp(-1.0) - 30.0, np.exp(-(0.25 / 0.1) ** 2) - 30.0,
+                np.exp(-(0.1 / 0.1) ** 2)]
+    np.testing.assert_allclose(r, expected, rtol=1e-5)
 
 
 def test_discounted_coverage_is_eq_10():

@@ -1,4 +1,5 @@
-"""TD3 fine-tuning (§III-C, §IV-B): schedule, eq. 17, the clipped double-Q target."""
+"""TD3 fine-tuning (§III-C, §IV-B): schedule, the clipped double-Q target, collection (the
+reward of eq. 17 is specified with the metrics, tests/test_rollout.py)."""
 
 import types
 
@@ -13,7 +14,6 @@ from tiny_configs import tiny_config
 from umpjax import td3
 from umpjax.imitation import make_imitation
 from umpjax.training import world_from_config
-from umpjax.world import WorldParams
 
 
 @pytest.mark.parametrize("epoch, actor_lr, critic_lr", [
@@ -24,18 +24,6 @@ def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
     got_actor, got_critic = td3.learning_rates(epoch, rl)
     np.testing.assert_allclose([got_actor, got_critic], [actor_lr, critic_lr], rtol=1e-5,
                                atol=1e-12)
-
-
-def test_reward_is_eq_17_on_a_hand_made_scene():
-    world = WorldParams(n_agents=3, density=0.01, min_separation=0.0, k=2)
-    positions = jnp.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
-    goals = jnp.array([[5.0, 5.1], [0.0, 0.1], [0.3, 0.0]])
-    assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0
-    r = td3.reward(positions, goals, assignment, world, alpha=30.0, beta=0.1)
-    # Robots 0 and 1 are 0.05 apart (< 2R = 0.1): one collision each.
-    expected = [np.exp(-1.0) - 30.0, np.exp(-(0.25 / 0.1) ** 2) - 30.0,
-                np.exp(-(0.1 / 0.1) ** 2)]
-    np.testing.assert_allclose(r, expected, rtol=1e-5)
 
 
 def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():

@@ -19,8 +19,8 @@ import optax
 
 from umpjax import buffer, gnn, policies
 from umpjax.hparams import ILParams, NetworkParams
-from umpjax.rollout import evaluate_actor
-from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
+from umpjax.rollout import evaluate_actor, unroll
+from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense
 
 
 class ILState(NamedTuple):
@@ -110,27 +110,19 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
     trajectory lets the network copy its own velocity instead of reading the scene.
     """
     expert = policies.lsap(world, expert_warm_eps_start)
+    student = policies.learned(actor.apply, actor_params)
+
+    def record(memory, state, action, extras, next_state):
+        return memory, Sample(state.positions, state.goals, state.velocity,
+                              extras["expert_action"])
 
     def one(key):
         reset_key, driver_key, noise_key = jax.random.split(key, 3)
-        state = reset(reset_key, world)
-        use_expert = jax.random.uniform(driver_key) < expert_prob
-
-        def body(carry, noise_key):
-            state, expert_carry = carry
-            sensing = sense(state, world)
-            expert_carry, expert_u = expert.act(expert_carry, state, sensing, None)
-            policy_u = actor.apply(actor_params,
-                                   graphs_tuple(sensing.observation, sensing.neighbors))
-            u = jnp.where(use_expert, expert_u, policy_u)
-            if action_noise > 0.0:
-                u = u + action_noise * jax.random.normal(noise_key, u.shape)
-            sample = Sample(state.positions, state.goals, state.velocity, expert_u)
-            return (step(state, u, world), expert_carry), sample
-
-        init = (state, expert.init(state, sense(state, world)))
-        _, samples = jax.lax.scan(body, init, jax.random.split(noise_key, world.horizon))
-        return samples
+        driver = policies.dagger(expert, student, jax.random.uniform(driver_key) < expert_prob)
+        if action_noise > 0.0:
+            driver = policies.with_noise(driver, action_noise)
+        return unroll(driver, reset(reset_key, world), noise_key, world, world.horizon,
+                      record)[1]
 
     keys = jax.random.split(key, trajectories)
     group = group or trajectories

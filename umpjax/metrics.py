@@ -1,4 +1,5 @@
-"""Scores of a simulation (§II, docs/design.md §5): coverage, discounted coverage, collisions."""
+"""Scores of a simulation (§II, docs/design.md §5): coverage, discounted coverage, collisions,
+and the per-robot reward of eq. 17 that TD3 learns from."""
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,17 @@ def robot_collisions(positions: jax.Array, threshold: float) -> jax.Array:
 def pair_collisions(positions: jax.Array, threshold: float) -> jax.Array:
     """Unordered robot pairs closer than `threshold`: how Table I counts. (N, 2) -> ()."""
     return jnp.sum(robot_collisions(positions, threshold)) // 2
+
+
+def reward(positions: jax.Array, goals: jax.Array, assignment: jax.Array, radius: float,
+           alpha: float, beta: float) -> jax.Array:
+    """Eq. 17: r_i = exp(−d_i²/β²) − α·p_i(t), d_i = ||x_i − g_σ(i)|| for the LSAP σ, p_i
+    the robots closer than 2R (eq. 8).
+
+    positions, goals: (N, 2); assignment: (N,) goal of each robot -> (N,).
+    """
+    d2 = jnp.sum((positions - goals[assignment]) ** 2, axis=-1)
+    return jnp.exp(-d2 / beta**2) - alpha * robot_collisions(positions, 2 * radius)
 
 
 def discounted_coverage(coverage_over_time: jax.Array, gamma: float) -> jax.Array:

@@ -1,9 +1,11 @@
-"""The policies of §II–III: the centralized LSAP expert and CAPT, the d-hop baselines.
+"""The policies of §II–III: the centralized LSAP expert and CAPT, the d-hop baselines, the
+GNN, and the drivers that the learners collect with (DAgger's mixture, exploration noise).
 
-A policy is a pair of pure functions, so that a rollout of any of them is one `lax.scan`:
-`init(state, sensing) -> carry` at t = 0, and `act(carry, state, sensing, key) ->
-(carry, action)` at each step. The carry holds what a policy remembers (warm-start
-prices, CAPT's plan); actions are (N, 2) velocities.
+A policy is a pair of pure functions, so that a rollout of any of them is one `lax.scan`
+(`rollout.unroll`): `init(state, sensing) -> carry` at t = 0, and `act(carry, state,
+sensing, key) -> (carry, action, extras)` at each step. The carry holds what a policy
+remembers (warm-start prices, CAPT's plan); actions are (N, 2) velocities; extras are
+what it reports besides (a dict: the DAgger label; empty for most).
 """
 
 from __future__ import annotations
@@ -15,14 +17,14 @@ import jax
 import jax.numpy as jnp
 
 from umpjax import assignment
-from umpjax.world import Sensing, State, WorldParams, graphs_tuple, pairwise_distances
+from umpjax.world import Sensing, State, WorldParams, clip_speed, graphs_tuple, pairwise_distances
 
 BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
 
 
 class Policy(NamedTuple):
     init: Callable[[State, Sensing], Any]
-    act: Callable[[Any, State, Sensing, jax.Array], tuple[Any, jax.Array]]
+    act: Callable[[Any, State, Sensing, jax.Array], tuple[Any, jax.Array, dict]]
 
 
 def head_to(positions: jax.Array, targets: jax.Array, speed, dt: float) -> jax.Array:
@@ -69,7 +71,7 @@ def lsap(params: WorldParams, warm_eps_start: float | None = None) -> Policy:
     def act(carry, state, sensing, key):
         carry = lsap_solve(state, carry, warm_eps_start)
         targets = state.goals[carry.assignment]
-        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt), {}
 
     return Policy(init, act)
 
@@ -92,7 +94,7 @@ def capt(params: WorldParams) -> Policy:
         return CaptPlan(targets, distance / t_final, result.converged)
 
     def act(plan, state, sensing, key):
-        return plan, head_to(state.positions, plan.targets, plan.speed, params.dt)
+        return plan, head_to(state.positions, plan.targets, plan.speed, params.dt), {}
 
     return Policy(init, act)
 
@@ -102,7 +104,7 @@ def hop0(params: WorldParams) -> Policy:
 
     def act(carry, state, sensing, key):
         targets = state.goals[sensing.nearest_goals[:, 0]]
-        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt), {}
 
     return Policy(lambda state, sensing: (), act)
 
@@ -154,7 +156,7 @@ def hop(params: WorldParams, hops: int) -> Policy:
         own_goal = jnp.take_along_axis(goals, jnp.maximum(own, 0)[:, None], axis=1)[:, 0]
         targets = jnp.where(assigned[:, None], state.goals[own_goal], state.positions)
         carry = HopCarry(carry.converged & jnp.all(result.converged))
-        return carry, head_to(state.positions, targets, params.max_speed, params.dt)
+        return carry, head_to(state.positions, targets, params.max_speed, params.dt), {}
 
     return Policy(lambda state, sensing: HopCarry(jnp.array(True)), act)
 
@@ -178,6 +180,39 @@ def learned(apply_fn: Callable, actor_params) -> Policy:
 
     def act(carry, state, sensing, key):
         graph = graphs_tuple(sensing.observation, sensing.neighbors)
-        return carry, apply_fn(actor_params, graph)
+        return carry, apply_fn(actor_params, graph), {}
 
     return Policy(lambda state, sensing: (), act)
+
+
+def dagger(expert: Policy, student: Policy, use_expert: jax.Array) -> Policy:
+    """IL's driver (online DAgger, §III-B): the expert's action where `use_expert` (() bool,
+    drawn per trajectory with probability β), else the student's. Both act every step;
+    extras["expert_action"] (N, 2) is the expert's action, the label, whoever drives.
+    Both must be deterministic: they get no key."""
+
+    def init(state, sensing):
+        return expert.init(state, sensing), student.init(state, sensing)
+
+    def act(carry, state, sensing, key):
+        expert_carry, student_carry = carry
+        expert_carry, expert_u, _ = expert.act(expert_carry, state, sensing, None)
+        student_carry, student_u, _ = student.act(student_carry, state, sensing, None)
+        u = jnp.where(use_expert, expert_u, student_u)
+        return (expert_carry, student_carry), u, {"expert_action": expert_u}
+
+    return Policy(init, act)
+
+
+def with_noise(policy: Policy, sigma: float, max_speed: float | None = None) -> Policy:
+    """`policy`'s action plus σ·ε, ε ~ N(0, I) drawn from the step's key: IL's DART noise
+    (clipped by `world.step` alone) and TD3's exploration (`max_speed` given: clipped to
+    u_max here, so the action a transition records is the one applied). `policy` must be
+    deterministic: the key is the noise's. Extras pass through."""
+
+    def act(carry, state, sensing, key):
+        carry, u, extras = policy.act(carry, state, sensing, None)
+        u = u + sigma * jax.random.normal(key, u.shape)
+        return carry, u if max_speed is None else clip_speed(u, max_speed), extras
+
+    return Policy(policy.init, act)

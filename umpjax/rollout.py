@@ -1,8 +1,15 @@
-"""A simulation of any policy as one `lax.scan` over time; a batch of them as one `vmap`."""
+"""The one loop over time: `unroll`, one `lax.scan` of any policy in the world.
+
+Evaluation (`rollout`, `rollout_batch`, `evaluate_actor`), IL's and TD3's collection and
+the tests all move the world through `unroll`; what each keeps of a step is its `record`
+function, what a policy reports besides its action are its `extras` (as in Brax's
+`generate_unroll`). A change of dynamics or sensing is then made in `world.py` alone.
+"""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,23 +48,48 @@ def _policy_ok(carry) -> jax.Array:
     return jnp.array(True) if converged is None else jnp.all(converged)
 
 
+# record(memory, state, action, extras, next_state) -> (memory, output of the step)
+Record = Callable[[Any, State, jax.Array, Any, State], tuple[Any, Any]]
+
+
+def unroll(policy: Policy, state: State, key: jax.Array, params: WorldParams, length: int,
+           record: Record, memory: Any = ()) -> tuple[tuple[State, Any, Any], Any]:
+    """`length` steps of `policy` from `state`, one `lax.scan`.
+
+    Each step senses the state (`world.sense`), asks the policy for `(carry, action,
+    extras)`, moves the world (`world.step`, eq. 5) and keeps what `record` returns.
+    `memory` is what the record carries between steps (TD3's warm-started LSAP of eq.
+    17; () for a record that remembers nothing). key: split into one key per step for
+    `policy.act`.
+
+    Returns ((last state, policy carry, memory), record outputs stacked over the steps,
+    leading dim `length`).
+    """
+    carry = policy.init(state, sense(state, params))
+
+    def body(c, step_key):
+        state, carry, memory = c
+        carry, action, extras = policy.act(carry, state, sense(state, params), step_key)
+        next_state = step(state, action, params)
+        memory, out = record(memory, state, action, extras, next_state)
+        return (next_state, carry, memory), out
+
+    return jax.lax.scan(body, (state, carry, memory), jax.random.split(key, length))
+
+
 def rollout(policy: Policy, key: jax.Array, params: WorldParams,
             record_positions: bool = False, width: jax.Array | None = None) -> Trajectory:
     """Runs `policy` for T = params.horizon steps from a fresh sample of the world
     (of side `width` if given, see `world.reset`)."""
     reset_key, act_key = jax.random.split(key)
     state = reset(reset_key, params, width)
-    carry = policy.init(state, sense(state, params))
 
-    def body(c, step_key):
-        state, carry = c
-        carry, action = policy.act(carry, state, sense(state, params), step_key)
-        state = step(state, action, params)
-        return (state, carry), (_scores(state, params),
-                                state.positions if record_positions else None)
+    def record(memory, state, action, extras, next_state):
+        return memory, (_scores(next_state, params),
+                        next_state.positions if record_positions else None)
 
-    keys = jax.random.split(act_key, params.horizon)
-    (_, carry), (scores, positions) = jax.lax.scan(body, (state, carry), keys)
+    (_, carry, _), (scores, positions) = unroll(policy, state, act_key, params,
+                                                params.horizon, record)
     first = _scores(state, params)
     coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, scores))
     if record_positions:

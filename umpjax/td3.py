@@ -24,8 +24,8 @@ import optax
 
 from umpjax import buffer, gnn, metrics, policies
 from umpjax.hparams import NetworkParams, TD3Params
-from umpjax.rollout import evaluate_actor
-from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, sense, step
+from umpjax.rollout import evaluate_actor, unroll
+from umpjax.world import WorldParams, clip_speed, observe, reset
 
 
 class TD3State(NamedTuple):
@@ -77,16 +77,6 @@ def learning_rates(epoch, rl) -> tuple[jax.Array, jax.Array]:
     return actor_lr, critic_lr
 
 
-def reward(positions: jax.Array, goals: jax.Array, assignment: jax.Array,
-           world: WorldParams, alpha: float, beta: float) -> jax.Array:
-    """Eq. 17: r_i = exp(−d_i²/β²) − α·p_i(t), d_i = ||x_i − g_σ(i)|| for the LSAP σ.
-
-    positions, goals: (N, 2); assignment: (N,) goal of each robot -> (N,).
-    """
-    d2 = jnp.sum((positions - goals[assignment]) ** 2, axis=-1)
-    return jnp.exp(-d2 / beta**2) - alpha * metrics.robot_collisions(positions, 2 * world.radius)
-
-
 def td3_target(critic, target_critic_params, target_actor_params, actor, next_graph,
                reward_, key, rl, max_speed) -> jax.Array:
     """y = r + γ·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per robot.
@@ -117,32 +107,29 @@ def actor_objective(actor, critic, actor_params, critic_params, graph, expert_ac
 
 def collect(actor, actor_params, key, world: WorldParams, rl,
             expert_warm_eps_start: float | None = None) -> Transition:
-    """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...)."""
-    expert = policies.lsap(world)
+    """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...).
+
+    The record's memory is the LSAP solved on the current state, warm-started step to
+    step: it gives the expert action there, and, solved again on the next state, the
+    assignment of eq. 17's reward.
+    """
+    driver = policies.with_noise(policies.learned(actor.apply, actor_params),
+                                 rl.explore_noise, world.max_speed)
+
+    def record(lsap, state, action, extras, next_state):
+        expert_u = policies.head_to(state.positions, state.goals[lsap.assignment],
+                                    world.max_speed, world.dt)
+        lsap = policies.lsap_solve(next_state, lsap, expert_warm_eps_start)
+        r = metrics.reward(next_state.positions, next_state.goals, lsap.assignment,
+                           world.radius, rl.alpha, rl.beta)
+        return lsap, Transition(state.positions, state.goals, state.velocity, action, r,
+                                expert_u)
 
     def one(key):
         reset_key, noise_key = jax.random.split(key)
         state = reset(reset_key, world)
-
-        def body(carry, noise_key):
-            state, expert_carry = carry  # expert_carry: the LSAP solved on `state`
-            expert_u = policies.head_to(state.positions, state.goals[expert_carry.assignment],
-                                        world.max_speed, world.dt)
-            sensing = sense(state, world)
-            u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
-            u = clip_speed(u + rl.explore_noise * jax.random.normal(noise_key, u.shape),
-                           world.max_speed)
-            next_state = step(state, u, world)
-            expert_carry = policies.lsap_solve(next_state, expert_carry, expert_warm_eps_start)
-            r = reward(next_state.positions, next_state.goals, expert_carry.assignment, world,
-                       rl.alpha, rl.beta)
-            transition = Transition(state.positions, state.goals, state.velocity, u, r,
-                                    expert_u)
-            return (next_state, expert_carry), transition
-
-        init = (state, expert.init(state, sense(state, world)))
-        _, transitions = jax.lax.scan(body, init, jax.random.split(noise_key, world.horizon))
-        return transitions
+        return unroll(driver, state, noise_key, world, world.horizon, record,
+                      policies.lsap_solve(state, None))[1]
 
     transitions = jax.vmap(one)(jax.random.split(key, rl.trajectories))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
