@@ -25,7 +25,7 @@ import optax
 from umpjax import buffer, gnn, metrics, policies
 from umpjax.hparams import NetworkParams, TD3Params
 from umpjax.rollout import evaluate_actor, unroll
-from umpjax.world import WorldParams, clip_speed, observe, reset
+from umpjax.world import State, WorldParams, clip_speed, observe, reset, step
 
 
 class TD3State(NamedTuple):
@@ -173,8 +173,10 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         batch = buffer.sample(state.buffer, sample_key, rl.batch_size)
         graph = observe(batch.positions, batch.goals, batch.velocity, world)
         action = batch.action.reshape(-1, 2)
-        next_positions = batch.positions + world.dt * batch.action
-        next_graph = observe(next_positions, batch.goals, batch.action, world)
+        before = State(batch.positions, batch.goals, batch.velocity,
+                       t=jnp.zeros((), jnp.int32), feasible=jnp.array(True))
+        after = step(before, batch.action, world)  # the transition's s', not stored
+        next_graph = observe(after.positions, after.goals, after.velocity, world)
         target = td3_target(critic, state.target_critic_params, state.target_actor_params,
                             actor, next_graph, batch.reward.reshape(-1), noise_key, rl,
                             world.max_speed)
