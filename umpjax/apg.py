@@ -81,7 +81,12 @@ def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams
                 length: int, collision_weight: float, safe_distance: float,
                 temperature: float) -> tuple[jax.Array, tuple[State, dict]]:
     """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of γ^t·cost, mean over
-    the batch. Returns (cost, (state after the window, mean terms))."""
+    the batch. Returns (cost, (state after the window, mean terms)).
+
+    A scan of its own rather than `rollout.unroll`: the GNN sees one `GraphsTuple` of the
+    whole batch per step, which differentiates faster than `unroll` vmapped over the
+    simulations (docs/design.md §16); sensing and dynamics are still `world.sense` and
+    `world.step`."""
 
     def body(state, _):
         sensing = jax.vmap(lambda s: sense(s, world))(state)
