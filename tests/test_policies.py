@@ -352,3 +352,33 @@ def test_baseline_builds_every_named_policy():
 def test_baseline_unknown_name_raises_value_error_naming_it(name):
     with pytest.raises(ValueError, match=repr(name)):
         policies.baseline(name, P6)
+
+
+# --------------------------------------------------------------------------------------
+# The learners' drivers: dagger (IL), with_noise (DART, TD3 exploration)
+# --------------------------------------------------------------------------------------
+def still(params):
+    """A deterministic student that stands still (a stand-in for the GNN)."""
+    return policies.learned(lambda actor_params, graph: jnp.zeros((params.n_agents, 2)), None)
+
+
+@pytest.mark.parametrize("use_expert", [True, False])
+def test_dagger_applies_the_drivers_action_and_always_labels_with_the_experts(use_expert):
+    driver = policies.dagger(policies.lsap(P2), still(P2), jnp.array(use_expert))
+    sensing = world.sense(FIG1, P2)
+    _, action, extras = driver.act(driver.init(FIG1, sensing), FIG1, sensing, None)
+    expert = [[0.5, 0.0], [0.5, 0.0]]  # Fig. 1's LSAP, both at u_max to the right
+    np.testing.assert_allclose(extras["expert_action"], expert, atol=1e-6)
+    np.testing.assert_allclose(action, expert if use_expert else 0.0, atol=1e-6)
+
+
+def test_with_noise_adds_gaussian_noise_from_the_step_key_and_clips_when_asked():
+    sensing = world.sense(FIG1, P2)
+    key = jax.random.PRNGKey(3)
+    noise = 10.0 * jax.random.normal(key, (2, 2))
+    _, action, _ = policies.with_noise(still(P2), 10.0).act((), FIG1, sensing, key)
+    np.testing.assert_allclose(action, noise, rtol=1e-6)
+    _, action, _ = policies.with_noise(still(P2), 10.0, P2.max_speed).act((), FIG1, sensing,
+                                                                          key)
+    np.testing.assert_allclose(action, world.clip_speed(noise, P2.max_speed), rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(action, axis=-1), P2.max_speed, rtol=1e-5)

@@ -209,3 +209,23 @@ def test_rollout_without_recording_has_no_positions(tiny_runs):
     assert loop[0].positions is None and batched.positions is None
     assert loop[0].coverage.shape == (TINY.horizon + 1,)
     assert batched.coverage.shape == (3, TINY.horizon + 1)
+
+
+def test_unroll_steps_the_world_and_threads_the_records_memory():
+    policy = policies.with_noise(policies.hop0(TINY), 1.0)  # a noisy action, then clipped
+
+    def record(memory, state, action, extras, next_state):
+        return memory + 1, (state, action, next_state)
+
+    start = world.reset(jax.random.PRNGKey(0), TINY)
+    (last, _, memory), (states, actions, nexts) = jax.jit(
+        lambda s: rollout.unroll(policy, s, jax.random.PRNGKey(1), TINY, 5, record, 0))(start)
+    assert int(memory) == 5 and int(last.t) == 5
+    # next_state is world.step(state, action) (eq. 5: the action clipped to u_max) ...
+    stepped = jax.vmap(lambda s, a: world.step(s, a, TINY))(states, actions)
+    chex.assert_trees_all_close(stepped, nexts, atol=1e-6)
+    assert np.linalg.norm(actions, axis=-1).max() > TINY.max_speed  # the clip mattered
+    # ... and the state of the step after it.
+    chex.assert_trees_all_close(jax.tree.map(lambda x: x[1:], states),
+                                jax.tree.map(lambda x: x[:-1], nexts), atol=0)
+    np.testing.assert_array_equal(states.positions[0], start.positions)
