@@ -1,5 +1,5 @@
-"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8, 10):
-the scores of a simulation and the compiled rollout that produces them."""
+"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8,
+10, 17): the scores of a simulation and the compiled rollout that produces them."""
 
 import chex
 import jax
@@ -56,6 +56,17 @@ def test_pair_at_exactly_the_threshold_is_not_a_collision():
 def test_robot_never_collides_with_itself():
     robots = jnp.array([[0.0, 0.0], [3.0, 0.0]])
     np.testing.assert_array_equal(metrics.robot_collisions(robots, 0.1), [0, 0])
+
+
+def test_reward_is_eq_17_on_a_hand_made_scene():
+    positions = jnp.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
+    goals = jnp.array([[5.0, 5.1], [0.0, 0.1], [0.3, 0.0]])
+    assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0
+    r = metrics.reward(positions, goals, assignment, radius=0.05, alpha=30.0, beta=0.1)
+    # Robots 0 and 1 are 0.05 apart (< 2R = 0.1): one collision each.
+    expected = [np.exp(-1.0) - 30.0, np.exp(-(0.25 / 0.1) ** 2) - 30.0,
+                np.exp(-(0.1 / 0.1) ** 2)]
+    np.testing.assert_allclose(r, expected, rtol=1e-5)
 
 
 def test_discounted_coverage_is_eq_10():
@@ -198,3 +209,23 @@ def test_rollout_without_recording_has_no_positions(tiny_runs):
     assert loop[0].positions is None and batched.positions is None
     assert loop[0].coverage.shape == (TINY.horizon + 1,)
     assert batched.coverage.shape == (3, TINY.horizon + 1)
+
+
+def test_unroll_steps_the_world_and_threads_the_records_memory():
+    policy = policies.with_noise(policies.hop0(TINY), 1.0)  # a noisy action, then clipped
+
+    def record(memory, state, action, extras, next_state):
+        return memory + 1, (state, action, next_state)
+
+    start = world.reset(jax.random.PRNGKey(0), TINY)
+    (last, _, memory), (states, actions, nexts) = jax.jit(
+        lambda s: rollout.unroll(policy, s, jax.random.PRNGKey(1), TINY, 5, record, 0))(start)
+    assert int(memory) == 5 and int(last.t) == 5
+    # next_state is world.step(state, action) (eq. 5: the action clipped to u_max) ...
+    stepped = jax.vmap(lambda s, a: world.step(s, a, TINY))(states, actions)
+    chex.assert_trees_all_close(stepped, nexts, atol=1e-6)
+    assert np.linalg.norm(actions, axis=-1).max() > TINY.max_speed  # the clip mattered
+    # ... and the state of the step after it.
+    chex.assert_trees_all_close(jax.tree.map(lambda x: x[1:], states),
+                                jax.tree.map(lambda x: x[:-1], nexts), atol=0)
+    np.testing.assert_array_equal(states.positions[0], start.positions)
