@@ -134,26 +134,29 @@ def bench_apg(config, world, actor_params):
                  compile_s, robot_steps, flops(window, actor_params, states))]
 
 
-def bench_td3(config, world, actor_params, max_updates: int):
-    """TD3's collection, and its updates as the difference of two one-epoch chunks that
-    differ only in their number of updates (1 and 1 + max_updates)."""
+def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
+    """TD3's collection (a group of trajectories, scaled), and its updates as the
+    difference of two one-epoch chunks that differ only in their number of updates (1 and
+    1 + max_updates; both collect one group and evaluate one simulation)."""
     rl = config.rl
-    learner = td3.make_td3(config, world)
-    collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, rl,
+    small = config.copy_and_resolve_references()
+    small.rl.trajectories = min(rl.trajectories, max_group)
+    small.eval_sims = 1
+    learner = td3.make_td3(small, world)
+    collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, small.rl,
                                                config.expert_warm_eps_start))
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
     state = learner.init(jax.random.PRNGKey(4), actor_params)
     seconds = {}
     for updates in (1, 1 + max_updates):
-        small = config.copy_and_resolve_references()
         small.rl.updates_per_epoch = updates
-        small.eval_sims = 1
         chunk = td3.make_td3(small, world).train_chunk
         seconds[updates], compile_s = timed(
             lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1)
     update_s = max(seconds[1 + max_updates] - seconds[1], 1e-9)
     robot_samples = max_updates * rl.batch_size * world.n_agents
-    return [part("TD3 collection (actor + expert reward)", collect_s, 1.0, collect_c),
+    return [part("TD3 collection (actor + expert reward)", collect_s,
+                 rl.trajectories / small.rl.trajectories, collect_c),
             part("TD3 updates", update_s, rl.updates_per_epoch / max_updates, compile_s,
                  robot_samples)]
 
@@ -180,7 +183,7 @@ def main():
         if "apg" in stages:
             rows += bench_apg(config, world, actor_params)
         if "rl" in stages:
-            rows += bench_td3(config, world, actor_params, args.max_updates)
+            rows += bench_td3(config, world, actor_params, args.max_group, args.max_updates)
         results[name] = {"stages": stages, "n_agents": world.n_agents, "parts": rows}
         for row in rows:
             print(name, row, flush=True)
