@@ -140,11 +140,12 @@ def bench_td3(config, world, actor_params, max_updates: int):
     collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, rl,
                                                config.expert_warm_eps_start))
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
-    state = learner.init(jax.random.PRNGKey(4), actor_params)
     small = config.copy_and_resolve_references()
     small.rl.updates_per_epoch = min(rl.updates_per_epoch, max_updates)
     small.eval_sims = 1
-    chunk = td3.make_td3(small, world).train_chunk
+    small_learner = td3.make_td3(small, world)  # its state carries its own optimizers
+    state = small_learner.init(jax.random.PRNGKey(4), actor_params)
+    chunk = small_learner.train_chunk
     epoch_s, epoch_c = timed(lambda s: chunk(jax.tree.map(jnp.copy, s), 1)[1], state,
                              repeats=1)
     # The chunk's epoch also collects and evaluates one simulation: take the collection off.
@@ -171,7 +172,7 @@ def main():
         config = il_rl.get_config("" if name == "paper" else name)
         world = world_from_config(config)
         learner = imitation.make_imitation(config, world)
-        actor_params = learner.init(jax.random.PRNGKey(0)).actor_params
+        actor_params = learner.init(jax.random.PRNGKey(0)).actor.params
         rows = bench_il(config, world, actor_params, learner, args.max_group, args.max_updates)
         stages = [s.strip() for s in config.stages.split(",")]
         if "apg" in stages:

@@ -44,7 +44,7 @@ def test_costs_have_finite_gradients_on_goals_and_for_coincident_robots():
 def tiny_apg():
     config = tiny_config()
     world = world_from_config(config)
-    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor_params
+    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor.params
     return config, world, actor_params
 
 
@@ -93,7 +93,7 @@ def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg):
     learner = apg.make_apg(config, world)
     broken = jax.tree.map(lambda p: p.at[(0,) * p.ndim].set(jnp.nan), actor_params)
     state = learner.init(jax.random.PRNGKey(1), broken)
-    before = jax.tree.map(np.array, (state.actor_params, state.opt_state))
+    before = jax.tree.map(np.array, state.actor)  # params, optimizer state and step
     state, metrics = learner.train_chunk(state, 1)
     assert float(metrics["skipped"][0]) == 1.0  # every window of the epoch
-    jax.tree.map(np.testing.assert_array_equal, before, (state.actor_params, state.opt_state))
+    jax.tree.map(np.testing.assert_array_equal, before, state.actor)

@@ -36,7 +36,7 @@ def test_expert_probability_follows_the_authors_schedule(setup):
 def test_collected_states_are_labelled_with_the_expert_action(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
-    samples = collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 1.0, world, 2)
+    samples = collect(learner.actor, state.actor.params, jax.random.PRNGKey(1), 1.0, world, 2)
     chex.assert_shape(samples.positions, (2 * world.horizon, world.n_agents, 2))
     # Driven by the expert (β = 1): each next state is this state moved by the label.
     positions = samples.positions.reshape(2, world.horizon, world.n_agents, 2)
@@ -51,7 +51,7 @@ def test_collecting_in_groups_gives_the_same_states(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
     # β = 0.5: some trajectories driven by the expert, some by the policy.
-    whole, grouped = (collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 0.5,
+    whole, grouped = (collect(learner.actor, state.actor.params, jax.random.PRNGKey(1), 0.5,
                               world, 4, action_noise=0.1, group=group) for group in (0, 2))
     # The same numbers, computed by two differently shaped programs (a batch of 4, two of
     # 2): XLA's CPU code for another batch shape may round differently (one float32 ulp in
@@ -70,7 +70,7 @@ def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
 def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
-    samples = collect(learner.actor, state.actor_params, jax.random.PRNGKey(1), 1.0, world, 2,
+    samples = collect(learner.actor, state.actor.params, jax.random.PRNGKey(1), 1.0, world, 2,
                       action_noise=0.2)
     velocity = np.asarray(samples.velocity).reshape(2, world.horizon, world.n_agents, 2)
     labels = np.asarray(samples.expert_action).reshape(2, world.horizon, world.n_agents, 2)
@@ -106,11 +106,11 @@ def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     batch = buffer.sample(state.buffer, jax.random.PRNGKey(0), 2)
     from umpjax.world import observe
 
-    u = learner.actor.apply(state.actor_params,
+    u = learner.actor.apply(state.actor.params,
                             observe(batch.positions, batch.goals, batch.velocity, world))
     target = jnp.ones_like(batch.expert_action) * 0.1
     expected = jnp.mean(jnp.sum((u - target.reshape(-1, 2)) ** 2, axis=-1))
-    got = imitation_loss(learner.actor, state.actor_params, batch._replace(expert_action=target),
+    got = imitation_loss(learner.actor, state.actor.params, batch._replace(expert_action=target),
                          world)
     np.testing.assert_allclose(got, expected, rtol=1e-6)
 
@@ -142,9 +142,9 @@ def test_exported_policy_is_the_mean_of_the_last_epochs(setup):
     iterates = []
     for epoch in range(4):
         state, _ = learner.train_chunk(state, 1)
-        iterates.append(jax.device_get(state.actor_params))  # the next chunk donates state
+        iterates.append(jax.device_get(state.actor.params))  # the next chunk donates state
         if epoch == 0:  # before the window the policy is the iterate itself
-            chex.assert_trees_all_equal(state.policy_params, state.actor_params)
+            chex.assert_trees_all_equal(state.policy_params, state.actor.params)
     mean = jax.tree.map(lambda *x: sum(x) / 3, *iterates[1:])
     chex.assert_trees_all_close(state.policy_params, mean, rtol=1e-5, atol=1e-7)
     assert not np.allclose(jax.tree.leaves(iterates[-1])[0], jax.tree.leaves(mean)[0])

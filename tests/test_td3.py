@@ -65,22 +65,22 @@ def learner_and_state():
     world = world_from_config(config)
     il_state = make_imitation(config, world).init(jax.random.PRNGKey(0))
     learner = td3.make_td3(config, world)
-    return learner, learner.init(jax.random.PRNGKey(1), il_state.actor_params)
+    return learner, learner.init(jax.random.PRNGKey(1), il_state.actor.params)
 
 
 def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
     learner, state = learner_and_state
-    before = jax.tree.map(np.array, (state.actor_params, state.critic_params))
+    before = jax.tree.map(np.array, (state.actor.params, state.critic.params))
     state, m = learner.train_chunk(state, 1)  # epoch 0: actor lr 0
     assert float(m["actor_lr"][0]) == 0.0
-    jax.tree.map(np.testing.assert_array_equal, before[0], state.actor_params)
-    moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), before[1], state.critic_params)
+    jax.tree.map(np.testing.assert_array_equal, before[0], state.actor.params)
+    moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), before[1], state.critic.params)
     assert any(jax.tree.leaves(moved)), "the critic did not learn"
-    actor_after_frozen = jax.tree.map(np.array, state.actor_params)
+    actor_after_frozen = jax.tree.map(np.array, state.actor.params)
     state, m = learner.train_chunk(state, 1)  # epoch 1: ramp done, actor lr > 0
     assert float(m["actor_lr"][0]) > 0.0
     moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), actor_after_frozen,
-                         state.actor_params)
+                         state.actor.params)
     assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
     assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))
 
@@ -89,7 +89,7 @@ def test_transitions_record_the_lsap_expert_action_at_each_state():
     config = tiny_config()
     world = world_from_config(config)
     learner = td3.make_td3(config, world)
-    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor_params
+    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor.params
     transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.rl))(
         actor_params, jax.random.PRNGKey(3))
     transitions = jax.tree.map(np.asarray, transitions)

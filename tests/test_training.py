@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from types import SimpleNamespace
 from typing import NamedTuple
 
 import jax
@@ -17,9 +16,9 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints
+from umpjax import checkpoints, hparams, stages, trained
 from umpjax.rollout import rollout_batch, summarize
-from umpjax.training import abstract_stage_state, stage_key, train_and_evaluate, world_from_config
+from umpjax.training import stage_key, train_and_evaluate, world_from_config
 
 
 def _csv(path):
@@ -52,7 +51,7 @@ def test_il_then_rl_in_one_workdir(il_rl_run):
 @pytest.mark.slow
 def test_rl_starts_from_the_final_il_actor(il_rl_run):
     config, workdir = il_rl_run
-    _, _, il_record = checkpoints.load_actor_params(workdir, "il")
+    _, _, il_record = trained.load_actor_params(workdir, "il")
     assert il_record["epoch"] == config.il.epochs
     # The actor is frozen during RL's first epoch, and both stages score on the same
     # held-out seeds: RL's first evaluation is IL's last one, number for number.
@@ -67,7 +66,7 @@ def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
     config, workdir = il_rl_run
     world = world_from_config(config).replace(n_agents=9)
     for stage in ("il", None):  # None: the latest stage, here RL
-        policy = checkpoints.load_policy(workdir, world, stage=stage)
+        policy = trained.load_policy(workdir, stage)
         scores = summarize(
             rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world), world)
         assert scores["discounted_coverage"].shape == (2,)
@@ -100,8 +99,8 @@ def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_on
     for stage in ("il", "rl"):
         assert _csv(os.path.join(tmp_path, "logs", f"{stage}.csv")) == \
             _csv(os.path.join(workdir, "logs", f"{stage}.csv")), stage
-        _, resumed, _ = checkpoints.load_actor_params(str(tmp_path), stage)
-        _, straight, _ = checkpoints.load_actor_params(workdir, stage)
+        _, resumed, _ = trained.load_actor_params(str(tmp_path), stage)
+        _, straight, _ = trained.load_actor_params(workdir, stage)
         jax.tree.map(np.testing.assert_array_equal, resumed, straight)  # same program
     assert not os.path.exists(tmp_path / ".lock")
 
@@ -150,8 +149,9 @@ def test_a_stage_refuses_an_upstream_that_changed_under_it(il_rl_run, tmp_path):
     run = str(tmp_path / "run")
     # IL trained on after RL finished: IL's checkpoint is now epoch 3.
     mngr = checkpoints.manager(run, "il")
-    _, like = abstract_stage_state(config, "il")
-    state, record = checkpoints.restore(mngr, like)
+    world = world_from_config(config)
+    state, record = checkpoints.restore(
+        mngr, stages.abstract_state(stages.make_stage(config, "il", world), world))
     checkpoints.save(mngr, 3, state, {**record, "epoch": 3})
     with pytest.raises(ValueError, match="rl: trained from il epoch 2, but il's checkpoint "
                                          ".* is now epoch 3: the stages are out of step"):
@@ -207,9 +207,10 @@ def _fake_stage(nan_at_epoch: int, where: str):
             metrics["loss"].append(np.nan if poison and where == "loss" else 1.0 / epoch)
         return state, {"loss": np.array(metrics["loss"])}
 
-    learner = SimpleNamespace(train_chunk=train_chunk)
-    init = lambda key: _FakeState({"w": jnp.ones(3)}, jnp.array(0, jnp.int32))  # noqa: E731
-    return lambda config, stage, world, init_actor_params=None: (learner, init, 4)
+    def init(key, actor_params=None):
+        return _FakeState({"w": jnp.ones(3)}, jnp.array(0, jnp.int32))
+
+    return lambda config, name, world: stages.Stage(name, None, init, train_chunk, 4)
 
 
 @pytest.mark.parametrize("where, quantity", [("loss", "loss=nan"),
@@ -218,7 +219,7 @@ def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
         tmp_path, monkeypatch, where, quantity):
     from umpjax import training
 
-    monkeypatch.setattr(training, "make_stage", _fake_stage(3, where))
+    monkeypatch.setattr(stages, "make_stage", _fake_stage(3, where))
     config = tiny_config()
     with pytest.raises(ValueError) as error:
         training.run_stage(config, "il", str(tmp_path), world_from_config(config))
@@ -230,7 +231,7 @@ def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="config.json"):
-        checkpoints.load_policy(str(tmp_path), world_from_config(tiny_config()))
+        trained.load_policy(str(tmp_path))
 
 
 def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
@@ -243,7 +244,7 @@ def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
     config.network.num_layers = 2  # config.json now describes a network with another layer
     checkpoints.write_config(str(tmp_path), config)
     with pytest.raises(ValueError, match=r"il/1: its state does not fit .*layer_1"):
-        checkpoints.load_actor_params(str(tmp_path), "il")
+        trained.load_actor_params(str(tmp_path), "il")
 
 
 def test_unknown_stage_is_a_clear_error(tmp_path):
@@ -290,6 +291,24 @@ def test_report_refuses_a_bad_grid_policy_before_any_work(il_rl_run, tmp_path):
     assert not os.path.exists(tmp_path / "run" / "paper")
 
 
+def test_every_stage_keeps_the_contract():
+    """One factory per config block, in pipeline order; every learner state restores into
+    its stage's own `init` (no other stage built) and exports the actor's parameters."""
+    assert tuple(stages.FACTORIES) == tuple(hparams.STAGE_PARAMS) == checkpoints.STAGES
+    config = tiny_config()
+    world = world_from_config(config)
+    for name in stages.FACTORIES:
+        stage = stages.make_stage(config, name, world)
+        assert (stage.name, stage.epochs) == (name, config[name].epochs)
+        like = stages.abstract_state(stage, world)
+        assert like.epoch.shape == ()
+        assert jax.tree.structure(like.policy_params) == jax.tree.structure(
+            stages.abstract_actor_params(stage.actor, world))
+        if hparams.STAGE_PARAMS[name].starts_from is not None:
+            with pytest.raises(ValueError, match=f"{name} fine-tunes a trained actor"):
+                stage.init(jax.random.PRNGKey(0))
+
+
 def test_every_stage_starts_from_its_own_key():
     keys = [np.asarray(stage_key(0, stage)) for stage in checkpoints.STAGES]
     assert len({k.tobytes() for k in keys}) == len(checkpoints.STAGES)
@@ -304,13 +323,13 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
 
     config, workdir = il_rl_run
     out = str(tmp_path / "shipped")
-    assert checkpoints.export_policies(workdir, out) == ["il", "rl"]
+    assert trained.export_policies(workdir, out) == ["il", "rl"]
     assert not os.path.exists(os.path.join(out, "checkpoints"))  # no buffers, no optimizers
     for stage in ("il", "rl"):
-        _, exported, record = checkpoints.load_actor_params(out, stage)
-        _, trained, trained_record = checkpoints.load_actor_params(workdir, stage)
-        jax.tree.map(np.testing.assert_array_equal, exported, trained)
-        assert record == trained_record
+        _, exported, record = trained.load_actor_params(out, stage)
+        _, params, params_record = trained.load_actor_params(workdir, stage)
+        jax.tree.map(np.testing.assert_array_equal, exported, params)
+        assert record == params_record
     assert checkpoints.latest_stage(out) == "rl"
     before = sorted(os.walk(out))
     small = dict(horizon=config.world.horizon, gif=False)
@@ -321,4 +340,4 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
     assert os.path.exists(os.path.join(paper, "report.md"))
     assert sorted(os.walk(out)) == before  # the shipped folder is not modified
     with pytest.raises(FileExistsError, match="exists"):
-        checkpoints.export_policies(workdir, out)
+        trained.export_policies(workdir, out)

@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
+from flax.training.train_state import TrainState
 
 from umpjax import gnn
 from umpjax.hparams import APGParams, NetworkParams
@@ -42,9 +43,8 @@ _DISTANCE_EPS = 1e-3
 
 
 class APGState(NamedTuple):
-    actor_params: dict  # the Adam iterate; it drives the training rollouts
+    actor: TrainState  # the Adam iterate; it drives the training rollouts
     policy_params: dict  # the exported policy: the mean of the last epochs' iterates
-    opt_state: optax.OptState
     key: jax.Array
     epoch: jax.Array  # () int32, epochs completed
 
@@ -52,7 +52,7 @@ class APGState(NamedTuple):
 class APGLearner(NamedTuple):
     actor: gnn.Actor
     optimizer: optax.GradientTransformation
-    init: callable  # (key, actor_params) -> APGState
+    init: callable  # (key, actor_params: the actor it fine-tunes) -> APGState
     train_chunk: callable  # (APGState, epochs static) -> (APGState, metrics per epoch)
 
 
@@ -117,11 +117,15 @@ def make_apg(config, world: WorldParams) -> APGLearner:
                                    apg.epochs * windows)))
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
-    def init(key, actor_params) -> APGState:
+    def init(key, actor_params=None) -> APGState:
+        if actor_params is None:
+            raise ValueError("apg fine-tunes a trained actor: pass actor_params (the policy "
+                             "of the stage it starts from)")
         # A copy: the training chunk donates its input state.
         actor_params = jax.tree.map(jnp.copy, actor_params)
-        return APGState(actor_params, jax.tree.map(jnp.copy, actor_params),
-                        optimizer.init(actor_params), key, jnp.array(0, jnp.int32))
+        return APGState(TrainState.create(apply_fn=actor.apply, params=actor_params,
+                                          tx=optimizer),
+                        jax.tree.map(jnp.copy, actor_params), key, jnp.array(0, jnp.int32))
 
     cost_and_grad = jax.value_and_grad(
         lambda params, state: window_cost(actor, params, state, world, apg.window,
@@ -129,29 +133,28 @@ def make_apg(config, world: WorldParams) -> APGLearner:
                                           apg.temperature), has_aux=True)
 
     def update(carry, _):
-        actor_params, opt_state, state = carry
-        (cost, (state, terms)), grads = cost_and_grad(actor_params, state)
-        updates, new_opt_state = optimizer.update(grads, opt_state, actor_params)
+        train_state, state = carry
+        (cost, (state, terms)), grads = cost_and_grad(train_state.params, state)
         # Gradients through time can blow up (a window's norm reached 490, then inf): such a
-        # window is skipped, parameters and optimizer state unchanged, and counted.
+        # window is skipped, parameters, optimizer state and step unchanged, and counted.
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
         terms.update(cost=cost, grad_norm=optax.global_norm(grads),
                      skipped=1.0 - finite.astype(jnp.float32))
-        return (keep(optax.apply_updates(actor_params, updates), actor_params),
-                keep(new_opt_state, opt_state), jax.lax.stop_gradient(state)), terms
+        return (keep(train_state.apply_gradients(grads=grads), train_state),
+                jax.lax.stop_gradient(state)), terms
 
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
         worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key,
                                                                       apg.trajectories))
-        (actor_params, opt_state, _), terms = jax.lax.scan(
-            update, (state.actor_params, state.opt_state, worlds), None, length=windows)
-        policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
+        (train_state, _), terms = jax.lax.scan(update, (state.actor, worlds), None,
+                                               length=windows)
+        policy_params = tail_average(state.policy_params, train_state.params, state.epoch + 1,
                                      apg.epochs, apg.average_epochs)
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update({name: jnp.nanmean(v) for name, v in terms.items()})
-        return APGState(actor_params, policy_params, opt_state, key, state.epoch + 1), metrics
+        return APGState(train_state, policy_params, key, state.epoch + 1), metrics
 
     def train_chunk(state: APGState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)

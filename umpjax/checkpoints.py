@@ -1,19 +1,21 @@
-"""Checkpoints with orbax: atomic saves of a training stage, resume, and restore as a policy.
+"""Checkpoints with orbax: atomic saves of a training stage, resume, exported policies.
+
+This module reads and writes files only; what a stage's state looks like, and so how a
+workdir's policy is loaded, is `umpjax.trained`'s business (through `umpjax.stages`).
 
 Layout of a workdir: `config.json` (the training config, written once), and one orbax
 `CheckpointManager` directory per stage, `checkpoints/<stage>/<epoch>`, each step holding
 the stage's whole learner state (so a killed run resumes exactly) and a JSON record of the
-epoch. An exported workdir (`export_policies`, what `pretrained/` ships) holds instead,
-per stage, only the policy the stage exports, `policies/<stage>` (a few hundred kB, no
-replay buffer or optimizer state), and its record; it evaluates and analyses like a
-training workdir but cannot resume training.
+epoch. An exported workdir (`umpjax.trained.export_policies`, what `pretrained/` ships)
+holds instead, per stage, only the policy the stage exports, `policies/<stage>` (a few
+hundred kB, no replay buffer or optimizer state), and its record; it evaluates and
+analyses like a training workdir but cannot resume training.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 from typing import Any
 
@@ -21,9 +23,9 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from umpjax.finite import nonfinite_leaves
+from umpjax.hparams import STAGE_PARAMS
 
-STAGES = ("il", "rl", "apg")
+STAGES = tuple(STAGE_PARAMS)  # pipeline order
 
 
 def warn(message: str) -> None:
@@ -44,9 +46,14 @@ def has_checkpoint(workdir: str, stage: str) -> bool:
         manager(workdir, stage).latest_step() is not None
 
 
+def has_exported_policy(workdir: str, stage: str) -> bool:
+    """Whether `workdir` holds `stage`'s exported policy (`policies/<stage>`)."""
+    return os.path.isdir(policy_dir(workdir, stage))
+
+
 def has_policy(workdir: str, stage: str) -> bool:
     """Whether `workdir` holds a trained policy of `stage` (checkpoint or export)."""
-    return has_checkpoint(workdir, stage) or os.path.isdir(policy_dir(workdir, stage))
+    return has_checkpoint(workdir, stage) or has_exported_policy(workdir, stage)
 
 
 def trained_stages(workdir: str) -> list[str]:
@@ -162,68 +169,19 @@ def latest_stage(workdir: str) -> str:
     return stages[-1]
 
 
-def load_actor_params(workdir: str, stage: str | None = None):
-    """(actor module, params of the policy the stage exports, record) of the stage's latest
-    intact checkpoint, or of its exported policy. A policy whose parameters are not finite
-    is refused in one line."""
-    from umpjax import training  # the trainers define what a stage's state looks like
-
-    config = read_config(workdir)
-    stage = latest_stage(workdir) if stage is None else stage
-    if has_checkpoint(workdir, stage):
-        actor, like = training.abstract_stage_state(config, stage)
-        state, record = restore(manager(workdir, stage), like)
-        params, where = state.policy_params, f"{stage_dir(workdir, stage)}/{record['epoch']}"
-    elif os.path.isdir(policy_dir(workdir, stage)):
-        actor, like = training.abstract_actor_params(config)
-        params = ocp.StandardCheckpointer().restore(
-            os.path.join(policy_dir(workdir, stage), "params"),
-            jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
-        with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
-            record = json.load(f)
-        where = policy_dir(workdir, stage)
-    else:
-        raise FileNotFoundError(f"checkpoint={workdir!r}: no '{stage}' checkpoint under "
-                                f"{stage_dir(workdir, stage)}")
-    bad = nonfinite_leaves(params)
-    if bad:
-        raise ValueError(f"checkpoint {where}: the policy's parameters are not finite (NaN "
-                         f"or Inf in {bad[0]}); it diverged in training: train again with "
-                         f"other settings")
-    return actor, params, record
+def save_policy(workdir: str, stage: str, params: Any, record: dict) -> None:
+    """Writes `policies/<stage>/{params,record.json}` of an exported workdir."""
+    checkpointer = ocp.StandardCheckpointer()
+    checkpointer.save(os.path.join(policy_dir(workdir, stage), "params"), params)
+    checkpointer.wait_until_finished()
+    with open(os.path.join(policy_dir(workdir, stage), "record.json"), "w") as f:
+        json.dump(record, f)
 
 
-def export_policies(workdir: str, out: str) -> list[str]:
-    """Writes `out` as an exported workdir of `workdir`'s trained policies: config.json,
-    `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
-    Returns the stages exported. `out` must not exist yet (nothing is overwritten)."""
-    stages = [stage for stage in STAGES if has_checkpoint(workdir, stage)]
-    if not stages:
-        latest_stage(workdir)  # raises the one-line error
-    if os.path.exists(out):
-        raise FileExistsError(f"out={out!r}: exists; export into a new directory")
-    tmp = out.rstrip("/") + ".export-tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(tmp)
-    shutil.copy(os.path.join(workdir, "config.json"), tmp)
-    for stage in stages:
-        _, params, record = load_actor_params(workdir, stage)
-        checkpointer = ocp.StandardCheckpointer()
-        checkpointer.save(os.path.join(policy_dir(tmp, stage), "params"), params)
-        checkpointer.wait_until_finished()
-        with open(os.path.join(policy_dir(tmp, stage), "record.json"), "w") as f:
-            json.dump(record, f)
-        for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
-            if os.path.exists(os.path.join(workdir, extra)):
-                os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
-                shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
-    os.replace(tmp, out)
-    return stages
-
-
-def load_policy(workdir: str, params, stage: str | None = None):
-    """A trained GNN as a `umpjax.policies.Policy` for any world `params` (any N, ρ)."""
-    from umpjax.policies import learned
-
-    actor, actor_params, _ = load_actor_params(workdir, stage)
-    return learned(actor.apply, actor_params)
+def restore_policy(workdir: str, stage: str, like: Any) -> tuple[Any, dict]:
+    """(params shaped like the pytree `like`, record) of `stage`'s exported policy."""
+    params = ocp.StandardCheckpointer().restore(
+        os.path.join(policy_dir(workdir, stage), "params"),
+        jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+    with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
+        return params, json.load(f)

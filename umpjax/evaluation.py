@@ -159,7 +159,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
                          f"--config.checkpoint=DIR (the --workdir of a train.py run)")
     if not os.path.isdir(checkpoint):
         raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
-    from umpjax import checkpoints  # only learned policies need orbax and the trainers
+    from umpjax import checkpoints  # only learned policies need orbax
 
     try:
         trained = hparams.world_from_config(checkpoints.read_config(checkpoint).world)
@@ -221,10 +221,10 @@ def parse_config(config) -> Plan:
 def load_learned(plan: Plan) -> dict:
     """Learned policy name -> its `Policy`, loaded before any cell runs (a checkpoint that
     cannot be read, or holds non-finite parameters, is refused before any work)."""
-    from umpjax import checkpoints
+    from umpjax import trained
 
     try:
-        return {name: checkpoints.load_policy(plan.checkpoint, plan.world, stage=stage)
+        return {name: trained.load_policy(plan.checkpoint, stage)
                 for name, stage in plan.stages.items()}
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None

@@ -3,8 +3,8 @@
     python -m umpjax.export --workdir=runs/cpu --out=pretrained/cpu
 
 The result holds config.json, each stage's exported policy parameters and record, and the
-training logs (no replay buffers or optimizer states; see `umpjax.checkpoints`).
-`evaluate.py --config.checkpoint=<out>`, `checkpoints.load_policy(<out>, world)` and
+training logs (no replay buffers or optimizer states; see `umpjax.trained`).
+`evaluate.py --config.checkpoint=<out>`, `trained.load_policy(<out>)` and
 `make paper WORKDIR=<out>` work on it as on the training workdir.
 """
 
@@ -14,7 +14,7 @@ import sys
 
 from absl import app, flags
 
-from umpjax import checkpoints
+from umpjax import trained
 
 flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
 flags.DEFINE_string("out", None, "The directory to create.")
@@ -26,7 +26,7 @@ def main(argv):
 
     logging.set_verbosity(logging.ERROR)
     try:
-        stages = checkpoints.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
+        stages = trained.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         sys.exit(f"error: {error}")
     print(f"exported {', '.join(stages)} of {flags.FLAGS.workdir} to {flags.FLAGS.out}")

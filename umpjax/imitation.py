@@ -16,6 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
+from flax.training.train_state import TrainState
 
 from umpjax import buffer, gnn, policies
 from umpjax.hparams import ILParams, NetworkParams
@@ -24,9 +25,8 @@ from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense, step
 
 
 class ILState(NamedTuple):
-    actor_params: dict  # the AdamW iterate; it drives the policy's rollouts
+    actor: TrainState  # the AdamW iterate; it drives the policy's rollouts
     policy_params: dict  # the exported policy: see `tail_average`
-    opt_state: optax.OptState
     buffer: buffer.BufferState
     key: jax.Array
     epoch: jax.Array  # () int32, epochs completed
@@ -44,7 +44,7 @@ class Sample(NamedTuple):
 class ImitationLearner(NamedTuple):
     actor: gnn.Actor
     optimizer: optax.GradientTransformation
-    init: callable  # key -> ILState
+    init: callable  # (key, actor_params=None: fresh) -> ILState
     train_chunk: callable  # (ILState, epochs static) -> (ILState, metrics per epoch)
 
 
@@ -146,45 +146,48 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
-    def init(key) -> ILState:
+    def init(key, actor_params=None) -> ILState:
+        """Starts from `actor_params` (copied), or from fresh ones when None."""
         init_key, state_key, key = jax.random.split(key, 3)
         state = reset(state_key, world)
         sensing = sense(state, world)
-        actor_params = actor.init(init_key, graphs_tuple(sensing.observation, sensing.neighbors))
+        if actor_params is None:
+            actor_params = actor.init(init_key,
+                                      graphs_tuple(sensing.observation, sensing.neighbors))
+        else:  # a copy: the training chunk donates its input state
+            actor_params = jax.tree.map(jnp.copy, actor_params)
         example = Sample(state.positions, state.goals, state.velocity, state.velocity)
         # Two buffers: a chunk donates its input state.
-        return ILState(actor_params, jax.tree.map(jnp.copy, actor_params),
-                       optimizer.init(actor_params),
+        return ILState(TrainState.create(apply_fn=actor.apply, params=actor_params,
+                                         tx=optimizer),
+                       jax.tree.map(jnp.copy, actor_params),
                        buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
 
     def update(carry, key):
-        actor_params, opt_state, replay = carry
+        train_state, replay = carry
         if il.velocity_dropout > 0.0:
             key, dropout_key = jax.random.split(key)
         batch = buffer.sample(replay, key, il.batch_size)
         if il.velocity_dropout > 0.0:
             batch = drop_velocity(batch, dropout_key, il.velocity_dropout)
-        loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(actor, actor_params, batch,
-                                                                    world)
-        updates, opt_state = optimizer.update(grads, opt_state, actor_params)
-        return (optax.apply_updates(actor_params, updates), opt_state, replay), loss
+        loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(
+            actor, train_state.params, batch, world)
+        return (train_state.apply_gradients(grads=grads), replay), loss
 
     def epoch(state: ILState, _):
         key, collect_key, update_key = jax.random.split(state.key, 3)
         beta = expert_probability(state.epoch, il)
-        samples = collect(actor, state.actor_params, collect_key, beta, world,
+        samples = collect(actor, state.actor.params, collect_key, beta, world,
                           il.trajectories, config.expert_warm_eps_start,
                           il.action_noise, il.rollout_group)
         replay = buffer.add_batch(state.buffer, samples)
-        (actor_params, opt_state, replay), losses = jax.lax.scan(
-            update, (state.actor_params, state.opt_state, replay),
-            jax.random.split(update_key, il.updates_per_epoch))
-        policy_params = tail_average(state.policy_params, actor_params, state.epoch + 1,
+        (train_state, replay), losses = jax.lax.scan(
+            update, (state.actor, replay), jax.random.split(update_key, il.updates_per_epoch))
+        policy_params = tail_average(state.policy_params, train_state.params, state.epoch + 1,
                                      il.epochs, il.average_epochs)
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
-        return ILState(actor_params, policy_params, opt_state, replay, key,
-                       state.epoch + 1), metrics
+        return ILState(train_state, policy_params, replay, key, state.epoch + 1), metrics
 
     def train_chunk(state: ILState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)

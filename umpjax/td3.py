@@ -21,6 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
+from flax.training.train_state import TrainState
 
 from umpjax import buffer, gnn, metrics, policies
 from umpjax.hparams import NetworkParams, TD3Params
@@ -29,21 +30,23 @@ from umpjax.world import WorldParams, clip_speed, graphs_tuple, observe, reset, 
 
 
 class TD3State(NamedTuple):
-    actor_params: dict
-    critic_params: dict
+    """The actor and the twin critics, each with its optimizer state and step as one flax
+    `TrainState`, their target networks, the replay buffer. Learner checkpoints of older
+    versions (ten loose fields) do not restore into it: train again in a new workdir; an
+    exported policy (params only) still loads."""
+
+    actor: TrainState  # step: actor updates
+    critic: TrainState  # the twin critics; step: critic updates (the policy delay's phase)
     target_actor_params: dict
     target_critic_params: dict
-    actor_opt_state: optax.OptState
-    critic_opt_state: optax.OptState
     buffer: buffer.BufferState
     key: jax.Array
     epoch: jax.Array  # () int32, epochs completed
-    updates: jax.Array  # () int32, critic updates so far (sets the policy delay's phase)
 
     @property
     def policy_params(self) -> dict:
         """The policy this stage exports: the actor itself."""
-        return self.actor_params
+        return self.actor.params
 
 
 class Transition(NamedTuple):
@@ -62,7 +65,7 @@ class Transition(NamedTuple):
 class TD3Learner(NamedTuple):
     actor: gnn.Actor
     critic: gnn.TwinCritic
-    init: callable  # (key, actor_params) -> TD3State
+    init: callable  # (key, actor_params: the actor it fine-tunes) -> TD3State
     train_chunk: callable  # (TD3State, epochs static) -> (TD3State, metrics per epoch)
 
 
@@ -163,7 +166,10 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         learning_rate=rl.critic_lr, weight_decay=rl.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
-    def init(key, actor_params) -> TD3State:
+    def init(key, actor_params=None) -> TD3State:
+        if actor_params is None:
+            raise ValueError("rl fine-tunes a trained actor: pass actor_params (the policy "
+                             "of the stage it starts from)")
         critic_key, state_key, key = jax.random.split(key, 3)
         state = reset(state_key, world)
         graph = observe(state.positions, state.goals, state.velocity, world)
@@ -172,10 +178,11 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
                              jnp.zeros(world.n_agents), state.velocity)
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
-        return TD3State(actor_params, critic_params, copy(actor_params), copy(critic_params),
-                        actor_optimizer.init(actor_params), critic_optimizer.init(critic_params),
-                        buffer.init(example, rl.buffer_size), key, jnp.array(0, jnp.int32),
-                        jnp.array(0, jnp.int32))
+        return TD3State(
+            TrainState.create(apply_fn=actor.apply, params=actor_params, tx=actor_optimizer),
+            TrainState.create(apply_fn=critic.apply, params=critic_params, tx=critic_optimizer),
+            copy(actor_params), copy(critic_params), buffer.init(example, rl.buffer_size), key,
+            jnp.array(0, jnp.int32))
 
     def critic_loss(critic_params, graph, action, target):
         q = critic.apply(critic_params, graph, action)  # (2, nodes)
@@ -192,34 +199,30 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
                             actor, next_graph, batch.reward.reshape(-1), noise_key, rl,
                             world.max_speed)
         (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(
-            state.critic_params, graph, action, jax.lax.stop_gradient(target))
-        updates, critic_opt_state = critic_optimizer.update(
-            grads, state.critic_opt_state, state.critic_params)
-        critic_params = optax.apply_updates(state.critic_params, updates)
+            state.critic.params, graph, action, jax.lax.stop_gradient(target))
+        critic_state = state.critic.apply_gradients(grads=grads)
 
         def delayed(_):
             (a_loss, bc), grads = jax.value_and_grad(actor_objective, argnums=2, has_aux=True)(
-                actor, critic, state.actor_params, critic_params, graph,
+                actor, critic, state.actor.params, critic_state.params, graph,
                 batch.expert_action.reshape(-1, 2), rl.bc_weight, world.max_speed)
-            updates, actor_opt_state = actor_optimizer.update(
-                grads, state.actor_opt_state, state.actor_params)
-            actor_params = optax.apply_updates(state.actor_params, updates)
-            return (actor_params, actor_opt_state, a_loss, bc,
-                    optax.incremental_update(actor_params, state.target_actor_params, rl.tau),
-                    optax.incremental_update(critic_params, state.target_critic_params,
+            actor_state = state.actor.apply_gradients(grads=grads)
+            return (actor_state, a_loss, bc,
+                    optax.incremental_update(actor_state.params, state.target_actor_params,
+                                             rl.tau),
+                    optax.incremental_update(critic_state.params, state.target_critic_params,
                                              rl.tau))
 
         def skip(_):
-            return (state.actor_params, state.actor_opt_state, jnp.nan, jnp.nan,
-                    state.target_actor_params, state.target_critic_params)
+            return (state.actor, jnp.nan, jnp.nan, state.target_actor_params,
+                    state.target_critic_params)
 
-        actor_params, actor_opt_state, a_loss, bc, target_actor, target_critic = jax.lax.cond(
-            state.updates % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None)
-        state = state._replace(
-            actor_params=actor_params, critic_params=critic_params,
-            target_actor_params=target_actor, target_critic_params=target_critic,
-            actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
-            updates=state.updates + 1)
+        # state.critic.step: critic updates before this one.
+        actor_state, a_loss, bc, target_actor, target_critic = jax.lax.cond(
+            state.critic.step % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None)
+        state = state._replace(actor=actor_state, critic=critic_state,
+                               target_actor_params=target_actor,
+                               target_critic_params=target_critic)
         return state, {"critic_loss": c_loss, "actor_loss": a_loss, "bc_loss": bc, "q": q}
 
     def set_learning_rates(state: TD3State) -> TD3State:
@@ -227,24 +230,25 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
             return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
 
         actor_lr, critic_lr = learning_rates(state.epoch, rl)
-        return state._replace(actor_opt_state=with_lr(state.actor_opt_state, actor_lr),
-                              critic_opt_state=with_lr(state.critic_opt_state, critic_lr))
+        return state._replace(
+            actor=state.actor.replace(opt_state=with_lr(state.actor.opt_state, actor_lr)),
+            critic=state.critic.replace(opt_state=with_lr(state.critic.opt_state, critic_lr)))
 
     def epoch(state: TD3State, _):
         key, collect_key, update_key = jax.random.split(state.key, 3)
         state = set_learning_rates(state._replace(key=key))
-        transitions = collect(actor, state.actor_params, collect_key, world, rl,
+        transitions = collect(actor, state.actor.params, collect_key, world, rl,
                               config.expert_warm_eps_start)
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(update, state,
                                      jax.random.split(update_key, rl.updates_per_epoch))
-        scores = evaluate_actor(actor, state.actor_params, eval_keys, world)
+        scores = evaluate_actor(actor, state.actor.params, eval_keys, world)
         scores.update(critic_loss=jnp.mean(losses["critic_loss"]),
                       actor_loss=jnp.nanmean(losses["actor_loss"]),
                       bc_loss=jnp.nanmean(losses["bc_loss"]), q=jnp.mean(losses["q"]),
                       reward=jnp.mean(transitions.reward),
-                      actor_lr=state.actor_opt_state.hyperparams["learning_rate"],
-                      critic_lr=state.critic_opt_state.hyperparams["learning_rate"])
+                      actor_lr=state.actor.opt_state.hyperparams["learning_rate"],
+                      critic_lr=state.critic.opt_state.hyperparams["learning_rate"])
         return state._replace(epoch=state.epoch + 1), scores
 
     def train_chunk(state: TD3State, epochs: int):

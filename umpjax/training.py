@@ -18,55 +18,13 @@ import jax
 import ml_collections
 import numpy as np
 
-from umpjax import checkpoints, finite, gnn, hparams, memory, plots, workdirs
+from umpjax import checkpoints, finite, hparams, memory, plots, stages, trained, workdirs
 from umpjax.tensorboard import SummaryWriter
-from umpjax.world import WorldParams, graphs_tuple, reset, sense
+from umpjax.world import WorldParams
 
 
 def world_from_config(config) -> WorldParams:
     return hparams.world_from_config(config.world)
-
-
-def make_stage(config, stage: str, world: WorldParams, init_actor_params=None):
-    """(learner, init_fn(key), total epochs) of a stage; the fine-tuning stages start from
-    `init_actor_params`."""
-    epochs = hparams.STAGE_PARAMS[stage].from_config(config[stage]).epochs
-    if stage == "il":
-        from umpjax.imitation import make_imitation
-
-        learner = make_imitation(config, world)
-        return learner, learner.init, epochs
-    if stage == "apg":
-        from umpjax.apg import make_apg
-
-        learner = make_apg(config, world)
-    else:
-        from umpjax.td3 import make_td3
-
-        learner = make_td3(config, world)
-    return learner, lambda key: learner.init(key, init_actor_params), epochs
-
-
-def abstract_stage_state(config, stage: str):
-    """(actor module, abstract learner state) of a stage, for restoring its checkpoint."""
-    world = world_from_config(config)
-    il_learner, il_init, _ = make_stage(config, "il", world)
-    key = jax.random.PRNGKey(0)
-    if stage == "il":
-        return il_learner.actor, jax.eval_shape(il_init, key)
-    actor_params = jax.eval_shape(il_init, key).actor_params
-    learner, _, _ = make_stage(config, stage, world)
-    return learner.actor, jax.eval_shape(learner.init, key, actor_params)
-
-
-def abstract_actor_params(config):
-    """(actor module, abstract params) of the network `config` describes."""
-    world = world_from_config(config)
-    actor = gnn.actor_from_config(config.network, world.max_speed)
-    state = reset(jax.random.PRNGKey(0), world)
-    sensing = sense(state, world)
-    graph = graphs_tuple(sensing.observation, sensing.neighbors)
-    return actor, jax.eval_shape(actor.init, jax.random.PRNGKey(0), graph)
 
 
 def stage_key(seed: int, stage: str) -> jax.Array:
@@ -100,14 +58,16 @@ def _progress(stage, epoch, total, row, rate, eta):
 
 def _divergence(stage: str, epoch: int, metrics: dict, state) -> str | None:
     """The one-line reason to stop after a chunk that ended at `epoch`, if a metric or a
-    parameter is not finite; None if all are."""
+    float of the learner state (parameters, optimizer moments) is not finite; None if all
+    are."""
     first = finite.first_nonfinite_epoch(metrics)
     epochs = len(next(iter(metrics.values())))
     if first is not None:
         index, name, value = first
         return f"{stage} epoch {epoch - epochs + index + 1}: {name}={value}"
-    params = {f: getattr(state, f) for f in state._fields if f.endswith("params")}
-    bad = finite.nonfinite_leaves(params)
+    # Everything but the replay buffer, which holds world states (and can be large).
+    bad = finite.nonfinite_leaves({name: getattr(state, name) for name in state._fields
+                                   if name != "buffer"})
     return f"{stage} epoch {epoch}: {bad[0]} holds NaN or Inf" if bad else None
 
 
@@ -130,8 +90,9 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
     one-line ValueError at the first chunk whose metrics or parameters are not finite,
     before checkpointing it: the last finite checkpoint stays the latest.
     """
-    learner, init, total = make_stage(config, stage, world, init_actor_params)
-    state = init(stage_key(config.seed, stage))
+    learner = stages.make_stage(config, stage, world)
+    total = learner.epochs
+    state = learner.init(stage_key(config.seed, stage), init_actor_params)
     mngr = checkpoints.manager(workdir, stage)
     history: list[dict] = []
     if mngr.latest_step() is not None:
@@ -232,7 +193,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str,
         for stage in stages:
             upstream, actor_params = params.blocks[stage].starts_from, None
             if upstream is not None:
-                _, actor_params, record = checkpoints.load_actor_params(workdir, upstream)
+                _, actor_params, record = trained.load_actor_params(workdir, upstream)
                 upstream = {"stage": upstream, "epoch": record["epoch"]}
             run_stage(config, stage, workdir, world, actor_params, upstream)
     sys.stdout.flush()

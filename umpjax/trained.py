@@ -1,0 +1,77 @@
+"""The trained policies of a workdir: loaded as parameters or as a `Policy`, and exported.
+
+A stage's learner checkpoint restores into the abstract state of the stage's own `init`
+(`stages.abstract_state`); an exported policy (`policies/<stage>`, what `pretrained/`
+ships) into the abstract parameters of the actor alone (`stages.abstract_actor_params`).
+The files are `umpjax.checkpoints`' business.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+from umpjax import checkpoints, gnn, hparams, stages
+from umpjax.finite import nonfinite_leaves
+from umpjax.policies import Policy, learned
+
+
+def load_actor_params(workdir: str, stage: str | None = None):
+    """(actor module, params of the policy `stage` exports, record) of the stage's latest
+    intact checkpoint in `workdir`, or of its exported policy; `stage` None: the latest
+    trained stage. A policy whose parameters are not finite is refused in one line."""
+    config = checkpoints.read_config(workdir)
+    stage = checkpoints.latest_stage(workdir) if stage is None else stage
+    world = hparams.world_from_config(config.world)
+    actor = gnn.actor_from_config(hparams.NetworkParams.from_config(config.network),
+                                  world.max_speed)
+    if checkpoints.has_checkpoint(workdir, stage):
+        like = stages.abstract_state(stages.make_stage(config, stage, world), world)
+        state, record = checkpoints.restore(checkpoints.manager(workdir, stage), like)
+        params = state.policy_params
+        where = f"{checkpoints.stage_dir(workdir, stage)}/{record['epoch']}"
+    elif checkpoints.has_exported_policy(workdir, stage):
+        params, record = checkpoints.restore_policy(
+            workdir, stage, stages.abstract_actor_params(actor, world))
+        where = checkpoints.policy_dir(workdir, stage)
+    else:
+        raise FileNotFoundError(f"checkpoint={workdir!r}: no '{stage}' checkpoint under "
+                                f"{checkpoints.stage_dir(workdir, stage)}")
+    bad = nonfinite_leaves(params)
+    if bad:
+        raise ValueError(f"checkpoint {where}: the policy's parameters are not finite (NaN "
+                         f"or Inf in {bad[0]}); it diverged in training: train again with "
+                         f"other settings")
+    return actor, params, record
+
+
+def load_policy(workdir: str, stage: str | None = None) -> Policy:
+    """A trained GNN of `workdir` as a `umpjax.policies.Policy`, for a world of any N and ρ
+    with the sensing it was trained with (`stage` None: the latest trained stage)."""
+    actor, actor_params, _ = load_actor_params(workdir, stage)
+    return learned(actor.apply, actor_params)
+
+
+def export_policies(workdir: str, out: str) -> list[str]:
+    """Writes `out` as an exported workdir of `workdir`'s trained policies: config.json,
+    `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
+    Returns the stages exported. `out` must not exist yet (nothing is overwritten)."""
+    exported = [stage for stage in checkpoints.STAGES
+                if checkpoints.has_checkpoint(workdir, stage)]
+    if not exported:
+        checkpoints.latest_stage(workdir)  # raises the one-line error
+    if os.path.exists(out):
+        raise FileExistsError(f"out={out!r}: exists; export into a new directory")
+    tmp = out.rstrip("/") + ".export-tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    os.makedirs(tmp)
+    shutil.copy(os.path.join(workdir, "config.json"), tmp)
+    for stage in exported:
+        _, params, record = load_actor_params(workdir, stage)
+        checkpoints.save_policy(tmp, stage, params, record)
+        for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
+            if os.path.exists(os.path.join(workdir, extra)):
+                os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
+                shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
+    os.replace(tmp, out)
+    return exported
