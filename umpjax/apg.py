@@ -123,8 +123,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
                              "of the stage it starts from)")
         # A copy: the training chunk donates its input state.
         actor_params = jax.tree.map(jnp.copy, actor_params)
-        return APGState(TrainState.create(apply_fn=actor.apply, params=actor_params,
-                                          tx=optimizer),
+        return APGState(gnn.train_state(actor, actor_params, optimizer),
                         jax.tree.map(jnp.copy, actor_params), key, jnp.array(0, jnp.int32))
 
     cost_and_grad = jax.value_and_grad(

@@ -61,6 +61,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import jraph
+import optax
+from flax.training.train_state import TrainState
 
 Array = jax.Array
 Activation = Callable[[Array], Array]
@@ -367,3 +369,13 @@ def critic_from_config(cfg: Any) -> Critic:
 def twin_critic_from_config(cfg: Any) -> TwinCritic:
     """``TwinCritic`` (two independent critics) from the same config fields."""
     return TwinCritic(**_kwargs(cfg))
+
+
+def train_state(module: nn.Module, params: Any, tx: optax.GradientTransformation) -> TrainState:
+    """A flax ``TrainState`` of ``module``'s ``params`` under the optimizer ``tx``.
+
+    Its ``step`` is an int32 array rather than ``TrainState.create``'s Python 0, whose call
+    signature differs from the array a chunk returns: a second compile of the chunk.
+    """
+    return TrainState(step=jnp.array(0, jnp.int32), apply_fn=module.apply, params=params,
+                      tx=tx, opt_state=tx.init(params))

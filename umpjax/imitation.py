@@ -158,8 +158,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
             actor_params = jax.tree.map(jnp.copy, actor_params)
         example = Sample(state.positions, state.goals, state.velocity, state.velocity)
         # Two buffers: a chunk donates its input state.
-        return ILState(TrainState.create(apply_fn=actor.apply, params=actor_params,
-                                         tx=optimizer),
+        return ILState(gnn.train_state(actor, actor_params, optimizer),
                        jax.tree.map(jnp.copy, actor_params),
                        buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
 

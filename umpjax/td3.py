@@ -179,8 +179,8 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
         return TD3State(
-            TrainState.create(apply_fn=actor.apply, params=actor_params, tx=actor_optimizer),
-            TrainState.create(apply_fn=critic.apply, params=critic_params, tx=critic_optimizer),
+            gnn.train_state(actor, actor_params, actor_optimizer),
+            gnn.train_state(critic, critic_params, critic_optimizer),
             copy(actor_params), copy(critic_params), buffer.init(example, rl.buffer_size), key,
             jnp.array(0, jnp.int32))
 
