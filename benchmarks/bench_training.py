@@ -146,11 +146,12 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, small.rl,
                                                config.expert_warm_eps_start))
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
-    state = learner.init(jax.random.PRNGKey(4), actor_params)
     seconds = {}
     for updates in (1, 1 + max_updates):
         small.rl.updates_per_epoch = updates
-        chunk = td3.make_td3(small, world).train_chunk
+        timed_learner = td3.make_td3(small, world)  # its state carries its own optimizers
+        state = timed_learner.init(jax.random.PRNGKey(4), actor_params)
+        chunk = timed_learner.train_chunk
         seconds[updates], compile_s = timed(
             lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1)
     update_s = max(seconds[1 + max_updates] - seconds[1], 1e-9)
@@ -177,7 +178,7 @@ def main():
         config = il_rl.get_config("" if name == "paper" else name)
         world = world_from_config(config)
         learner = imitation.make_imitation(config, world)
-        actor_params = learner.init(jax.random.PRNGKey(0)).actor_params
+        actor_params = learner.init(jax.random.PRNGKey(0)).actor.params
         rows = bench_il(config, world, actor_params, learner, args.max_group, args.max_updates)
         stages = [s.strip() for s in config.stages.split(",")]
         if "apg" in stages:
