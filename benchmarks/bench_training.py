@@ -136,8 +136,9 @@ def bench_apg(config, world, actor_params):
 
 def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     """TD3's collection (a group of trajectories, scaled), and its updates as the
-    difference of two one-epoch chunks that differ only in their number of updates (1 and
-    1 + max_updates; both collect one group and evaluate one simulation)."""
+    difference of two one-epoch chunks that differ only in their number of updates (d and
+    d + max_updates, d the policy delay, so that both update the actor; both collect one
+    group and evaluate one simulation)."""
     rl = config.rl
     small = config.copy_and_resolve_references()
     small.rl.trajectories = min(rl.trajectories, max_group)
@@ -147,14 +148,15 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
                                                config.expert_warm_eps_start))
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
     seconds = {}
-    for updates in (1, 1 + max_updates):
+    base = rl.policy_delay
+    for updates in (base, base + max_updates):
         small.rl.updates_per_epoch = updates
         timed_learner = td3.make_td3(small, world)  # its state carries its own optimizers
         state = timed_learner.init(jax.random.PRNGKey(4), actor_params)
         chunk = timed_learner.train_chunk
         seconds[updates], compile_s = timed(
             lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1)
-    update_s = max(seconds[1 + max_updates] - seconds[1], 1e-9)
+    update_s = max(seconds[base + max_updates] - seconds[base], 1e-9)
     robot_samples = max_updates * rl.batch_size * world.n_agents
     return [part("TD3 collection (actor + expert reward)", collect_s,
                  rl.trajectories / small.rl.trajectories, collect_c),

@@ -91,9 +91,10 @@ def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_on
     _, stderr = run.communicate()
     assert os.path.isdir(last_il_step), f"train.py stopped before IL's epoch 2: {stderr}"
     assert os.path.exists(tmp_path / ".lock"), "kill -9 leaves the lock of a dead process"
-    # and then the latest step is damaged: a data chunk of IL's epoch 2 deleted
-    os.remove(max(glob.glob(os.path.join(last_il_step, "state", "ocdbt.process_0", "d",
-                                         "*")), key=os.path.getsize))
+    # and then the latest step is damaged: the data chunks of IL's epoch 2 deleted (the
+    # largest alone was not always read by a restore)
+    for chunk in glob.glob(os.path.join(last_il_step, "state", "ocdbt.process_0", "d", "*")):
+        os.remove(chunk)
 
     train_and_evaluate(config, str(tmp_path))  # the same command again
     for stage in ("il", "rl"):

@@ -101,15 +101,17 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
         _check_upstream(stage, workdir, record.get("upstream"), upstream)
         history = record["history"]
         print(f"[{stage}] resumed from epoch {record['epoch']} in {workdir}", flush=True)
+    logdir = os.path.join(workdir, "logs")
+    os.makedirs(logdir, exist_ok=True)
+    csv_path = os.path.join(logdir, f"{stage}.csv")
+    if history:  # a run killed between a checkpoint and its CSV row loses no row
+        _write_csv(csv_path, history)
     epoch = int(state.epoch)
     if epoch >= total:
         print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
         return state.policy_params
 
-    logdir = os.path.join(workdir, "logs")
-    os.makedirs(logdir, exist_ok=True)
     writer = SummaryWriter(os.path.join(logdir, stage))
-    csv_path = os.path.join(logdir, f"{stage}.csv")
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
     while epoch < total:
