@@ -25,6 +25,7 @@ demo: $(STAMP)
 # ruff's lint rules are in pyproject.toml ([tool.ruff.lint]); `make test` runs them first.
 lint: $(STAMP)
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 test: lint
 	$(PY) -m pytest -q

@@ -13,12 +13,17 @@ from umpjax import cli
 from umpjax.training import train_and_evaluate
 
 cli.define_config_file(
-    "config", os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs", "il_rl.py"),
-    "Training configuration.")
+    "config",
+    os.path.join(os.path.dirname(os.path.abspath(__file__)), "configs", "il_rl.py"),
+    "Training configuration.",
+)
 flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and plots.")
-flags.DEFINE_bool("allow_config_change", False,
-                  "Let a rerun of a workdir change the fields that only set how often it logs "
-                  "and checkpoints (umpjax.hparams.LOGGING_FIELDS).")
+flags.DEFINE_bool(
+    "allow_config_change",
+    False,
+    "Let a rerun of a workdir change the fields that only set how often it logs "
+    "and checkpoints (umpjax.hparams.LOGGING_FIELDS).",
+)
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -26,8 +31,9 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     logging.set_verbosity(logging.ERROR)  # orbax logs every file it writes at INFO
-    train_and_evaluate(flags.FLAGS.config, flags.FLAGS.workdir,
-                       allow_config_change=flags.FLAGS.allow_config_change)
+    train_and_evaluate(
+        flags.FLAGS.config, flags.FLAGS.workdir, allow_config_change=flags.FLAGS.allow_config_change
+    )
 
 
 if __name__ == "__main__":

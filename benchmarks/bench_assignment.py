@@ -10,6 +10,7 @@ bench_rollout.py): `batch` real LSAP-expert rollouts of a world of n robots (den
 w = sqrt(n)), whose cost matrices are re-solved in order, each step warm-started from the
 last, against scipy on the same matrices.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -54,8 +55,11 @@ def make_scipy(costs):
     return lambda: [linear_sum_assignment(c) for c in costs]
 
 
-SOLVERS = {"auction (cold)": make_auction, "optax hungarian": make_hungarian,
-           "scipy loop": make_scipy}
+SOLVERS = {
+    "auction (cold)": make_auction,
+    "optax hungarian": make_hungarian,
+    "scipy loop": make_scipy,
+}
 
 
 def bench_solver(make, costs, *, repeats: int, budget_s: float, estimate_ms=None):
@@ -67,8 +71,10 @@ def bench_solver(make, costs, *, repeats: int, budget_s: float, estimate_ms=None
     ms_per_problem (or None) and a status.
     """
     if estimate_ms is not None and estimate_ms * costs.shape[0] / 1e3 > budget_s:
-        return {"ms_per_problem": None,
-                "status": f"skipped (budget: est. {estimate_ms * costs.shape[0] / 1e3:.0f} s)"}
+        return {
+            "ms_per_problem": None,
+            "status": f"skipped (budget: est. {estimate_ms * costs.shape[0] / 1e3:.0f} s)",
+        }
     t0 = time.perf_counter()
     run = make(costs)
     run()
@@ -91,8 +97,9 @@ WARM = "auction (warm, rollout)"
 WARM_SCIPY = "scipy (same rollout matrices)"
 
 
-def bench_warm(n: int, batch: int, *, repeats: int, budget_s: float, estimate_s=None,
-               horizon: int = 200) -> dict:
+def bench_warm(
+    n: int, batch: int, *, repeats: int, budget_s: float, estimate_s=None, horizon: int = 200
+) -> dict:
     """The warm-started auction on `batch` LSAP-expert rollouts of n robots, and scipy.
 
     estimate_s: wall seconds per (problem, step) of a smaller batch of the same n
@@ -105,17 +112,22 @@ def bench_warm(n: int, batch: int, *, repeats: int, budget_s: float, estimate_s=
     if estimate_s is not None:
         fit = int(budget_s / (estimate_s * batch))
         if fit < 10:
-            return {"ms_per_problem": None, "scipy_ms_per_problem": None,
-                    "status": f"skipped (budget: est. {estimate_s * batch * horizon:.0f} s)"}
+            return {
+                "ms_per_problem": None,
+                "scipy_ms_per_problem": None,
+                "status": f"skipped (budget: est. {estimate_s * batch * horizon:.0f} s)",
+            }
         horizon = min(horizon, fit)
     rollout = {}
-    positions, goals = lsap_trajectories(WorldParams(n_agents=n, horizon=horizon), batch,
-                                         timings=rollout)
+    positions, goals = lsap_trajectories(
+        WorldParams(n_agents=n, horizon=horizon), batch, timings=rollout
+    )
     result = warm_solves(positions, goals, repeats=repeats, budget_s=budget_s)
     result["rollout_seconds"] = rollout
     result["seconds_per_problem_step"] = (
         rollout["run_seconds"] / horizon
-        + (result["seconds"] - result["compile_seconds"]) / result["steps"]) / batch
+        + (result["seconds"] - result["compile_seconds"]) / result["steps"]
+    ) / batch
     return result
 
 
@@ -127,8 +139,12 @@ def auction_quality(costs):
         r, col = linear_sum_assignment(c)
         opt = c[r, col].sum()
         gaps.append((c[np.arange(len(a)), a].sum() - opt) / opt)
-    return {"max_rel_gap": float(max(gaps)), "all_converged": bool(result.converged.all()),
-            "max_bids": int(result.iterations.max()), "mean_bids": float(result.iterations.mean())}
+    return {
+        "max_rel_gap": float(max(gaps)),
+        "all_converged": bool(result.converged.all()),
+        "max_bids": int(result.iterations.max()),
+        "mean_bids": float(result.iterations.mean()),
+    }
 
 
 def main():
@@ -136,9 +152,13 @@ def main():
     parser.add_argument("--quick", action="store_true", help="batch 1 and 64, n 20 and 100")
     parser.add_argument("--out", default="benchmarks/results/assignment.json")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--budget", type=float, default=30.0,
-                        help="seconds per cell; a cell whose single solve is estimated "
-                             "(or measured) to take longer is skipped")
+    parser.add_argument(
+        "--budget",
+        type=float,
+        default=30.0,
+        help="seconds per cell; a cell whose single solve is estimated "
+        "(or measured) to take longer is skipped",
+    )
     args = parser.parse_args()
 
     batches = (1, 64) if args.quick else (1, 64, 512)
@@ -154,20 +174,41 @@ def main():
                 estimate = None if not smaller or skipped else smaller[-1]
                 row["solvers"][name] = (
                     {"ms_per_problem": None, "status": "skipped (budget: smaller batch)"}
-                    if skipped else bench_solver(make, costs, repeats=args.repeats,
-                                                 budget_s=args.budget, estimate_ms=estimate))
+                    if skipped
+                    else bench_solver(
+                        make,
+                        costs,
+                        repeats=args.repeats,
+                        budget_s=args.budget,
+                        estimate_ms=estimate,
+                    )
+                )
                 print(n, batch, name, row["solvers"][name], flush=True)
             smaller = [r["warm"] for r in cells if r["n"] == n]
             skipped = bool(smaller) and smaller[-1]["ms_per_problem"] is None
             row["warm"] = (
-                {"ms_per_problem": None, "scipy_ms_per_problem": None,
-                 "status": "skipped (budget: smaller batch)"} if skipped else
-                bench_warm(n, batch, repeats=args.repeats, budget_s=args.budget,
-                           estimate_s=smaller[-1]["seconds_per_problem_step"] if smaller else None))
-            row["solvers"][WARM] = {"ms_per_problem": row["warm"]["ms_per_problem"],
-                                    "status": row["warm"]["status"]}
-            row["solvers"][WARM_SCIPY] = {"ms_per_problem": row["warm"]["scipy_ms_per_problem"],
-                                          "status": row["warm"]["status"]}
+                {
+                    "ms_per_problem": None,
+                    "scipy_ms_per_problem": None,
+                    "status": "skipped (budget: smaller batch)",
+                }
+                if skipped
+                else bench_warm(
+                    n,
+                    batch,
+                    repeats=args.repeats,
+                    budget_s=args.budget,
+                    estimate_s=smaller[-1]["seconds_per_problem_step"] if smaller else None,
+                )
+            )
+            row["solvers"][WARM] = {
+                "ms_per_problem": row["warm"]["ms_per_problem"],
+                "status": row["warm"]["status"],
+            }
+            row["solvers"][WARM_SCIPY] = {
+                "ms_per_problem": row["warm"]["scipy_ms_per_problem"],
+                "status": row["warm"]["status"],
+            }
             print(n, batch, "warm", row["warm"], flush=True)
             if batch == 64 and row["solvers"]["auction (cold)"]["ms_per_problem"] is not None:
                 row["auction_quality"] = auction_quality(costs)
@@ -178,23 +219,35 @@ def main():
         return cell["status"] if ms is None else f"{ms:.3f}"
 
     columns = [*SOLVERS, WARM, WARM_SCIPY]
-    lines = ["| n | batch | " + " | ".join(columns) + " | warm steps |",
-             "|---|---|" + "---|" * (len(columns) + 1)]
+    lines = [
+        "| n | batch | " + " | ".join(columns) + " | warm steps |",
+        "|---|---|" + "---|" * (len(columns) + 1),
+    ]
     for row in cells:
-        lines.append(f"| {row['n']} | {row['batch']} | "
-                     + " | ".join(fmt(row["solvers"][k]) for k in columns)
-                     + f" | {row['warm'].get('steps', '-')} |")
-    print("\nms per problem (median, compile excluded); cold columns: paper instances "
-          "(w = 10); warm columns: steps 1..T of LSAP-expert rollouts (w = sqrt(n)), "
-          "each warm-started from the last\n" + "\n".join(lines))
+        lines.append(
+            f"| {row['n']} | {row['batch']} | "
+            + " | ".join(fmt(row["solvers"][k]) for k in columns)
+            + f" | {row['warm'].get('steps', '-')} |"
+        )
+    print(
+        "\nms per problem (median, compile excluded); cold columns: paper instances "
+        "(w = 10); warm columns: steps 1..T of LSAP-expert rollouts (w = sqrt(n)), "
+        "each warm-started from the last\n" + "\n".join(lines)
+    )
     for row in cells:
         if "auction_quality" in row:
             print(f"n={row['n']} batch=64 auction quality: {row['auction_quality']}")
 
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    meta = {"jax": jax.__version__, "platform": platform.platform(),
-            "cpu_count": os.cpu_count(), "loadavg_at_end": os.getloadavg(),
-            "quick": args.quick, "repeats": args.repeats, "budget_s": args.budget}
+    meta = {
+        "jax": jax.__version__,
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_at_end": os.getloadavg(),
+        "quick": args.quick,
+        "repeats": args.repeats,
+        "budget_s": args.budget,
+    }
     with open(args.out, "w") as f:
         json.dump({"meta": meta, "cells": cells, "table": "\n".join(lines)}, f, indent=2)
 

@@ -40,8 +40,9 @@ def numpy_rollout(positions, goals, params: WorldParams):
         _, cols = linear_sum_assignment(cdist(x, goals))
         offset = goals[cols] - x
         d = np.linalg.norm(offset, axis=1, keepdims=True)
-        x = x + params.dt * offset / np.maximum(d, 1e-12) * np.minimum(params.max_speed,
-                                                                         d / params.dt)
+        x = x + params.dt * offset / np.maximum(d, 1e-12) * np.minimum(
+            params.max_speed, d / params.dt
+        )
     return float(np.dot(gamma_t, covered) / gamma_t.sum()), collisions
 
 
@@ -61,14 +62,22 @@ def bench_rollouts(params: WorldParams, sims: int, repeats: int) -> dict:
 
     states = jax.device_get(jax.vmap(lambda k: reset(jax.random.split(k)[0], params))(keys))
     start = time.perf_counter()
-    reference = [numpy_rollout(np.asarray(states.positions[i], np.float64),
-                               np.asarray(states.goals[i], np.float64), params)
-                 for i in range(sims)]
+    reference = [
+        numpy_rollout(
+            np.asarray(states.positions[i], np.float64),
+            np.asarray(states.goals[i], np.float64),
+            params,
+        )
+        for i in range(sims)
+    ]
     numpy_s = time.perf_counter() - start
     robot_steps = sims * params.n_agents * params.horizon
     return {
-        "sims": sims, "n_agents": params.n_agents, "horizon": params.horizon,
-        "umpjax_seconds": umpjax_s, "umpjax_compile_seconds": compile_s,
+        "sims": sims,
+        "n_agents": params.n_agents,
+        "horizon": params.horizon,
+        "umpjax_seconds": umpjax_s,
+        "umpjax_compile_seconds": compile_s,
         "numpy_scipy_seconds": numpy_s,
         "umpjax_robot_steps_per_s": robot_steps / umpjax_s,
         "numpy_scipy_robot_steps_per_s": robot_steps / numpy_s,
@@ -85,18 +94,21 @@ def lsap_trajectories(params: WorldParams, sims: int, seed: int = 1, timings=Non
     keys = jax.random.split(jax.random.PRNGKey(seed), sims)
     policy = policies.lsap(params)
     start = time.perf_counter()
-    run = jax.jit(lambda k: rollout_batch(policy, k, params, record_positions=True)
-                  ).lower(keys).compile()
+    run = (
+        jax.jit(lambda k: rollout_batch(policy, k, params, record_positions=True))
+        .lower(keys)
+        .compile()
+    )
     compiled = time.perf_counter()
     trajectory = jax.block_until_ready(run(keys))
     if timings is not None:
-        timings.update(compile_seconds=compiled - start,
-                       run_seconds=time.perf_counter() - compiled)
+        timings.update(compile_seconds=compiled - start, run_seconds=time.perf_counter() - compiled)
     return np.asarray(trajectory.positions), np.asarray(trajectory.goals)
 
 
-def warm_solves(positions, goals, *, budget_s: float = float("inf"), repeats: int = 3,
-                block_bytes: int = 2**28) -> dict:
+def warm_solves(
+    positions, goals, *, budget_s: float = float("inf"), repeats: int = 3, block_bytes: int = 2**28
+) -> dict:
     """The warm-started auction on the cost matrices D_ij = ||x_i(t) - g_j|| of recorded
     rollouts, against scipy on the same matrices.
 
@@ -118,13 +130,14 @@ def warm_solves(positions, goals, *, budget_s: float = float("inf"), repeats: in
     k = horizon // n_blocks  # steps per block; fewer than n_blocks steps are dropped
 
     def costs_of(b):
-        return jax.block_until_ready(block_costs(positions[:, 1 + b * k:1 + (b + 1) * k], goals))
+        return jax.block_until_ready(block_costs(positions[:, 1 + b * k : 1 + (b + 1) * k], goals))
 
     @jax.jit
     def solve_block(carry, costs):
         def body(carry, cost):
             result = assignment.auction(cost, init_prices=carry[0], init_assignment=carry[1])
             return (result.prices, result.assignment), (result.iterations, result.converged)
+
         return jax.lax.scan(body, carry, costs)
 
     first = jax.jit(lambda c: assignment.auction(c))(block_costs(positions[:, :1], goals)[0])
@@ -163,11 +176,16 @@ def warm_solves(positions, goals, *, budget_s: float = float("inf"), repeats: in
     iterations, converged = np.concatenate(iterations), np.concatenate(converged)
     auction_ms = 1e3 * float(np.median(totals)) / problems
     return {
-        "sims": sims, "n": n, "steps": done * k, "problems": problems,
-        "ms_per_problem": auction_ms, "scipy_ms_per_problem": 1e3 * scipy_s / problems,
+        "sims": sims,
+        "n": n,
+        "steps": done * k,
+        "problems": problems,
+        "ms_per_problem": auction_ms,
+        "scipy_ms_per_problem": 1e3 * scipy_s / problems,
         "ratio_scipy_over_auction": 1e3 * scipy_s / problems / auction_ms,
         "status": f"median of {len(totals)}, steps 1..{done * k}",
-        "compile_seconds": compile_s, "seconds": time.perf_counter() - start,
+        "compile_seconds": compile_s,
+        "seconds": time.perf_counter() - start,
         "mean_bids_per_step": float(np.mean(iterations)),
         "steps_with_no_bid": float(np.mean(iterations == 0)),
         "all_converged": bool(np.all(converged)),
@@ -187,26 +205,38 @@ def main():
     parser.add_argument("--out", default="benchmarks/results/rollout.json")
     args = parser.parse_args()
     params = WorldParams(n_agents=args.n)
-    results = {"meta": {"jax": jax.__version__, "platform": platform.platform(),
-                        "device": jax.devices()[0].device_kind, "cpu_count": os.cpu_count()},
-               "rollout": bench_rollouts(params, args.sims, args.repeats),
-               "warm_solves": bench_warm_solves(params, args.sims, args.repeats)}
+    results = {
+        "meta": {
+            "jax": jax.__version__,
+            "platform": platform.platform(),
+            "device": jax.devices()[0].device_kind,
+            "cpu_count": os.cpu_count(),
+        },
+        "rollout": bench_rollouts(params, args.sims, args.repeats),
+        "warm_solves": bench_warm_solves(params, args.sims, args.repeats),
+    }
     results["meta"]["loadavg_at_end"] = os.getloadavg()
     r, w = results["rollout"], results["warm_solves"]
     print(f"| LSAP-expert rollout, N={args.n}, {args.sims} sims | robot-steps/s | seconds |")
     print("|---|---|---|")
-    print(f"| umpjax (jit, vmap, scan) | {r['umpjax_robot_steps_per_s']:,.0f} | "
-          f"{r['umpjax_seconds']:.2f} (+{r['umpjax_compile_seconds']:.1f} compile) |")
-    print(f"| numpy + scipy loop | {r['numpy_scipy_robot_steps_per_s']:,.0f} | "
-          f"{r['numpy_scipy_seconds']:.2f} |")
+    print(
+        f"| umpjax (jit, vmap, scan) | {r['umpjax_robot_steps_per_s']:,.0f} | "
+        f"{r['umpjax_seconds']:.2f} (+{r['umpjax_compile_seconds']:.1f} compile) |"
+    )
+    print(
+        f"| numpy + scipy loop | {r['numpy_scipy_robot_steps_per_s']:,.0f} | "
+        f"{r['numpy_scipy_seconds']:.2f} |"
+    )
     print(f"| speedup | {r['speedup']:.2f}x | |")
     print()
     print("| warm-started solve in a rollout | ms per problem |")
     print("|---|---|")
     print(f"| umpjax auction (warm) | {w['ms_per_problem']:.3f} |")
     print(f"| scipy linear_sum_assignment | {w['scipy_ms_per_problem']:.3f} |")
-    print(f"(mean bids per step {w['mean_bids_per_step']:.1f}, steps with no bid "
-          f"{w['steps_with_no_bid']:.0%}, all converged: {w['all_converged']})")
+    print(
+        f"(mean bids per step {w['mean_bids_per_step']:.1f}, steps with no bid "
+        f"{w['steps_with_no_bid']:.0%}, all converged: {w['all_converged']})"
+    )
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(results, f, indent=2)

@@ -66,8 +66,13 @@ def matmul_peak(size: int = 2048) -> float:
 
 
 def part(name, seconds, scale, compile_s, work=None, flop=None):
-    row = {"part": name, "seconds_per_epoch": seconds * scale, "measured_seconds": seconds,
-           "scaled_by": scale, "compile_seconds": compile_s}
+    row = {
+        "part": name,
+        "seconds_per_epoch": seconds * scale,
+        "measured_seconds": seconds,
+        "scaled_by": scale,
+        "compile_seconds": compile_s,
+    }
     if work is not None:
         row["robot_samples_per_s"] = work / seconds
     if flop is not None:
@@ -79,24 +84,34 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
     il = config.il
     group = min(il.trajectories, max_group)
     key = jax.random.PRNGKey(1)
-    collect = jax.jit(lambda p, k: imitation.collect(
-        learner.actor, p, k, 0.0, world, group, config.expert_warm_eps_start, il.action_noise))
-    policy_only = jax.jit(lambda p, k: rollout_batch(
-        learned(learner.actor.apply, p), jax.random.split(k, group), world).coverage)
+    collect = jax.jit(
+        lambda p, k: imitation.collect(
+            learner.actor, p, k, 0.0, world, group, config.expert_warm_eps_start, il.action_noise
+        )
+    )
+    policy_only = jax.jit(
+        lambda p, k: (
+            rollout_batch(
+                learned(learner.actor.apply, p), jax.random.split(k, group), world
+            ).coverage
+        )
+    )
     collect_s, collect_c = timed(collect, actor_params, key)
     gnn_s, gnn_c = timed(policy_only, actor_params, key)
     scale = il.trajectories / group
     samples = collect(actor_params, key)
-    replay = buffer.add_batch(buffer.init(jax.tree.map(lambda x: x[0], samples),
-                                          il.buffer_size), samples)
+    replay = buffer.add_batch(
+        buffer.init(jax.tree.map(lambda x: x[0], samples), il.buffer_size), samples
+    )
     updates = min(il.updates_per_epoch, max_updates)
 
     def run_updates(params, opt_state, keys):
         def one(carry, key):
             params, opt_state = carry
             batch = buffer.sample(replay, key, il.batch_size)
-            grads = jax.grad(imitation.imitation_loss, argnums=1)(learner.actor, params,
-                                                                  batch, world)
+            grads = jax.grad(imitation.imitation_loss, argnums=1)(
+                learner.actor, params, batch, world
+            )
             step, opt_state = learner.optimizer.update(grads, opt_state, params)
             return (optax.apply_updates(params, step), opt_state), None
 
@@ -114,8 +129,14 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
     return [
         part("IL collection: GNN + world", gnn_s, scale, gnn_c),
         part("IL collection: expert (LSAP) relabel", collect_s - gnn_s, scale, collect_c),
-        part("IL updates", update_s, il.updates_per_epoch / updates, update_c,
-             robot_samples, one_flops * updates),
+        part(
+            "IL updates",
+            update_s,
+            il.updates_per_epoch / updates,
+            update_c,
+            robot_samples,
+            one_flops * updates,
+        ),
         part("IL evaluation", eval_s, 1.0, eval_c),
     ]
 
@@ -123,15 +144,35 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
 def bench_apg(config, world, actor_params):
     learner = apg.make_apg(config, world)
     a = config.apg
-    states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(2),
-                                                                  a.trajectories))
-    window = jax.jit(jax.grad(lambda p, s: apg.window_cost(
-        learner.actor, p, s, world, a.window, a.collision_weight, a.safe_distance,
-        a.temperature)[0]))
+    states = jax.vmap(lambda k: reset(k, world))(
+        jax.random.split(jax.random.PRNGKey(2), a.trajectories)
+    )
+    window = jax.jit(
+        jax.grad(
+            lambda p, s: apg.window_cost(
+                learner.actor,
+                p,
+                s,
+                world,
+                a.window,
+                a.collision_weight,
+                a.safe_distance,
+                a.temperature,
+            )[0]
+        )
+    )
     seconds, compile_s = timed(window, actor_params, states)
     robot_steps = a.trajectories * a.window * world.n_agents
-    return [part("APG windows (forward + backward)", seconds, world.horizon // a.window,
-                 compile_s, robot_steps, flops(window, actor_params, states))]
+    return [
+        part(
+            "APG windows (forward + backward)",
+            seconds,
+            world.horizon // a.window,
+            compile_s,
+            robot_steps,
+            flops(window, actor_params, states),
+        )
+    ]
 
 
 def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
@@ -144,8 +185,9 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     small.rl.trajectories = min(rl.trajectories, max_group)
     small.eval_sims = 1
     learner = td3.make_td3(small, world)
-    collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, small.rl,
-                                               config.expert_warm_eps_start))
+    collect = jax.jit(
+        lambda p, k: td3.collect(learner.actor, p, k, world, small.rl, config.expert_warm_eps_start)
+    )
     collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
     seconds = {}
     base = rl.policy_delay
@@ -155,23 +197,34 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
         state = timed_learner.init(jax.random.PRNGKey(4), actor_params)
         chunk = timed_learner.train_chunk
         seconds[updates], compile_s = timed(
-            lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1)
+            lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1
+        )
     update_s = max(seconds[base + max_updates] - seconds[base], 1e-9)
     robot_samples = max_updates * rl.batch_size * world.n_agents
-    return [part("TD3 collection (actor + expert reward)", collect_s,
-                 rl.trajectories / small.rl.trajectories, collect_c),
-            part("TD3 updates", update_s, rl.updates_per_epoch / max_updates, compile_s,
-                 robot_samples)]
+    return [
+        part(
+            "TD3 collection (actor + expert reward)",
+            collect_s,
+            rl.trajectories / small.rl.trajectories,
+            collect_c,
+        ),
+        part("TD3 updates", update_s, rl.updates_per_epoch / max_updates, compile_s, robot_samples),
+    ]
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--configs", default="quick,cpu,paper")
     parser.add_argument("--out", default="benchmarks/results/training.json")
-    parser.add_argument("--max_group", type=int, default=16,
-                        help="trajectories collected per timed call (scaled to the epoch)")
-    parser.add_argument("--max_updates", type=int, default=20,
-                        help="updates per timed call (scaled to the epoch)")
+    parser.add_argument(
+        "--max_group",
+        type=int,
+        default=16,
+        help="trajectories collected per timed call (scaled to the epoch)",
+    )
+    parser.add_argument(
+        "--max_updates", type=int, default=20, help="updates per timed call (scaled to the epoch)"
+    )
     args = parser.parse_args()
     peak = matmul_peak()
     print(f"float32 matmul peak (2048²): {peak:.1f} GFLOP/s", flush=True)
@@ -191,23 +244,32 @@ def main():
         for row in rows:
             print(name, row, flush=True)
 
-    lines = ["| config | part | s / epoch | timed on | robot-samples / s | GFLOP/s "
-             "(% of peak) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| config | part | s / epoch | timed on | robot-samples / s | GFLOP/s (% of peak) |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, result in results.items():
         for row in result["parts"]:
             rate, gf = row.get("robot_samples_per_s"), row.get("gflops_per_s")
-            cells = [f"{name} (N={result['n_agents']})", row["part"],
-                     f"{row['seconds_per_epoch']:.2f}",
-                     "the epoch" if row["scaled_by"] == 1 else f"1/{row['scaled_by']:.3g} of it",
-                     "-" if rate is None else f"{rate:,.0f}",
-                     "-" if gf is None else f"{gf:.1f} ({100 * gf / peak:.0f}%)"]
+            cells = [
+                f"{name} (N={result['n_agents']})",
+                row["part"],
+                f"{row['seconds_per_epoch']:.2f}",
+                "the epoch" if row["scaled_by"] == 1 else f"1/{row['scaled_by']:.3g} of it",
+                "-" if rate is None else f"{rate:,.0f}",
+                "-" if gf is None else f"{gf:.1f} ({100 * gf / peak:.0f}%)",
+            ]
             lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     print(f"\none epoch, compile excluded; matmul peak {peak:.1f} GFLOP/s\n{table}")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    meta = {"jax": jax.__version__, "platform": platform.platform(),
-            "cpu_count": os.cpu_count(), "loadavg_at_end": os.getloadavg(),
-            "matmul_peak_gflops": peak}
+    meta = {
+        "jax": jax.__version__,
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_at_end": os.getloadavg(),
+        "matmul_peak_gflops": peak,
+    }
     with open(args.out, "w") as f:
         json.dump({"meta": meta, "configs": results, "table": table}, f, indent=2)
 

@@ -31,17 +31,25 @@ def il_config() -> ml_collections.ConfigDict:
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """CPU variant: a smaller network and fewer, shorter trajectories of the same world."""
     config.network.update(features=64, num_layers=4, mlp_layers=2, mlp_features=128)
-    config.il.update(epochs=70, trajectories=16, buffer_size=20_000, batch_size=16,
-                     updates_per_epoch=250, learning_rate=1e-3, learning_rate_final=1e-5,
-                     # Without it the policy copies its observed velocity: at t = 0
-                     # (velocity 0) it started at half speed, mean cosine 0.5 with
-                     # the expert's direction (README, "Imitation learning").
-                     action_noise=0.15, velocity_dropout=0.1,
-                     # Averaging epochs 53, 63 and 70 of one run gave 0.654 on the 50
-                     # Table I simulations; the last epoch alone 0.646 (README).
-                     average_epochs=20,
-                     # Same states, about 1 s less per epoch on 2 cores than 16 at once.
-                     rollout_group=8)
+    config.il.update(
+        epochs=70,
+        trajectories=16,
+        buffer_size=20_000,
+        batch_size=16,
+        updates_per_epoch=250,
+        learning_rate=1e-3,
+        learning_rate_final=1e-5,
+        # Without it the policy copies its observed velocity: at t = 0
+        # (velocity 0) it started at half speed, mean cosine 0.5 with
+        # the expert's direction (README, "Imitation learning").
+        action_noise=0.15,
+        velocity_dropout=0.1,
+        # Averaging epochs 53, 63 and 70 of one run gave 0.654 on the 50
+        # Table I simulations; the last epoch alone 0.646 (README).
+        average_epochs=20,
+        # Same states, about 1 s less per epoch on 2 cores than 16 at once.
+        rollout_group=8,
+    )
     config.eval_sims = 8
     config.epochs_per_chunk = 5
     return config

@@ -26,10 +26,19 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     # ramp, then 20 more, with a faster critic and actor. Plain TD3 at this budget traded
     # the coverage for fewer collisions (actor lr 1e-4: coverage 0.08 within 15 epochs;
     # 1e-5: 0.22 after 40), so the quick actor is anchored to the expert (TD3+BC).
-    config.rl.update(epochs=40, actor_frozen_epochs=10, ramp_epochs=10, trajectories=8,
-                     buffer_size=10_000, batch_size=16, updates_per_epoch=100,
-                     critic_lr=1e-3, critic_lr_final=5e-4, actor_lr_final=1e-4,
-                     bc_weight=1.0)
+    config.rl.update(
+        epochs=40,
+        actor_frozen_epochs=10,
+        ramp_epochs=10,
+        trajectories=8,
+        buffer_size=10_000,
+        batch_size=16,
+        updates_per_epoch=100,
+        critic_lr=1e-3,
+        critic_lr_final=5e-4,
+        actor_lr_final=1e-4,
+        bc_weight=1.0,
+    )
     return config
 
 
@@ -41,8 +50,13 @@ def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config.stages = "il,apg"
     config.world.n_agents = 50
     config.il.update(trajectories=32, batch_size=32)
-    config.apg.update(epochs=150, collision_weight=5.0, safe_distance=0.25,
-                      learning_rate_final=1e-5, average_epochs=20)
+    config.apg.update(
+        epochs=150,
+        collision_weight=5.0,
+        safe_distance=0.25,
+        learning_rate_final=1e-5,
+        average_epochs=20,
+    )
     return config
 
 

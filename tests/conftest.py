@@ -22,8 +22,9 @@ def lsap_batch_fn():
     """jit(rollout_batch(lsap)) that fails if it is ever traced a second time."""
 
     def run(keys):
-        return rollout.rollout_batch(policies.lsap(EXPERT_WORLD), keys, EXPERT_WORLD,
-                                     record_positions=True)
+        return rollout.rollout_batch(
+            policies.lsap(EXPERT_WORLD), keys, EXPERT_WORLD, record_positions=True
+        )
 
     return jax.jit(chex.assert_max_traces(run, n=1))
 
@@ -36,7 +37,12 @@ def expert_keys():
 @pytest.fixture(scope="session")
 def expert_rollouts(lsap_batch_fn, expert_keys):
     """Eight recorded rollouts of LSAP and of CAPT on the same eight worlds."""
-    capt = jax.jit(lambda keys: rollout.rollout_batch(
-        policies.capt(EXPERT_WORLD), keys, EXPERT_WORLD, record_positions=True))
-    return {"lsap": jax.tree.map(np.asarray, lsap_batch_fn(expert_keys)),
-            "capt": jax.tree.map(np.asarray, capt(expert_keys))}
+    capt = jax.jit(
+        lambda keys: rollout.rollout_batch(
+            policies.capt(EXPERT_WORLD), keys, EXPERT_WORLD, record_positions=True
+        )
+    )
+    return {
+        "lsap": jax.tree.map(np.asarray, lsap_batch_fn(expert_keys)),
+        "capt": jax.tree.map(np.asarray, capt(expert_keys)),
+    }

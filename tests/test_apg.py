@@ -55,8 +55,16 @@ def test_a_gradient_step_lowers_the_window_cost(tiny_apg):
     a = config.apg
 
     def cost(params):
-        return apg.window_cost(learner.actor, params, states, world, world.horizon,
-                               a.collision_weight, a.safe_distance, a.temperature)[0]
+        return apg.window_cost(
+            learner.actor,
+            params,
+            states,
+            world,
+            world.horizon,
+            a.collision_weight,
+            a.safe_distance,
+            a.temperature,
+        )[0]
 
     value, grads = jax.jit(jax.value_and_grad(cost))(actor_params)
     assert np.isfinite(float(value))
@@ -71,11 +79,18 @@ def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg):
     state = learner.init(jax.random.PRNGKey(1), actor_params)
     state, metrics = learner.train_chunk(state, 2)
     assert int(state.epoch) == 2
-    for name in ("cost", "coverage_cost", "collision_cost", "grad_norm",
-                 "discounted_coverage", "collisions"):
+    for name in (
+        "cost",
+        "coverage_cost",
+        "collision_cost",
+        "grad_norm",
+        "discounted_coverage",
+        "collisions",
+    ):
         assert metrics[name].shape == (2,) and np.all(np.isfinite(metrics[name])), name
-    moved = jax.tree.map(lambda a, b: np.any(np.asarray(a) != np.asarray(b)), actor_params,
-                         state.policy_params)
+    moved = jax.tree.map(
+        lambda a, b: np.any(np.asarray(a) != np.asarray(b)), actor_params, state.policy_params
+    )
     assert any(jax.tree.leaves(moved))
 
 
@@ -83,8 +98,11 @@ def test_window_must_divide_the_horizon(tiny_apg):
     config, world, _ = tiny_apg
     config = config.copy_and_resolve_references()
     config.apg.window = 3  # T = 8
-    with pytest.raises(ValueError, match=r"apg.window=3: must be a positive divisor of the "
-                                         r"horizon T=8"):
+    with pytest.raises(
+        ValueError,
+        match=r"apg.window=3: must be a positive divisor of the "
+        r"horizon T=8",
+    ):
         apg.make_apg(config, world)
 
 

@@ -3,6 +3,7 @@
 Shapes are kept to a few fixed ones, and the jitted solvers are shared, so that the whole
 file compiles a handful of times.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -135,17 +136,20 @@ def test_rectangular_masked_batch(shape):
     col_valid = rng.random((b, shape[1])) < 0.7
     result = auction_jit(cost, row_valid=row_valid, col_valid=col_valid)
     for i in range(b):
-        check_partial(cost[i], row_valid[i], col_valid[i],
-                      jax.tree.map(lambda x: x[i], result))
+        check_partial(cost[i], row_valid[i], col_valid[i], jax.tree.map(lambda x: x[i], result))
 
 
 HYP_SIZE = 12
 
 
 @settings(max_examples=25, deadline=None)
-@given(n=st.integers(1, HYP_SIZE), m=st.integers(1, HYP_SIZE),
-       seed=st.integers(0, 2**31 - 1), integer=st.booleans(),
-       log_scale=st.floats(-3, 4))
+@given(
+    n=st.integers(1, HYP_SIZE),
+    m=st.integers(1, HYP_SIZE),
+    seed=st.integers(0, 2**31 - 1),
+    integer=st.booleans(),
+    log_scale=st.floats(-3, 4),
+)
 def test_hypothesis_masked(n, m, seed, integer, log_scale):
     """Random (n, m) problems embedded in a fixed 12 x 12 shape with masks."""
     rng = np.random.default_rng(seed)
@@ -165,13 +169,13 @@ def test_warm_start_same_optimum_fewer_bids():
     n = 100
     robots = rng.uniform(0, 10, (n, 2))
     goals = rng.uniform(0, 10, (n, 2))
+
     def cost(r):
         return np.linalg.norm(r[:, None] - goals[None], axis=-1).astype(np.float32)
 
     cold = auction_jit(cost(robots))
     moved = robots + 0.05 * rng.normal(size=robots.shape) / np.sqrt(2)
-    warm = auction_jit(cost(moved), init_prices=cold.prices,
-                       init_assignment=cold.assignment)
+    warm = auction_jit(cost(moved), init_prices=cold.prices, init_assignment=cold.assignment)
     recold = auction_jit(cost(moved))
     check_square(cost(moved), warm)
     assert int(warm.iterations) < int(recold.iterations) // 2
@@ -206,6 +210,7 @@ def test_inside_scan_and_vmap():
             prices, assignment = carry
             r = auction(cost, init_prices=prices, init_assignment=assignment)
             return (r.prices, r.assignment), r
+
         init = (jnp.zeros(17), jnp.full(17, -1, jnp.int32))
         return jax.lax.scan(step, init, costs)[1]
 

@@ -19,8 +19,9 @@ STATE = {"a": jnp.arange(1000.0), "b": {"c": jnp.ones((30, 30))}}
 
 
 def _data_files(step_dir):
-    return sorted(glob.glob(os.path.join(step_dir, "state", "ocdbt.process_0", "d", "*")),
-                  key=os.path.getsize)
+    return sorted(
+        glob.glob(os.path.join(step_dir, "state", "ocdbt.process_0", "d", "*")), key=os.path.getsize
+    )
 
 
 def _zero_every_file(step_dir):
@@ -49,8 +50,9 @@ def test_a_damaged_latest_step_falls_back_to_the_previous_one(tmp_path, damage):
     mngr = _two_steps(str(tmp_path))
     DAMAGE[damage](os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), "2"))
     warnings = []
-    state, record = checkpoints.restore(checkpoints.manager(str(tmp_path), "il"), STATE,
-                                        warn=warnings.append)
+    state, record = checkpoints.restore(
+        checkpoints.manager(str(tmp_path), "il"), STATE, warn=warnings.append
+    )
     assert record == {"epoch": 1}
     np.testing.assert_array_equal(state["a"], STATE["a"])
     (warning,) = warnings
@@ -63,8 +65,9 @@ def test_no_intact_step_is_one_line(tmp_path):
     for step in ("1", "2"):
         _zero_every_file(os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), step))
     with pytest.raises(ValueError) as error:
-        checkpoints.restore(checkpoints.manager(str(tmp_path), "il"), STATE,
-                            warn=lambda message: None)
+        checkpoints.restore(
+            checkpoints.manager(str(tmp_path), "il"), STATE, warn=lambda message: None
+        )
     message = str(error.value)
     assert "no intact step" in message and "1:" in message and "2:" in message
     assert "\n" not in message
@@ -74,8 +77,9 @@ def test_a_state_of_another_shape_is_not_mistaken_for_damage(tmp_path):
     _two_steps(str(tmp_path))
     other = {"a": jnp.arange(999.0), "b": STATE["b"]}
     with pytest.raises(ValueError, match="does not fit"):
-        checkpoints.restore(checkpoints.manager(str(tmp_path), "il"), other,
-                            warn=lambda message: None)
+        checkpoints.restore(
+            checkpoints.manager(str(tmp_path), "il"), other, warn=lambda message: None
+        )
 
 
 def test_discarding_the_steps_after_a_fallback_lets_training_write_them_again(tmp_path):
@@ -101,10 +105,8 @@ def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
 
     config = tiny_config()
     state = make_imitation(config, world_from_config(config)).init(jax.random.PRNGKey(0))
-    nan = state._replace(policy_params=jax.tree.map(lambda x: x * jnp.nan,
-                                                    state.policy_params))
-    checkpoints.save(checkpoints.manager(str(tmp_path), "il"), 1, nan,
-                     {"epoch": 1, "history": []})
+    nan = state._replace(policy_params=jax.tree.map(lambda x: x * jnp.nan, state.policy_params))
+    checkpoints.save(checkpoints.manager(str(tmp_path), "il"), 1, nan, {"epoch": 1, "history": []})
     checkpoints.write_config(str(tmp_path), config)
     with pytest.raises(ValueError, match=r"il/1: the policy's parameters are not finite"):
         trained.load_actor_params(str(tmp_path), "il")
@@ -112,10 +114,13 @@ def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
 
 def test_checkpoints_imports_no_stage_or_trainer():
     """checkpoints.py is file I/O: the stages depend on it, never the other way round."""
-    code = ("import sys, umpjax.checkpoints; print(sorted(m for m in sys.modules if m in "
-            "{'umpjax.training', 'umpjax.stages', 'umpjax.trained', 'umpjax.imitation', "
-            "'umpjax.td3', 'umpjax.apg'}))")
+    code = (
+        "import sys, umpjax.checkpoints; print(sorted(m for m in sys.modules if m in "
+        "{'umpjax.training', 'umpjax.stages', 'umpjax.trained', 'umpjax.imitation', "
+        "'umpjax.td3', 'umpjax.apg'}))"
+    )
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    run = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
-                         text=True, check=True)
+    run = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
+    )
     assert run.stdout.strip() == "[]"

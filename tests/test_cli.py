@@ -41,10 +41,12 @@ def existing_workdir(tmp_path_factory):
     return workdir
 
 
-@pytest.mark.parametrize("field, value, message", BAD_TRAINING_FIELDS,
-                         ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS])
-def test_train_refuses_a_bad_field_and_writes_nothing(existing_workdir, field, value,
-                                                      message):
+@pytest.mark.parametrize(
+    "field, value, message",
+    BAD_TRAINING_FIELDS,
+    ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS],
+)
+def test_train_refuses_a_bad_field_and_writes_nothing(existing_workdir, field, value, message):
     before = _listing(existing_workdir)
     with pytest.raises(ValueError) as error:
         train_and_evaluate(with_field(tiny_config(), field, value), existing_workdir)
@@ -56,8 +58,7 @@ def test_train_refuses_a_bad_field_and_writes_nothing(existing_workdir, field, v
 def test_evaluate_refuses_a_bad_field_and_writes_nothing(existing_workdir, overrides, named):
     before = _listing(existing_workdir)
     with pytest.raises(ValueError) as error:
-        evaluation.evaluate(evaluation_config(**overrides), existing_workdir,
-                            log=lambda *a: None)
+        evaluation.evaluate(evaluation_config(**overrides), existing_workdir, log=lambda *a: None)
     assert named in str(error.value) and "\n" not in str(error.value)
     assert _listing(existing_workdir) == before
 
@@ -65,26 +66,43 @@ def test_evaluate_refuses_a_bad_field_and_writes_nothing(existing_workdir, overr
 def test_train_refuses_n_agents_it_cannot_hold_in_memory(existing_workdir):
     config = tiny_config()
     config.world.n_agents = 100_000
-    with pytest.raises(ValueError, match=r"world.n_agents=100000: needs about .* GB at its "
-                                         r"peak \(estimate\), more than the"):
+    with pytest.raises(
+        ValueError,
+        match=r"world.n_agents=100000: needs about .* GB at its "
+        r"peak \(estimate\), more than the",
+    ):
         train_and_evaluate(config, existing_workdir)
 
 
 # (script and arguments, cwd: None for the repository, the start of the one stderr line)
 COMMANDS = [
-    (["train.py", "--config.nagents=5"], None,
-     "error: config.nagents: no such config field"),
-    (["train.py", "--config.rl.ramp_epochs=0"], "elsewhere",  # finds configs/il_rl.py
-     "error: rl.ramp_epochs=0: must be an integer >= 1"),
-    (["train.py", "--config.seed=99999999999999999999"], None,
-     "error: seed=99999999999999999999: must be an integer between 0 and 4294967295"),
+    (["train.py", "--config.nagents=5"], None, "error: config.nagents: no such config field"),
+    (
+        ["train.py", "--config.rl.ramp_epochs=0"],
+        "elsewhere",  # finds configs/il_rl.py
+        "error: rl.ramp_epochs=0: must be an integer >= 1",
+    ),
+    (
+        ["train.py", "--config.seed=99999999999999999999"],
+        None,
+        "error: seed=99999999999999999999: must be an integer between 0 and 4294967295",
+    ),
     (["train.py", "--config.il.epochs=2.5"], None, "error: flag --config.il.epochs=2.5:"),
-    (["evaluate.py", "--config=configs/evaluate.py", "--config.nagents=3"], None,
-     "error: config.nagents: no such config field; did you mean n_agents?"),
-    (["evaluate.py", "--config=configs/evaluate.py", "--config.horizon=100000000"], None,
-     "error: horizon=100000000: must be an integer between 1 and 100000"),
-    (["evaluate.py", "--config=configs/evaluate.py", "--config.n_agents=100000"], None,
-     "error: n_agents=100000, horizon=200: a compiled call of 50 simulations: needs about"),
+    (
+        ["evaluate.py", "--config=configs/evaluate.py", "--config.nagents=3"],
+        None,
+        "error: config.nagents: no such config field; did you mean n_agents?",
+    ),
+    (
+        ["evaluate.py", "--config=configs/evaluate.py", "--config.horizon=100000000"],
+        None,
+        "error: horizon=100000000: must be an integer between 1 and 100000",
+    ),
+    (
+        ["evaluate.py", "--config=configs/evaluate.py", "--config.n_agents=100000"],
+        None,
+        "error: n_agents=100000, horizon=200: a compiled call of 50 simulations: needs about",
+    ),
 ]
 
 
@@ -93,10 +111,15 @@ def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
     runs = []
     for args, cwd, _ in COMMANDS:  # all at once: each pays for starting JAX
         script = os.path.join(ROOT, args[0])
-        runs.append(subprocess.Popen(
-            [sys.executable, script, *args[1:], f"--workdir={existing_workdir}"],
-            cwd=str(tmp_path) if cwd else ROOT, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True))
+        runs.append(
+            subprocess.Popen(
+                [sys.executable, script, *args[1:], f"--workdir={existing_workdir}"],
+                cwd=str(tmp_path) if cwd else ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
     for (args, _, expected), run in zip(COMMANDS, runs):
         _, stderr = run.communicate(timeout=300)
         lines = [line for line in stderr.splitlines() if line.strip()]

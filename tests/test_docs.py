@@ -35,8 +35,9 @@ def _design():
 
 
 def _references(text):
-    numbers = [int(n) for group in SECTION_LIST.findall(text)
-               for n in re.findall(r"§\s*(\d+)", group)]
+    numbers = [
+        int(n) for group in SECTION_LIST.findall(text) for n in re.findall(r"§\s*(\d+)", group)
+    ]
     return numbers, ANCHOR.findall(text)
 
 
@@ -49,8 +50,12 @@ def test_design_sections_are_numbered_in_order_and_each_has_an_anchor():
 
 
 def test_nothing_cites_the_old_out_of_tree_specification():
-    cites = [f"{os.path.relpath(path, ROOT)}:{i + 1}" for path in _files()
-             for i, line in enumerate(_read(path).splitlines()) if OLD_SPEC.search(line)]
+    cites = [
+        f"{os.path.relpath(path, ROOT)}:{i + 1}"
+        for path in _files()
+        for i, line in enumerate(_read(path).splitlines())
+        if OLD_SPEC.search(line)
+    ]
     assert not cites, f"cite docs/design.md instead, at {', '.join(cites)}"
 
 

@@ -25,15 +25,23 @@ def _load_config_module():
 
 evaluate_config = _load_config_module()
 
-CORE_KEYS = {"policy", "n_agents", "density", "num_sims", "discounted_coverage",
-             "discounted_coverage_std", "collisions", "collisions_std", "near_collisions",
-             "near_collisions_std"}
+CORE_KEYS = {
+    "policy",
+    "n_agents",
+    "density",
+    "num_sims",
+    "discounted_coverage",
+    "discounted_coverage_std",
+    "collisions",
+    "collisions_std",
+    "near_collisions",
+    "near_collisions_std",
+}
 
 
 def tiny_config(**overrides) -> ml_collections.ConfigDict:
     config = evaluate_config.get_config()
-    config.update(policies="hop0", n_agents="6", density="1.0", num_sims=2, horizon=10,
-                  gif=False)
+    config.update(policies="hop0", n_agents="6", density="1.0", num_sims=2, horizon=10, gif=False)
     config.update(**overrides)
     return config
 
@@ -57,7 +65,8 @@ def test_results_json_rows_hold_the_core_fields(grid):
         assert isinstance(row["density"], float) and row["num_sims"] == 2
         assert 0 <= row["discounted_coverage"] <= 1 and row["collisions"] >= 0
         assert row["collisions_per_100"] == pytest.approx(
-            row["collisions"] / (row["n_agents"] / 100))
+            row["collisions"] / (row["n_agents"] / 100)
+        )
 
 
 def test_a_grid_has_one_row_per_policy_and_cell(grid):
@@ -68,9 +77,18 @@ def test_a_grid_has_one_row_per_policy_and_cell(grid):
 
 def test_a_grid_writes_tables_figures_and_curves(grid):
     workdir, _ = grid
-    for name in ("table.md", "table2.md", "table2.csv", "coverage_grid.md",
-                 "coverage_grid.csv", "coverage.png", "coverage_by_n.png",
-                 "coverage_by_density.png", "coverage_heatmap.png", "rollout_hop0.gif"):
+    for name in (
+        "table.md",
+        "table2.md",
+        "table2.csv",
+        "coverage_grid.md",
+        "coverage_grid.csv",
+        "coverage.png",
+        "coverage_by_n.png",
+        "coverage_by_density.png",
+        "coverage_heatmap.png",
+        "rollout_hop0.gif",
+    ):
         assert os.path.getsize(os.path.join(workdir, name)) > 0, name
     with open(os.path.join(workdir, "table2.csv")) as f:
         assert f.read().splitlines()[0] == "policy,density,N=6,N=8"
@@ -81,7 +99,8 @@ def test_a_grid_writes_tables_figures_and_curves(grid):
     weights = 0.99 ** np.arange(11)
     row = json.load(open(os.path.join(workdir, "results.json")))["rows"][0]
     assert curves["mean"][0] @ weights / weights.sum() == pytest.approx(
-        row["discounted_coverage"], abs=1e-6)
+        row["discounted_coverage"], abs=1e-6
+    )
     os.remove(os.path.join(workdir, "coverage_heatmap.png"))
     assert os.path.join(workdir, "coverage_heatmap.png") in reporting.redraw_figures(workdir)
     assert os.path.getsize(os.path.join(workdir, "coverage_heatmap.png")) > 0
@@ -121,6 +140,7 @@ def test_simulation_keys_depend_on_the_cell_only():
 def test_a_cell_runs_in_equal_chunks_compiled_once(tmp_path):
     """5 simulations in chunks of at most 4 are two calls of 3 (one compiled shape): a
     later cell of 3 simulations in one call of 3 finds it compiled."""
+
     def row(name, **overrides):
         config = tiny_config(n_agents="7", **overrides)
         (row,) = evaluation.evaluate(config, str(tmp_path / name), log=lambda *a: None)["rows"]
@@ -135,8 +155,7 @@ def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
     """Paired comparison: every policy of a cell starts from the same worlds, so the mean
     c(0) is the same for all."""
     workdir = str(tmp_path)
-    results = evaluation.evaluate(tiny_config(policies="lsap,hop0"), workdir,
-                                  log=lambda *a: None)
+    results = evaluation.evaluate(tiny_config(policies="lsap,hop0"), workdir, log=lambda *a: None)
     rows = {r["policy"]: r for r in results["rows"]}
     assert set(rows) == {"lsap", "hop0"}
     assert rows["lsap"]["solver_converged"] == 1.0
@@ -160,8 +179,10 @@ BAD_EVALUATION_FIELDS = [
     (dict(policies="gnn"), "checkpoint"),
     (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
     (dict(horizon=100_000_000), "horizon=100000000: must be an integer between 1 and 100000"),
-    (dict(n_agents="100000"), "n_agents=100000, horizon=10: a compiled call of 2 simulations: "
-                              "needs about"),
+    (
+        dict(n_agents="100000"),
+        "n_agents=100000, horizon=10: a compiled call of 2 simulations: needs about",
+    ),
     (dict(seed=99999999999999999999), "seed=99999999999999999999: must be an integer between"),
     (dict(nagents=5), "nagents: no such config field"),
 ]
@@ -212,10 +233,15 @@ def test_policy_names_parse_label_and_map_stages():
 
 
 def test_the_report_and_the_evaluation_do_not_import_the_configs_package():
-    code = ("import sys, umpjax.report, umpjax.evaluation; "
-            "assert not [m for m in sys.modules if m.split('.')[0] == 'configs'], 'configs'")
-    subprocess.run([sys.executable, "-c", code], check=True,
-                   cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    code = (
+        "import sys, umpjax.report, umpjax.evaluation; "
+        "assert not [m for m in sys.modules if m.split('.')[0] == 'configs'], 'configs'"
+    )
+    subprocess.run(
+        [sys.executable, "-c", code],
+        check=True,
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+    )
 
 
 def test_plots_write_files(tmp_path):
@@ -225,20 +251,31 @@ def test_plots_write_files(tmp_path):
     paths = [
         plots.plot_coverage(curves, 0.1, str(tmp_path / "c.png"), title="t"),
         plots.plot_coverage_by({"a": curves, "b": curves}, 0.1, str(tmp_path / "by.png")),
-        plots.plot_heatmap(rng.random((2, 3)), [20, 50, 100], [0.5, 1.0],
-                           str(tmp_path / "h.png")),
-        plots.plot_heatmap({"a": rng.random((2, 3)), "b": rng.random((2, 3))},
-                           [20, 50, 100], [0.5, 1.0], str(tmp_path / "h2.png")),
+        plots.plot_heatmap(rng.random((2, 3)), [20, 50, 100], [0.5, 1.0], str(tmp_path / "h.png")),
+        plots.plot_heatmap(
+            {"a": rng.random((2, 3)), "b": rng.random((2, 3))},
+            [20, 50, 100],
+            [0.5, 1.0],
+            str(tmp_path / "h2.png"),
+        ),
     ]
     csv_path = tmp_path / "log.csv"
-    csv_path.write_text("epoch,stage,loss,coverage,collisions\n" + "".join(
-        f"{e},il,{1 / (e + 1)},{e / 20},{20 - e}\n" for e in range(20)))
+    csv_path.write_text(
+        "epoch,stage,loss,coverage,collisions\n"
+        + "".join(f"{e},il,{1 / (e + 1)},{e / 20},{20 - e}\n" for e in range(20))
+    )
     paths.append(plots.plot_training_curves(str(csv_path), str(tmp_path / "train.png")))
-    paths.append(plots.plot_training_curves({"epoch": range(5), "loss": [3, 2, 1, 1, 1]},
-                                            str(tmp_path / "train2.png")))
+    paths.append(
+        plots.plot_training_curves(
+            {"epoch": range(5), "loss": [3, 2, 1, 1, 1]}, str(tmp_path / "train2.png")
+        )
+    )
     positions = rng.random((9, 5, 2)) * 2
-    paths.append(plots.animate_rollout(positions, rng.random((5, 2)) * 2, 0.05, 0.2, 2.0,
-                                       2, str(tmp_path / "r.gif"), stride=4))
+    paths.append(
+        plots.animate_rollout(
+            positions, rng.random((5, 2)) * 2, 0.05, 0.2, 2.0, 2, str(tmp_path / "r.gif"), stride=4
+        )
+    )
     for path in paths:
         assert os.path.getsize(path) > 0, path
     with open(tmp_path / "r.gif", "rb") as f:
@@ -293,8 +330,10 @@ def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, k=2)
     with pytest.raises(ValueError) as error:
         evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
-    assert str(error.value) == (f"k=3: the policies in checkpoint={checkpoint!r} were trained "
-                                f"with world.k=2; evaluate with --config.k=2")
+    assert str(error.value) == (
+        f"k=3: the policies in checkpoint={checkpoint!r} were trained "
+        f"with world.k=2; evaluate with --config.k=2"
+    )
 
 
 def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):

@@ -274,16 +274,23 @@ def test_from_config_and_paper_shapes():
     actor = gnn.actor_from_config(cfg, max_speed=0.5)
     critic = gnn.critic_from_config(cfg)
     twin = gnn.twin_critic_from_config(cfg)
-    assert (actor.features, actor.filter_taps, actor.num_layers, actor.max_speed) == \
-        (128, 3, 5, 0.5)
+    assert (actor.features, actor.filter_taps, actor.num_layers, actor.max_speed) == (
+        128,
+        3,
+        5,
+        0.5,
+    )
     g = knn_graph(0, 6)
     a = jnp.zeros((6, 2))
     pa = jax.eval_shape(actor.init, jax.random.PRNGKey(0), g)["params"]["gnn"]
     assert set(pa) == {"readin", "readout"} | {f"layer_{i}" for i in range(5)}
     assert pa["layer_0"]["filter"]["H"]["kernel"].shape == (3 * 128, 128)
     mlp = pa["layer_0"]["mlp"]
-    assert [mlp[f"dense_{i}"]["kernel"].shape for i in range(3)] == \
-        [(128, 256), (256, 256), (256, 128)]
+    assert [mlp[f"dense_{i}"]["kernel"].shape for i in range(3)] == [
+        (128, 256),
+        (256, 256),
+        (256, 128),
+    ]
     assert pa["readin"]["dense_0"]["kernel"].shape == (F_IN, 256)
     assert pa["readout"]["dense_2"]["kernel"].shape == (256, 2)
     pc = jax.eval_shape(critic.init, jax.random.PRNGKey(0), g, a)["params"]["gnn"]

@@ -32,8 +32,11 @@ BAD_TRAINING_FIELDS = [
     ("il.trajectories", 0, "il.trajectories=0: must be an integer >= 1"),
     ("rl.trajectories", 0, "rl.trajectories=0"),
     ("il.average_epochs", 3, "il.average_epochs=3: must be between 1"),
-    ("il.rollout_group", 3, "il.rollout_group=3: must be 0 (all trajectories in one batch) "
-                            "or divide il.trajectories=2"),
+    (
+        "il.rollout_group",
+        3,
+        "il.rollout_group=3: must be 0 (all trajectories in one batch) or divide il.trajectories=2",
+    ),
     ("il.expert_prob", 1.5, "il.expert_prob=1.5: must be a finite number in [0, 1]"),
     ("il.velocity_dropout", -0.1, "il.velocity_dropout=-0.1"),
     ("il.weight_decay", float("nan"), "il.weight_decay=nan"),
@@ -51,8 +54,11 @@ BAD_TRAINING_FIELDS = [
     ("apg.collision_weight", -1.0, "apg.collision_weight=-1.0"),
     ("eval_sims", 0, "eval_sims=0: must be an integer >= 1"),
     ("epochs_per_chunk", 0, "epochs_per_chunk=0"),
-    ("seed", 99999999999999999999, "seed=99999999999999999999: must be an integer between 0 "
-                                   "and 4294967295"),
+    (
+        "seed",
+        99999999999999999999,
+        "seed=99999999999999999999: must be an integer between 0 and 4294967295",
+    ),
     ("seed", -1, "seed=-1"),
     ("eval_seed", 2**32, "eval_seed=4294967296"),
     ("expert_warm_eps_start", 0.0, "expert_warm_eps_start=0.0"),
@@ -63,8 +69,11 @@ BAD_TRAINING_FIELDS = [
     ("network.num_layers", -2, "network.num_layers=-2"),
     ("world.n_agents", 1, "world.n_agents=1: must be an integer >= 2"),
     ("world.k", 6, "world.k=6: must be an integer with 1 <= k < n_agents=6"),
-    ("world.horizon", 100_000_000, "world.horizon=100000000: must be an integer between 1 "
-                                   "and 100000"),
+    (
+        "world.horizon",
+        100_000_000,
+        "world.horizon=100000000: must be an integer between 1 and 100000",
+    ),
     ("world.dt", float("nan"), "world.dt=nan"),
     ("nagents", 5, "nagents: no such config field"),
     ("il.lr", 1e-3, "il.lr: no such config field"),
@@ -86,18 +95,28 @@ def with_field(config, field: str, value):
     return config
 
 
-@pytest.mark.parametrize("field, value, message", BAD_TRAINING_FIELDS,
-                         ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS])
+@pytest.mark.parametrize(
+    "field, value, message",
+    BAD_TRAINING_FIELDS,
+    ids=[f"{f}={v!r}" for f, v, _ in BAD_TRAINING_FIELDS],
+)
 def test_a_bad_training_field_is_one_line_naming_it(field, value, message):
     with pytest.raises(ValueError) as error:
         hparams.TrainingParams.from_config(with_field(tiny_config(), field, value))
     assert message in str(error.value) and "\n" not in str(error.value), str(error.value)
 
 
-@pytest.mark.parametrize("config", [il.get_config(), il.get_config("quick"),
-                                    il_rl.get_config(), il_rl.get_config("quick"),
-                                    tiny_config()], ids=["il", "il:quick", "il_rl",
-                                                         "il_rl:quick", "tiny"])
+@pytest.mark.parametrize(
+    "config",
+    [
+        il.get_config(),
+        il.get_config("quick"),
+        il_rl.get_config(),
+        il_rl.get_config("quick"),
+        tiny_config(),
+    ],
+    ids=["il", "il:quick", "il_rl", "il_rl:quick", "tiny"],
+)
 def test_the_shipped_configs_are_valid(config):
     params = hparams.TrainingParams.from_config(config)
     assert params.stages == tuple(config.stages.split(","))
@@ -116,21 +135,33 @@ def test_the_config_defaults_are_the_dataclass_defaults():
     assert dict(config.il) == dataclasses.asdict(hparams.ILParams())
     assert dict(config.rl) == dataclasses.asdict(hparams.TD3Params())
     assert dict(config.network) == dataclasses.asdict(hparams.NetworkParams())
-    run = hparams.RunParams.from_config({k: config[k] for k in
-                                         ("seed", "eval_sims", "eval_seed", "epochs_per_chunk",
-                                          "expert_warm_eps_start")})
+    run = hparams.RunParams.from_config(
+        {
+            k: config[k]
+            for k in ("seed", "eval_sims", "eval_seed", "epochs_per_chunk", "expert_warm_eps_start")
+        }
+    )
     assert run == hparams.RunParams()
 
 
 def test_a_block_from_an_older_version_takes_the_old_defaults():
     old = dict(tiny_config().il)
-    for name in ("learning_rate_final", "velocity_dropout", "average_epochs",
-                 "rollout_group", "action_noise"):
+    for name in (
+        "learning_rate_final",
+        "velocity_dropout",
+        "average_epochs",
+        "rollout_group",
+        "action_noise",
+    ):
         del old[name]
     params = hparams.ILParams.from_config(old)
     assert params.learning_rate_final == params.learning_rate  # a constant rate back then
-    assert (params.velocity_dropout, params.average_epochs, params.rollout_group,
-            params.action_noise) == (0.0, 1, 0, 0.0)
+    assert (
+        params.velocity_dropout,
+        params.average_epochs,
+        params.rollout_group,
+        params.action_noise,
+    ) == (0.0, 1, 0, 0.0)
     assert hparams.ILParams.from_config({**old, "epochs": 3.0}).epochs == 3  # JSON's 3.0
 
 
@@ -147,5 +178,4 @@ def test_differences_name_the_changed_fields_of_trained_stages_only():
     config.il.epochs, config.rl.epochs, config.stages = 3, 5, "il"
     new = hparams.TrainingParams.from_config(config)
     assert hparams.differences(old, new, ["il"]) == {"il.epochs": (2, 3)}
-    assert hparams.differences(old, new, ["il", "rl"]) == {"il.epochs": (2, 3),
-                                                           "rl.epochs": (2, 5)}
+    assert hparams.differences(old, new, ["il", "rl"]) == {"il.epochs": (2, 3), "rl.epochs": (2, 5)}

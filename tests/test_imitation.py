@@ -43,8 +43,9 @@ def test_collected_states_are_labelled_with_the_expert_action(setup):
     # Driven by the expert (β = 1): each next state is this state moved by the label.
     positions = samples.positions.reshape(2, world.horizon, world.n_agents, 2)
     labels = samples.expert_action.reshape(2, world.horizon, world.n_agents, 2)
-    np.testing.assert_allclose(positions[:, 1:], positions[:, :-1] + world.dt * labels[:, :-1],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        positions[:, 1:], positions[:, :-1] + world.dt * labels[:, :-1], atol=1e-5
+    )
     speeds = np.linalg.norm(labels, axis=-1)
     assert speeds.max() <= world.max_speed + 1e-5
 
@@ -53,8 +54,19 @@ def test_collecting_in_groups_gives_the_same_states(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
     # β = 0.5: some trajectories driven by the expert, some by the policy.
-    whole, grouped = (collect(learner.actor, state.actor.params, jax.random.PRNGKey(1), 0.5,
-                              world, 4, action_noise=0.1, group=group) for group in (0, 2))
+    whole, grouped = (
+        collect(
+            learner.actor,
+            state.actor.params,
+            jax.random.PRNGKey(1),
+            0.5,
+            world,
+            4,
+            action_noise=0.1,
+            group=group,
+        )
+        for group in (0, 2)
+    )
     # The same numbers, computed by two differently shaped programs (a batch of 4, two of
     # 2): XLA's CPU code for another batch shape may round differently (one float32 ulp in
     # a few of the values on some machines), so equal up to float32 rounding, not bitwise.
@@ -72,18 +84,21 @@ def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
 def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
-    samples = collect(learner.actor, state.actor.params, jax.random.PRNGKey(1), 1.0, world, 2,
-                      action_noise=0.2)
+    samples = collect(
+        learner.actor, state.actor.params, jax.random.PRNGKey(1), 1.0, world, 2, action_noise=0.2
+    )
     velocity = np.asarray(samples.velocity).reshape(2, world.horizon, world.n_agents, 2)
     labels = np.asarray(samples.expert_action).reshape(2, world.horizon, world.n_agents, 2)
     applied = velocity[:, 1:]  # the observed velocity is the last applied action
     assert np.all(np.linalg.norm(applied, axis=-1) <= world.max_speed + 1e-5)
     assert np.mean(np.linalg.norm(applied - labels[:, :-1], axis=-1)) > 0.05
     # The label is still the expert's clean action at the (noisily reached) state.
-    for x, g, u in zip(np.asarray(samples.positions), np.asarray(samples.goals),
-                       np.asarray(samples.expert_action)):
-        np.testing.assert_allclose(u, lsap_expert_action(x, g, world.max_speed, world.dt),
-                                   atol=1e-5)
+    for x, g, u in zip(
+        np.asarray(samples.positions), np.asarray(samples.goals), np.asarray(samples.expert_action)
+    ):
+        np.testing.assert_allclose(
+            u, lsap_expert_action(x, g, world.max_speed, world.dt), atol=1e-5
+        )
 
 
 def test_velocity_dropout_zeroes_whole_states_and_keeps_the_rest():
@@ -108,12 +123,14 @@ def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     batch = buffer.sample(state.buffer, jax.random.PRNGKey(0), 2)
     from umpjax.world import observe
 
-    u = learner.actor.apply(state.actor.params,
-                            observe(batch.positions, batch.goals, batch.velocity, world))
+    u = learner.actor.apply(
+        state.actor.params, observe(batch.positions, batch.goals, batch.velocity, world)
+    )
     target = jnp.ones_like(batch.expert_action) * 0.1
     expected = jnp.mean(jnp.sum((u - target.reshape(-1, 2)) ** 2, axis=-1))
-    got = imitation_loss(learner.actor, state.actor.params, batch._replace(expert_action=target),
-                         world)
+    got = imitation_loss(
+        learner.actor, state.actor.params, batch._replace(expert_action=target), world
+    )
     np.testing.assert_allclose(got, expected, rtol=1e-6)
 
 
@@ -171,8 +188,7 @@ def test_exported_policy_is_the_mean_of_the_last_epochs(setup):
 
 
 @pytest.mark.parametrize("average_epochs, allowed", [(0, ">= 1"), (3, "and il.epochs=2")])
-def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_epochs,
-                                                                 allowed):
+def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_epochs, allowed):
     config, world, _ = setup
     config = config.copy_and_resolve_references()
     config.il.average_epochs = average_epochs

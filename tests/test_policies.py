@@ -19,9 +19,13 @@ from umpjax.world import State, WorldParams
 
 def make_state(positions, goals):
     positions = jnp.asarray(positions, jnp.float32)
-    return State(positions=positions, goals=jnp.asarray(goals, jnp.float32),
-                 velocity=jnp.zeros_like(positions), t=jnp.array(0, jnp.int32),
-                 feasible=jnp.array(True))
+    return State(
+        positions=positions,
+        goals=jnp.asarray(goals, jnp.float32),
+        velocity=jnp.zeros_like(positions),
+        t=jnp.array(0, jnp.int32),
+        feasible=jnp.array(True),
+    )
 
 
 def pairwise_np(a, b):
@@ -38,11 +42,13 @@ def first_action(policy, state, params):
 @functools.partial(jax.jit, static_argnames=("name", "params", "steps"))
 def simulate(state, name, params, steps):
     """Positions (steps+1, N, 2) of baseline `name` run from a hand-made `state`."""
+
     def record(memory, state, action, extras, next_state):
         return memory, next_state.positions
 
-    _, positions = rollout.unroll(policies.baseline(name, params), state,
-                                  jax.random.PRNGKey(0), params, steps, record)
+    _, positions = rollout.unroll(
+        policies.baseline(name, params), state, jax.random.PRNGKey(0), params, steps, record
+    )
     return jnp.concatenate([state.positions[None], positions])
 
 
@@ -81,8 +87,10 @@ def test_fig1_capt_assigns_the_crossing_robot1_to_goal2_and_robot2_to_goal1():
 # LSAP: straight to the assigned goal at u_max, no overshoot
 # --------------------------------------------------------------------------------------
 # Four robots far apart, each 0.72, 0.33, 0.5, 0.1 m from the goal straight ahead of it.
-STRAIGHT = make_state([[0.0, 0.0], [5.0, 5.0], [10.0, 0.0], [0.0, 10.0]],
-                      [[0.72, 0.0], [5.0, 5.33], [10.0, 0.5], [0.0, 10.1]])
+STRAIGHT = make_state(
+    [[0.0, 0.0], [5.0, 5.0], [10.0, 0.0], [0.0, 10.0]],
+    [[0.72, 0.0], [5.0, 5.33], [10.0, 0.5], [0.0, 10.1]],
+)
 P4 = WorldParams(n_agents=4, k=2)
 STEPS = 60
 
@@ -95,8 +103,9 @@ def test_lsap_goes_straight_at_u_max_reaches_the_goal_exactly_and_stays():
     np.testing.assert_allclose(x[:, 0, 1], 0.0, atol=1e-7)
     np.testing.assert_allclose(x[:, 1, 1], 5.0 + np.minimum(0.05 * t, 0.33), atol=2e-6)
     np.testing.assert_allclose(x[:, 1, 0], 5.0, atol=1e-7)
-    np.testing.assert_array_equal(arrival_steps(x, np.asarray(STRAIGHT.goals), 1e-5),
-                                  [15, 7, 10, 2])
+    np.testing.assert_array_equal(
+        arrival_steps(x, np.asarray(STRAIGHT.goals), 1e-5), [15, 7, 10, 2]
+    )
 
 
 def test_capt_moves_at_constant_speeds_that_make_arrival_simultaneous():
@@ -108,8 +117,9 @@ def test_capt_moves_at_constant_speeds_that_make_arrival_simultaneous():
     slow = 0.33 / 1.44 * 0.1
     np.testing.assert_allclose(x[:, 1, 1], 5.0 + np.minimum(slow * t, 0.33), atol=2e-6)
     np.testing.assert_allclose(x[:, 2, 1], np.minimum(0.5 / 1.44 * 0.1 * t, 0.5), atol=2e-6)
-    np.testing.assert_array_equal(arrival_steps(x, np.asarray(STRAIGHT.goals), 1e-5),
-                                  [15, 15, 15, 15])
+    np.testing.assert_array_equal(
+        arrival_steps(x, np.asarray(STRAIGHT.goals), 1e-5), [15, 15, 15, 15]
+    )
 
 
 # Crossing scene: two robots on each side of a column of goals, interleaving as they
@@ -133,8 +143,8 @@ def test_capt_on_a_crossing_scene_arrives_simultaneously_without_collisions():
     # constant speed until arrival, then hold
     steps = np.linalg.norm(np.diff(x, axis=0), axis=-1) / P4.dt  # (T, N)
     for i in range(4):
-        np.testing.assert_allclose(steps[:arrive[i] - 1, i], speeds[i], atol=1e-4)
-        np.testing.assert_allclose(steps[arrive[i]:, i], 0.0, atol=1e-6)
+        np.testing.assert_allclose(steps[: arrive[i] - 1, i], speeds[i], atol=1e-4)
+        np.testing.assert_allclose(steps[arrive[i] :, i], 0.0, atol=1e-6)
     gaps = [pairwise_np(p, p)[np.triu_indices(4, 1)].min() for p in x]
     assert min(gaps) >= 2 * P4.radius, min(gaps)
 
@@ -167,8 +177,9 @@ def test_lsap_robot_moves_at_u_max_unless_it_stops_exactly_on_a_goal(expert_roll
     traj = expert_rollouts["lsap"]
     speeds = _speeds(traj)  # (B, T, N)
     after = traj.positions[:, 1:]  # (B, T, N, 2)
-    on_goal = (np.linalg.norm(after[:, :, :, None] - traj.goals[:, None, None], axis=-1)
-               < 1e-5).any(axis=-1)  # (B, T, N)
+    on_goal = (
+        np.linalg.norm(after[:, :, :, None] - traj.goals[:, None, None], axis=-1) < 1e-5
+    ).any(axis=-1)  # (B, T, N)
     full = np.abs(speeds - RAND.max_speed) < 1e-4
     assert np.all(full | on_goal)
     assert full[:, 0].all() or on_goal[:, 0].any()
@@ -191,14 +202,16 @@ def test_capt_robots_arrive_together_and_hold(expert_rollouts):
         arrive = arrival_steps(x, x[-1])
         moving = arrive > 0  # a robot that starts on its goal has nothing to do
         assert arrive[moving].max() - arrive[moving].min() <= 1, (b, arrive)
-        after = np.linalg.norm(np.diff(x[arrive.max():], axis=0), axis=-1)
+        after = np.linalg.norm(np.diff(x[arrive.max() :], axis=0), axis=-1)
         np.testing.assert_allclose(after, 0.0, atol=1e-6)
 
 
 def test_lsap_discounted_coverage_beats_capt(expert_rollouts):
     """The paper's ordering (Table I: 0.84 vs 0.70): LSAP always moves at u_max."""
-    dc = {name: rollout.summarize(jax.tree.map(jnp.asarray, t), RAND)["discounted_coverage"]
-          for name, t in expert_rollouts.items()}
+    dc = {
+        name: rollout.summarize(jax.tree.map(jnp.asarray, t), RAND)["discounted_coverage"]
+        for name, t in expert_rollouts.items()
+    }
     assert np.all(np.asarray(dc["lsap"]) >= np.asarray(dc["capt"]) - 1e-6)
     assert float(np.mean(dc["lsap"])) > float(np.mean(dc["capt"]))
 
@@ -226,10 +239,8 @@ def test_hop0_does_not_overshoot_a_near_goal():
 # nearest goals (which are ≈ 1 away from robot 0). Robot 0's local LSAP (robots 0,1,2,3;
 # goals 0,1,2) is then best solved without robot 0 (0.15 < 1): robot 0 is left unassigned.
 # Robots 4, 5 and goals 3, 4, 5 are far away.
-LEFT_OUT_ROBOTS = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0],
-                   [10.0, 10.0], [10.0, 11.0]]
-LEFT_OUT_GOALS = [[1.0, 0.05], [0.05, 1.0], [-1.0, 0.05],
-                  [10.0, 10.5], [10.5, 11.0], [11.0, 10.0]]
+LEFT_OUT_ROBOTS = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [10.0, 10.0], [10.0, 11.0]]
+LEFT_OUT_GOALS = [[1.0, 0.05], [0.05, 1.0], [-1.0, 0.05], [10.0, 10.5], [10.5, 11.0], [11.0, 10.0]]
 P6 = WorldParams(n_agents=6, k=3)
 
 
@@ -284,25 +295,31 @@ def hop_cases(expert_rollouts):
     """hop1 and hop2 actions at t = 0 of the eight sampled worlds."""
     traj = expert_rollouts["lsap"]
     states = jax.vmap(make_state)(jnp.asarray(traj.positions[:, 0]), jnp.asarray(traj.goals))
-    states = states._replace(t=jnp.zeros(len(traj.goals), jnp.int32),
-                             feasible=jnp.ones(len(traj.goals), bool))
+    states = states._replace(
+        t=jnp.zeros(len(traj.goals), jnp.int32), feasible=jnp.ones(len(traj.goals), bool)
+    )
 
     def actions(hops):
         policy = policies.hop(HOP, hops)
         return jax.jit(jax.vmap(lambda s: first_action(policy, s, HOP)[1]))(states)
 
-    return (jax.tree.map(np.asarray, states),
-            {h: np.asarray(actions(h)) for h in (1, 2)})
+    return (jax.tree.map(np.asarray, states), {h: np.asarray(actions(h)) for h in (1, 2)})
 
 
 @pytest.mark.parametrize("hops", [1, 2])
 def test_hopd_solves_the_local_lsap_over_d_hop_robots_and_their_d_minus_1_hop_goals(
-        hop_cases, hops):
+    hop_cases, hops
+):
     states, actions = hop_cases
     for b in range(states.positions.shape[0]):
-        ref = _hop_reference(states.positions[b].astype(np.float64),
-                             states.goals[b].astype(np.float64), HOP.k, hops,
-                             HOP.max_speed, HOP.dt)
+        ref = _hop_reference(
+            states.positions[b].astype(np.float64),
+            states.goals[b].astype(np.float64),
+            HOP.k,
+            hops,
+            HOP.max_speed,
+            HOP.dt,
+        )
         np.testing.assert_allclose(actions[hops][b], ref, atol=1e-5, err_msg=f"sim {b}")
 
 
@@ -310,7 +327,7 @@ def test_hop1_heads_only_to_one_of_the_robots_own_k_nearest_goals(hop_cases):
     states, actions = hop_cases
     for b in range(states.positions.shape[0]):
         x, g = states.positions[b], states.goals[b]
-        own = np.argsort(pairwise_np(x, g), axis=1)[:, :HOP.k]
+        own = np.argsort(pairwise_np(x, g), axis=1)[:, : HOP.k]
         for i in range(HOP.n_agents):
             u = actions[1][b, i]
             if np.linalg.norm(u) < 1e-7:
@@ -327,8 +344,9 @@ def test_hop1_moves_at_u_max_unless_one_step_lands_on_a_goal(hop_cases):
     moving = speeds > 1e-7
     assert moving.mean() > 0.5
     landed = states.positions + HOP.dt * actions[1]  # (B, N, 2)
-    on_goal = (np.linalg.norm(landed[:, :, None] - states.goals[:, None], axis=-1)
-               < 1e-5).any(axis=-1)
+    on_goal = (np.linalg.norm(landed[:, :, None] - states.goals[:, None], axis=-1) < 1e-5).any(
+        axis=-1
+    )
     full = np.abs(speeds - HOP.max_speed) < 1e-5
     assert np.all(full[moving] | on_goal[moving])
 
@@ -378,7 +396,6 @@ def test_with_noise_adds_gaussian_noise_from_the_step_key_and_clips_when_asked()
     noise = 10.0 * jax.random.normal(key, (2, 2))
     _, action, _ = policies.with_noise(still(P2), 10.0).act((), FIG1, sensing, key)
     np.testing.assert_allclose(action, noise, rtol=1e-6)
-    _, action, _ = policies.with_noise(still(P2), 10.0, P2.max_speed).act((), FIG1, sensing,
-                                                                          key)
+    _, action, _ = policies.with_noise(still(P2), 10.0, P2.max_speed).act((), FIG1, sensing, key)
     np.testing.assert_allclose(action, world.clip_speed(noise, P2.max_speed), rtol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(action, axis=-1), P2.max_speed, rtol=1e-5)

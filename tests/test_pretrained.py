@@ -17,7 +17,8 @@ def test_shipped_policy_loads_and_covers_goals_at_another_team_size():
     world = WorldParams(n_agents=20, density=1.0, horizon=60)
     policy = trained.load_policy(SHIPPED)  # the latest stage: APG
     traj = jax.jit(lambda keys: rollout_batch(policy, keys, world))(
-        jax.random.split(jax.random.PRNGKey(0), 4))
+        jax.random.split(jax.random.PRNGKey(0), 4)
+    )
     scores = summarize(traj, world)
     # A trained policy covers goals that its random start did not (c(0) is chance).
     assert np.all(np.asarray(traj.coverage[:, -1]) > np.asarray(traj.coverage[:, 0]))

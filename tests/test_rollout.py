@@ -64,8 +64,11 @@ def test_reward_is_eq_17_on_a_hand_made_scene():
     assignment = jnp.array([1, 2, 0])  # robot 0 -> goal 1 (d=0.1), 1 -> 2 (d=0.25), 2 -> 0
     r = metrics.reward(positions, goals, assignment, radius=0.05, alpha=30.0, beta=0.1)
     # Robots 0 and 1 are 0.05 apart (< 2R = 0.1): one collision each.
-    expected = [np.exp(-1.0) - 30.0, np.exp(-(0.25 / 0.1) ** 2) - 30.0,
-                np.exp(-(0.1 / 0.1) ** 2)]
+    expected = [
+        np.exp(-1.0) - 30.0,
+        np.exp(-((0.25 / 0.1) ** 2)) - 30.0,
+        np.exp(-((0.1 / 0.1) ** 2)),
+    ]
     np.testing.assert_allclose(r, expected, rtol=1e-5)
 
 
@@ -87,7 +90,8 @@ def test_discounted_coverage_weights_early_coverage_more():
     early = jnp.array([1.0, 0.0, 0.0])
     late = jnp.array([0.0, 0.0, 1.0])
     assert float(metrics.discounted_coverage(early, 0.9)) > float(
-        metrics.discounted_coverage(late, 0.9))
+        metrics.discounted_coverage(late, 0.9)
+    )
 
 
 def test_discounted_coverage_is_batched_over_leading_dims():
@@ -98,8 +102,7 @@ def test_discounted_coverage_is_batched_over_leading_dims():
 # --------------------------------------------------------------------------------------
 # Rollouts (LSAP, N = 10, T = 100; compiled once per session in conftest)
 # --------------------------------------------------------------------------------------
-def test_batched_rollout_compiles_once_across_seeds(lsap_batch_fn, expert_rollouts,
-                                                    expert_keys):
+def test_batched_rollout_compiles_once_across_seeds(lsap_batch_fn, expert_rollouts, expert_keys):
     """The conftest function is wrapped in chex.assert_max_traces(n=1): new seeds (and a
     repeated call) must reuse the compiled program."""
     other = jax.random.split(jax.random.PRNGKey(99), expert_keys.shape[0])
@@ -117,8 +120,7 @@ def test_a_trace_count_guard_really_catches_recompilation():
         f(jnp.ones(4))
 
 
-def test_scores_have_t_plus_1_entries_and_positions_start_at_reset(expert_rollouts,
-                                                                   expert_world):
+def test_scores_have_t_plus_1_entries_and_positions_start_at_reset(expert_rollouts, expert_world):
     traj = expert_rollouts["lsap"]
     b, t1, n = 8, expert_world.horizon + 1, expert_world.n_agents
     assert traj.coverage.shape == (b, t1)
@@ -137,8 +139,9 @@ def test_scores_have_t_plus_1_entries_and_positions_start_at_reset(expert_rollou
     assert moved.max() > 0
 
 
-def test_positions_0_are_the_worlds_reset_by_the_rollout_key(expert_rollouts, expert_keys,
-                                                              expert_world):
+def test_positions_0_are_the_worlds_reset_by_the_rollout_key(
+    expert_rollouts, expert_keys, expert_world
+):
     """The rollout's world comes from `reset`: same sampler, same constraints."""
     reset_key = jax.random.split(expert_keys[0])[0]
     state = world.reset(reset_key, expert_world)
@@ -154,18 +157,21 @@ def test_every_state_t_0_to_T_is_scored_from_its_positions(expert_rollouts, expe
         for t in (0, 1, 2, 30, p.horizon):
             x, g = jnp.asarray(traj.positions[b, t]), jnp.asarray(traj.goals[b])
             assert traj.coverage[b, t] == pytest.approx(
-                float(metrics.coverage(x, g, p.coverage_radius)))
+                float(metrics.coverage(x, g, p.coverage_radius))
+            )
             assert traj.collisions[b, t] == int(metrics.pair_collisions(x, 2 * p.radius))
             assert traj.near_collisions[b, t] == int(metrics.pair_collisions(x, 4 * p.radius))
 
 
-def test_summarize_is_eq_10_and_sums_collisions_over_all_t_plus_1_states(expert_rollouts,
-                                                                         expert_world):
+def test_summarize_is_eq_10_and_sums_collisions_over_all_t_plus_1_states(
+    expert_rollouts, expert_world
+):
     traj = expert_rollouts["lsap"]
     s = rollout.summarize(jax.tree.map(jnp.asarray, traj), expert_world)
     weights = 0.99 ** np.arange(expert_world.horizon + 1)
-    np.testing.assert_allclose(s["discounted_coverage"],
-                               (traj.coverage * weights).sum(-1) / weights.sum(), rtol=1e-5)
+    np.testing.assert_allclose(
+        s["discounted_coverage"], (traj.coverage * weights).sum(-1) / weights.sum(), rtol=1e-5
+    )
     np.testing.assert_array_equal(s["collisions"], traj.collisions.sum(-1))
     np.testing.assert_array_equal(s["near_collisions"], traj.near_collisions.sum(-1))
 
@@ -200,8 +206,9 @@ def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(tiny_runs):
     keys, loop, batched = tiny_runs
     for i in range(len(keys)):
         for field in ("coverage", "collisions", "near_collisions", "goals", "feasible"):
-            np.testing.assert_allclose(getattr(batched, field)[i], getattr(loop[i], field),
-                                       atol=1e-6, err_msg=field)
+            np.testing.assert_allclose(
+                getattr(batched, field)[i], getattr(loop[i], field), atol=1e-6, err_msg=field
+            )
 
 
 def test_rollout_without_recording_has_no_positions(tiny_runs):
@@ -219,13 +226,15 @@ def test_unroll_steps_the_world_and_threads_the_records_memory():
 
     start = world.reset(jax.random.PRNGKey(0), TINY)
     (last, _, memory), (states, actions, nexts) = jax.jit(
-        lambda s: rollout.unroll(policy, s, jax.random.PRNGKey(1), TINY, 5, record, 0))(start)
+        lambda s: rollout.unroll(policy, s, jax.random.PRNGKey(1), TINY, 5, record, 0)
+    )(start)
     assert int(memory) == 5 and int(last.t) == 5
     # next_state is world.step(state, action) (eq. 5: the action clipped to u_max) ...
     stepped = jax.vmap(lambda s, a: world.step(s, a, TINY))(states, actions)
     chex.assert_trees_all_close(stepped, nexts, atol=1e-6)
     assert np.linalg.norm(actions, axis=-1).max() > TINY.max_speed  # the clip mattered
     # ... and the state of the step after it.
-    chex.assert_trees_all_close(jax.tree.map(lambda x: x[1:], states),
-                                jax.tree.map(lambda x: x[:-1], nexts), atol=0)
+    chex.assert_trees_all_close(
+        jax.tree.map(lambda x: x[1:], states), jax.tree.map(lambda x: x[:-1], nexts), atol=0
+    )
     np.testing.assert_array_equal(states.positions[0], start.positions)

@@ -16,14 +16,16 @@ from umpjax.imitation import make_imitation
 from umpjax.training import world_from_config
 
 
-@pytest.mark.parametrize("epoch, actor_lr, critic_lr", [
-    (0, 0.0, 1e-4), (99, 0.0, 1e-4), (125, 5e-6, 7.5e-5), (150, 1e-5, 5e-5),
-    (400, 1e-5, 5e-5)])
+@pytest.mark.parametrize(
+    "epoch, actor_lr, critic_lr",
+    [(0, 0.0, 1e-4), (99, 0.0, 1e-4), (125, 5e-6, 7.5e-5), (150, 1e-5, 5e-5), (400, 1e-5, 5e-5)],
+)
 def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
     rl = il_rl.get_config().rl
     got_actor, got_critic = td3.learning_rates(epoch, rl)
-    np.testing.assert_allclose([got_actor, got_critic], [actor_lr, critic_lr], rtol=1e-5,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        [got_actor, got_critic], [actor_lr, critic_lr], rtol=1e-5, atol=1e-12
+    )
 
 
 def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
@@ -38,13 +40,13 @@ def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
 
     critic = types.SimpleNamespace(apply=critic_apply)
     reward = jnp.arange(nodes, dtype=jnp.float32)
-    y = td3.td3_target(critic, None, None, actor, None, reward, jax.random.PRNGKey(0), rl,
-                       max_speed=1e6)
+    y = td3.td3_target(
+        critic, None, None, actor, None, reward, jax.random.PRNGKey(0), rl, max_speed=1e6
+    )
     noise = seen["action"]
     # σ = 100 ≫ c: every smoothing-noise component is clipped to exactly ±c.
     np.testing.assert_allclose(np.abs(noise), 0.25, rtol=1e-6)
-    np.testing.assert_allclose(y, reward + 0.9 * jnp.minimum(noise[:, 0], noise[:, 1]),
-                               rtol=1e-6)
+    np.testing.assert_allclose(y, reward + 0.9 * jnp.minimum(noise[:, 0], noise[:, 1]), rtol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +69,9 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
     actor_after_frozen = jax.tree.map(np.array, state.actor.params)
     state, m = learner.train_chunk(state, 1)  # epoch 1: ramp done, actor lr > 0
     assert float(m["actor_lr"][0]) > 0.0
-    moved = jax.tree.map(lambda a, b: np.any(a != np.asarray(b)), actor_after_frozen,
-                         state.actor.params)
+    moved = jax.tree.map(
+        lambda a, b: np.any(a != np.asarray(b)), actor_after_frozen, state.actor.params
+    )
     assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
     assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))
 
@@ -79,19 +82,25 @@ def test_transitions_record_the_lsap_expert_action_at_each_state():
     learner = td3.make_td3(config, world)
     actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor.params
     transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.rl))(
-        actor_params, jax.random.PRNGKey(3))
+        actor_params, jax.random.PRNGKey(3)
+    )
     transitions = jax.tree.map(np.asarray, transitions)
-    assert transitions.expert_action.shape == (config.rl.trajectories * world.horizon,
-                                               world.n_agents, 2)
+    assert transitions.expert_action.shape == (
+        config.rl.trajectories * world.horizon,
+        world.n_agents,
+        2,
+    )
     for x, g, u in zip(transitions.positions, transitions.goals, transitions.expert_action):
-        np.testing.assert_allclose(u, lsap_expert_action(x, g, world.max_speed, world.dt),
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            u, lsap_expert_action(x, g, world.max_speed, world.dt), atol=1e-5
+        )
 
 
 def test_actor_objective_is_td3_or_td3_plus_bc():
     nodes = 5
-    critic = types.SimpleNamespace(apply=lambda params, graph, action: jnp.stack(
-        [params * action[:, 0], -action[:, 0]]))  # Q_1 = c·u_x; Q_2 must be ignored
+    critic = types.SimpleNamespace(
+        apply=lambda params, graph, action: jnp.stack([params * action[:, 0], -action[:, 0]])
+    )  # Q_1 = c·u_x; Q_2 must be ignored
     actor = types.SimpleNamespace(apply=lambda params, graph: jnp.tile(params, (nodes, 1)))
     expert = jnp.tile(jnp.array([0.2, -0.1]), (nodes, 1))
     u = jnp.array([0.4, 0.3])
@@ -101,8 +110,13 @@ def test_actor_objective_is_td3_or_td3_plus_bc():
     loss, _ = td3.actor_objective(actor, critic, u, 2.0, None, expert, 3.0, max_speed=0.5)
     np.testing.assert_allclose(loss, -1.0 + 3.0 * bc, rtol=1e-5)  # Q/mean|Q| + w·bc
     # The normalized Q term has a bounded pull: a large bc_weight lands on the expert.
-    step = jax.jit(jax.grad(lambda p: td3.actor_objective(
-        actor, critic, p, 2.0, None, expert, 100.0, max_speed=0.5)[0]))
+    step = jax.jit(
+        jax.grad(
+            lambda p: td3.actor_objective(
+                actor, critic, p, 2.0, None, expert, 100.0, max_speed=0.5
+            )[0]
+        )
+    )
     for _ in range(500):
         u = u - 1e-4 * step(u)
     # Stationary: −1/u_x + 100·2(u_x − 0.2)/0.25 = 0.

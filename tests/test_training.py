@@ -44,8 +44,9 @@ def test_il_then_rl_in_one_workdir(il_rl_run):
         assert os.listdir(os.path.join(workdir, "logs", stage)), "no TensorBoard events"
     assert checkpoints.latest_stage(workdir) == "rl"
     rl_rows = _csv(os.path.join(workdir, "logs", "rl.csv"))
-    assert {"critic_loss", "actor_loss", "q", "reward", "discounted_coverage",
-            "collisions"} <= set(rl_rows[0])
+    assert {"critic_loss", "actor_loss", "q", "reward", "discounted_coverage", "collisions"} <= set(
+        rl_rows[0]
+    )
 
 
 @pytest.mark.slow
@@ -68,21 +69,30 @@ def test_checkpoint_restores_as_a_policy_for_another_team_size(il_rl_run):
     for stage in ("il", None):  # None: the latest stage, here RL
         policy = trained.load_policy(workdir, stage)
         scores = summarize(
-            rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world), world)
+            rollout_batch(policy, jax.random.split(jax.random.PRNGKey(0), 2), world), world
+        )
         assert scores["discounted_coverage"].shape == (2,)
-        assert np.all((scores["discounted_coverage"] >= 0)
-                      & (scores["discounted_coverage"] <= 1))
+        assert np.all((scores["discounted_coverage"] >= 0) & (scores["discounted_coverage"] <= 1))
 
 
 @pytest.mark.slow
 def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_one(
-        il_rl_run, tmp_path):
+    il_rl_run, tmp_path
+):
     config, workdir = il_rl_run
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    run = subprocess.Popen([sys.executable, os.path.join(root, "train.py"),
-                            f"--config={os.path.join(root, 'tests', 'tiny_configs.py')}",
-                            f"--workdir={tmp_path}"], cwd=root, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            os.path.join(root, "train.py"),
+            f"--config={os.path.join(root, 'tests', 'tiny_configs.py')}",
+            f"--workdir={tmp_path}",
+        ],
+        cwd=root,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     last_il_step = os.path.join(checkpoints.stage_dir(str(tmp_path), "il"), "2")
     deadline = time.time() + 600
     while not os.path.isdir(last_il_step) and run.poll() is None and time.time() < deadline:
@@ -98,8 +108,9 @@ def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_on
 
     train_and_evaluate(config, str(tmp_path))  # the same command again
     for stage in ("il", "rl"):
-        assert _csv(os.path.join(tmp_path, "logs", f"{stage}.csv")) == \
-            _csv(os.path.join(workdir, "logs", f"{stage}.csv")), stage
+        assert _csv(os.path.join(tmp_path, "logs", f"{stage}.csv")) == _csv(
+            os.path.join(workdir, "logs", f"{stage}.csv")
+        ), stage
         _, resumed, _ = trained.load_actor_params(str(tmp_path), stage)
         _, straight, _ = trained.load_actor_params(workdir, stage)
         jax.tree.map(np.testing.assert_array_equal, resumed, straight)  # same program
@@ -117,11 +128,18 @@ def _listing(workdir):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("block, field, value", [("network", "features", 16),
-                                                 ("il", "epochs", 3), ("", "seed", 1),
-                                                 ("", "epochs_per_chunk", 2)])
+@pytest.mark.parametrize(
+    "block, field, value",
+    [
+        ("network", "features", 16),
+        ("il", "epochs", 3),
+        ("", "seed", 1),
+        ("", "epochs_per_chunk", 2),
+    ],
+)
 def test_a_rerun_with_another_config_is_refused_before_anything_is_written(
-        il_rl_run, block, field, value):
+    il_rl_run, block, field, value
+):
     config, workdir = il_rl_run
     config = config.copy_and_resolve_references()
     (config[block] if block else config)[field] = value
@@ -152,10 +170,14 @@ def test_a_stage_refuses_an_upstream_that_changed_under_it(il_rl_run, tmp_path):
     mngr = checkpoints.manager(run, "il")
     world = world_from_config(config)
     state, record = checkpoints.restore(
-        mngr, stages.abstract_state(stages.make_stage(config, "il", world), world))
+        mngr, stages.abstract_state(stages.make_stage(config, "il", world), world)
+    )
     checkpoints.save(mngr, 3, state, {**record, "epoch": 3})
-    with pytest.raises(ValueError, match="rl: trained from il epoch 2, but il's checkpoint "
-                                         ".* is now epoch 3: the stages are out of step"):
+    with pytest.raises(
+        ValueError,
+        match="rl: trained from il epoch 2, but il's checkpoint "
+        ".* is now epoch 3: the stages are out of step",
+    ):
         train_and_evaluate(config, run)
 
 
@@ -202,8 +224,9 @@ def _fake_stage(nan_at_epoch: int, where: str):
         for _ in range(epochs):
             epoch = int(state.epoch) + 1
             poison = epoch == nan_at_epoch
-            params = {"w": state.actor_params["w"] * (np.nan if poison and where == "params"
-                                                        else 1.0)}
+            params = {
+                "w": state.actor_params["w"] * (np.nan if poison and where == "params" else 1.0)
+            }
             state = _FakeState(params, jnp.array(epoch, jnp.int32))
             metrics["loss"].append(np.nan if poison and where == "loss" else 1.0 / epoch)
         return state, {"loss": np.array(metrics["loss"])}
@@ -214,10 +237,12 @@ def _fake_stage(nan_at_epoch: int, where: str):
     return lambda config, name, world: stages.Stage(name, None, init, train_chunk, 4)
 
 
-@pytest.mark.parametrize("where, quantity", [("loss", "loss=nan"),
-                                             ("params", "actor_params/w holds NaN or Inf")])
+@pytest.mark.parametrize(
+    "where, quantity", [("loss", "loss=nan"), ("params", "actor_params/w holds NaN or Inf")]
+)
 def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
-        tmp_path, monkeypatch, where, quantity):
+    tmp_path, monkeypatch, where, quantity
+):
     from umpjax import training
 
     monkeypatch.setattr(stages, "make_stage", _fake_stage(3, where))
@@ -240,8 +265,12 @@ def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
 
     config = tiny_config()
     learner = make_imitation(config, world_from_config(config))
-    checkpoints.save(checkpoints.manager(str(tmp_path), "il"), 1,
-                     learner.init(jax.random.PRNGKey(0)), {"epoch": 1, "history": []})
+    checkpoints.save(
+        checkpoints.manager(str(tmp_path), "il"),
+        1,
+        learner.init(jax.random.PRNGKey(0)),
+        {"epoch": 1, "history": []},
+    )
     config.network.num_layers = 2  # config.json now describes a network with another layer
     checkpoints.write_config(str(tmp_path), config)
     with pytest.raises(ValueError, match=r"il/1: its state does not fit .*layer_1"):
@@ -262,9 +291,12 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
     config, workdir = il_rl_run
     small = dict(horizon=config.world.horizon, gif=False)
     path = report.write_report(
-        workdir, num_sims=2, log=lambda *a: None,
+        workdir,
+        num_sims=2,
+        log=lambda *a: None,
         table1_overrides=dict(small, n_agents="6", density="1"),
-        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"))
+        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+    )
     paper = os.path.dirname(path)
     with open(path) as f:
         text = f.read()
@@ -272,9 +304,14 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         assert section in text, section
     for policy in ("lsap", "capt", "gnn_il", "gnn_rl", "hop0", "hop1"):
         assert f"| {policy} |" in text, policy
-    for figure in ("table1/coverage.png", "grid/coverage_heatmap.png",
-                   "grid/coverage_by_n.png", "grid/coverage_by_density.png",
-                   "training_il.png", "training_rl.png"):
+    for figure in (
+        "table1/coverage.png",
+        "grid/coverage_heatmap.png",
+        "grid/coverage_by_n.png",
+        "grid/coverage_by_density.png",
+        "training_il.png",
+        "training_rl.png",
+    ):
         assert os.path.exists(os.path.join(paper, figure)), figure
         assert figure in text, figure
     rows = _csv(os.path.join(paper, "grid", "table2.csv"))
@@ -304,7 +341,8 @@ def test_every_stage_keeps_the_contract():
         like = stages.abstract_state(stage, world)
         assert like.epoch.shape == ()
         assert jax.tree.structure(like.policy_params) == jax.tree.structure(
-            stages.abstract_actor_params(stage.actor, world))
+            stages.abstract_actor_params(stage.actor, world)
+        )
         if hparams.STAGE_PARAMS[name].starts_from is not None:
             with pytest.raises(ValueError, match=f"{name} fine-tunes a trained actor"):
                 stage.init(jax.random.PRNGKey(0))
@@ -318,8 +356,7 @@ def test_every_stage_starts_from_its_own_key():
 
 
 @pytest.mark.slow
-def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_rl_run,
-                                                                             tmp_path):
+def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_rl_run, tmp_path):
     from umpjax import report
 
     config, workdir = il_rl_run
@@ -335,9 +372,14 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
     before = sorted(os.walk(out))
     small = dict(horizon=config.world.horizon, gif=False)
     paper = str(tmp_path / "paper")
-    report.write_report(out, num_sims=2, log=lambda *a: None,
-                        table1_overrides=dict(small, n_agents="6", density="1"),
-                        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"), out=paper)
+    report.write_report(
+        out,
+        num_sims=2,
+        log=lambda *a: None,
+        table1_overrides=dict(small, n_agents="6", density="1"),
+        grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+        out=paper,
+    )
     assert os.path.exists(os.path.join(paper, "report.md"))
     assert sorted(os.walk(out)) == before  # the shipped folder is not modified
     with pytest.raises(FileExistsError, match="exists"):

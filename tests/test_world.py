@@ -22,8 +22,13 @@ NUM_SEEDS = 64
 def make_state(positions, goals, velocity=None, t=0):
     positions = jnp.asarray(positions, jnp.float32)
     velocity = jnp.zeros_like(positions) if velocity is None else jnp.asarray(velocity, jnp.float32)
-    return State(positions=positions, goals=jnp.asarray(goals, jnp.float32), velocity=velocity,
-                 t=jnp.array(t, jnp.int32), feasible=jnp.array(True))
+    return State(
+        positions=positions,
+        goals=jnp.asarray(goals, jnp.float32),
+        velocity=velocity,
+        t=jnp.array(t, jnp.int32),
+        feasible=jnp.array(True),
+    )
 
 
 def pairwise_np(a, b):
@@ -33,16 +38,28 @@ def pairwise_np(a, b):
 # --------------------------------------------------------------------------------------
 # WorldParams
 # --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("n, rho, width", [(100, 1.0, 10.0), (20, 0.2, 10.0), (50, 2.0, 5.0),
-                                           (500, 5.0, 10.0), (12, 3.0, 2.0)])
+@pytest.mark.parametrize(
+    "n, rho, width",
+    [(100, 1.0, 10.0), (20, 0.2, 10.0), (50, 2.0, 5.0), (500, 5.0, 10.0), (12, 3.0, 2.0)],
+)
 def test_width_is_sqrt_of_n_over_density(n, rho, width):
     assert WorldParams(n_agents=n, density=rho).width == pytest.approx(width)
 
 
 def test_defaults_are_the_papers_and_observation_has_2_times_1_plus_2k_numbers():
     p = WorldParams()
-    assert (p.n_agents, p.density, p.radius, p.min_separation, p.dt, p.max_speed, p.horizon,
-            p.k, p.coverage_radius, p.gamma) == (100, 1.0, 0.05, 0.2, 0.1, 0.5, 200, 3, 0.2, 0.99)
+    assert (
+        p.n_agents,
+        p.density,
+        p.radius,
+        p.min_separation,
+        p.dt,
+        p.max_speed,
+        p.horizon,
+        p.k,
+        p.coverage_radius,
+        p.gamma,
+    ) == (100, 1.0, 0.05, 0.2, 0.1, 0.5, 200, 3, 0.2, 0.99)
     assert p.width == pytest.approx(10.0)
     assert p.obs_dim == 14
     assert WorldParams(n_agents=10, k=2).obs_dim == 10
@@ -59,24 +76,27 @@ def test_every_world_of_the_papers_table_ii_grid_is_accepted(n, rho):
     assert WorldParams(n_agents=n, density=rho).width == pytest.approx(np.sqrt(n / rho))
 
 
-@pytest.mark.parametrize("changes, names", [
-    (dict(n_agents=100, density=50.0), r"density=50"),
-    (dict(n_agents=20, density=1000.0), r"density=1000"),
-    (dict(n_agents=10, k=10), r"k=10"),
-    (dict(n_agents=10, k=12), r"k=12"),
-    (dict(n_agents=10, k=0), r"k=0"),
-    (dict(n_agents=1, k=1), r"n_agents=1"),
-    (dict(n_agents=0), r"n_agents=0"),
-    (dict(dt=0.0), r"dt=0"),
-    (dict(dt=-0.1), r"dt=-0.1"),
-    (dict(radius=0.0), r"radius=0"),
-    (dict(radius=-0.05), r"radius=-0.05"),
-    (dict(max_speed=0.0), r"max_speed=0"),
-    (dict(max_speed=-0.5), r"max_speed=-0.5"),
-    (dict(horizon=0), r"horizon=0"),
-    (dict(density=0.0), r"density=0"),
-    (dict(coverage_radius=0.0), r"coverage_radius=0"),
-])
+@pytest.mark.parametrize(
+    "changes, names",
+    [
+        (dict(n_agents=100, density=50.0), r"density=50"),
+        (dict(n_agents=20, density=1000.0), r"density=1000"),
+        (dict(n_agents=10, k=10), r"k=10"),
+        (dict(n_agents=10, k=12), r"k=12"),
+        (dict(n_agents=10, k=0), r"k=0"),
+        (dict(n_agents=1, k=1), r"n_agents=1"),
+        (dict(n_agents=0), r"n_agents=0"),
+        (dict(dt=0.0), r"dt=0"),
+        (dict(dt=-0.1), r"dt=-0.1"),
+        (dict(radius=0.0), r"radius=0"),
+        (dict(radius=-0.05), r"radius=-0.05"),
+        (dict(max_speed=0.0), r"max_speed=0"),
+        (dict(max_speed=-0.5), r"max_speed=-0.5"),
+        (dict(horizon=0), r"horizon=0"),
+        (dict(density=0.0), r"density=0"),
+        (dict(coverage_radius=0.0), r"coverage_radius=0"),
+    ],
+)
 def test_invalid_params_raise_value_error_naming_the_value(changes, names):
     with pytest.raises(ValueError, match=names):
         WorldParams(**changes)
@@ -185,8 +205,9 @@ def test_step_clips_speed_to_u_max_keeping_direction():
     expected_u = np.array([[0.3, 0.4], [0.0, -0.5], [-0.3, 0.4]])
     np.testing.assert_allclose(new.velocity, expected_u, atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(new.velocity, axis=1), 0.5, atol=1e-6)
-    np.testing.assert_allclose(new.positions, np.asarray(state.positions) + 0.1 * expected_u,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        new.positions, np.asarray(state.positions) + 0.1 * expected_u, atol=1e-6
+    )
 
 
 def test_step_leaves_small_actions_unchanged_and_moves_x_by_dt_u():
@@ -194,8 +215,9 @@ def test_step_leaves_small_actions_unchanged_and_moves_x_by_dt_u():
     action = jnp.array([[0.1, -0.2], [0.0, 0.0], [0.3, 0.4]])  # last one exactly at u_max
     new = world.step(state, action, P3)
     np.testing.assert_allclose(new.velocity, action, atol=1e-7)
-    np.testing.assert_allclose(new.positions,
-                               np.asarray(state.positions) + 0.1 * np.asarray(action), atol=1e-6)
+    np.testing.assert_allclose(
+        new.positions, np.asarray(state.positions) + 0.1 * np.asarray(action), atol=1e-6
+    )
     assert np.all(np.isfinite(np.asarray(new.velocity)))
 
 
@@ -241,15 +263,26 @@ def test_observation_layout_by_hand():
     velocity[1] = [0.3, 0.0]
     obs = sense_jit(make_state(SCENE_ROBOTS, SCENE_GOALS, velocity, t=3), P5)
     assert obs.observation.shape == (5, 14)
-    robot0 = [0.1, -0.2,                      # own velocity
-              0.5, 0.0, -1.5, 0.0, 0.0, -2.5,  # goals 1, 2, 3 minus x_0
-              1.0, 0.0, 0.0, 2.0, -3.0, 0.0]   # robots 1, 2, 3 minus x_0
+    robot0 = [
+        0.1,
+        -0.2,  # own velocity
+        0.5,
+        0.0,
+        -1.5,
+        0.0,
+        0.0,
+        -2.5,  # goals 1, 2, 3 minus x_0
+        1.0,
+        0.0,
+        0.0,
+        2.0,
+        -3.0,
+        0.0,
+    ]  # robots 1, 2, 3 minus x_0
     np.testing.assert_allclose(obs.observation[0], robot0, atol=1e-6)
     # Robot 1 at (1, 0): robots 0 (1), 2 (√5), 3 (4), 4 (√17); goals 1 (0.5), 2 (2.5),
     # 3 (√7.25), 0 (√26).
-    robot1 = [0.3, 0.0,
-              -0.5, 0.0, -2.5, 0.0, -1.0, -2.5,
-              -1.0, 0.0, -1.0, 2.0, -4.0, 0.0]
+    robot1 = [0.3, 0.0, -0.5, 0.0, -2.5, 0.0, -1.0, -2.5, -1.0, 0.0, -1.0, 2.0, -4.0, 0.0]
     np.testing.assert_allclose(obs.observation[1], robot1, atol=1e-6)
     np.testing.assert_array_equal(obs.neighbors[0], [1, 2, 3])
     np.testing.assert_array_equal(obs.neighbors[1], [0, 2, 3])
@@ -288,8 +321,8 @@ def test_sense_finds_the_true_k_nearest_others_and_goals_nearest_first(sensed_ba
         obs = sensing.observation[b]
         goal_offsets = g[sensing.nearest_goals[b]] - x[:, None, :]
         robot_offsets = x[sensing.neighbors[b]] - x[:, None, :]
-        np.testing.assert_allclose(obs[:, 2:2 + 2 * k], goal_offsets.reshape(n, -1), atol=1e-5)
-        np.testing.assert_allclose(obs[:, 2 + 2 * k:], robot_offsets.reshape(n, -1), atol=1e-5)
+        np.testing.assert_allclose(obs[:, 2 : 2 + 2 * k], goal_offsets.reshape(n, -1), atol=1e-5)
+        np.testing.assert_allclose(obs[:, 2 + 2 * k :], robot_offsets.reshape(n, -1), atol=1e-5)
 
 
 # --------------------------------------------------------------------------------------
@@ -333,8 +366,9 @@ def test_graph_of_a_batch_offsets_node_indices_per_sim(sensed_batch):
         np.testing.assert_array_equal(senders[sl], np.asarray(single.senders) + i * n)
         np.testing.assert_array_equal(receivers[sl], np.asarray(single.receivers) + i * n)
     # the same as jraph's own batching of the single-sim graphs
-    ref = jraph.batch([world.graphs_tuple(jnp.asarray(obs[i]), jnp.asarray(nbrs[i]))
-                       for i in range(b)])
+    ref = jraph.batch(
+        [world.graphs_tuple(jnp.asarray(obs[i]), jnp.asarray(nbrs[i])) for i in range(b)]
+    )
     for field in ("nodes", "senders", "receivers", "n_node", "n_edge"):
         np.testing.assert_array_equal(getattr(g, field), getattr(ref, field), err_msg=field)
 
@@ -345,7 +379,8 @@ def test_graph_of_leading_batch_dims_flattens_them(sensed_batch):
     obs = sensing.observation[:6].reshape(2, 3, n, -1)
     nbrs = sensing.neighbors[:6].reshape(2, 3, n, k)
     g = world.graphs_tuple(jnp.asarray(obs), jnp.asarray(nbrs))
-    flat = world.graphs_tuple(jnp.asarray(sensing.observation[:6]),
-                              jnp.asarray(sensing.neighbors[:6]))
+    flat = world.graphs_tuple(
+        jnp.asarray(sensing.observation[:6]), jnp.asarray(sensing.neighbors[:6])
+    )
     for field in ("nodes", "senders", "receivers", "n_node", "n_edge"):
         np.testing.assert_array_equal(getattr(g, field), getattr(flat, field), err_msg=field)

@@ -77,9 +77,16 @@ def collision_cost(positions: jax.Array, safe_distance: float) -> jax.Array:
     return 0.5 * jnp.sum(hinge) / n
 
 
-def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams,
-                length: int, collision_weight: float, safe_distance: float,
-                temperature: float) -> tuple[jax.Array, tuple[State, dict]]:
+def window_cost(
+    actor: gnn.Actor,
+    actor_params,
+    state: State,
+    world: WorldParams,
+    length: int,
+    collision_weight: float,
+    safe_distance: float,
+    temperature: float,
+) -> tuple[jax.Array, tuple[State, dict]]:
     """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of γ^t·cost, mean over
     the batch. Returns (cost, (state after the window, mean terms)).
 
@@ -92,16 +99,19 @@ def window_cost(actor: gnn.Actor, actor_params, state: State, world: WorldParams
         sensing = jax.vmap(lambda s: sense(s, world))(state)
         u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
         state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
-        cover = jax.vmap(lambda x, g: coverage_cost(x, g, temperature))(state.positions,
-                                                                        state.goals)
+        cover = jax.vmap(lambda x, g: coverage_cost(x, g, temperature))(
+            state.positions, state.goals
+        )
         collide = jax.vmap(lambda x: collision_cost(x, safe_distance))(state.positions)
         discount = world.gamma ** state.t.astype(jnp.float32)
         cost = jnp.mean(discount * (cover + collision_weight * collide))
         return state, (cost, jnp.mean(cover), jnp.mean(collide))
 
     state, (costs, cover, collide) = jax.lax.scan(body, state, None, length=length)
-    return jnp.sum(costs), (state, {"coverage_cost": jnp.mean(cover),
-                                    "collision_cost": jnp.mean(collide)})
+    return jnp.sum(costs), (
+        state,
+        {"coverage_cost": jnp.mean(cover), "collision_cost": jnp.mean(collide)},
+    )
 
 
 def make_apg(config, world: WorldParams) -> APGLearner:
@@ -112,29 +122,48 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     if apg.n_agents:
         world = world.replace(n_agents=apg.n_agents)
     if apg.window < 1 or world.horizon % apg.window:
-        raise ValueError(f"apg.window={apg.window!r}: must be a positive divisor of the "
-                         f"horizon T={world.horizon}")
+        raise ValueError(
+            f"apg.window={apg.window!r}: must be a positive divisor of the "
+            f"horizon T={world.horizon}"
+        )
     windows = world.horizon // apg.window
     actor = gnn.actor_from_config(NetworkParams.from_config(config.network), world.max_speed)
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
-        optax.adam(cosine_schedule(apg.learning_rate, apg.learning_rate_final,
-                                   apg.epochs * windows)))
+        optax.adam(
+            cosine_schedule(apg.learning_rate, apg.learning_rate_final, apg.epochs * windows)
+        ),
+    )
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
     def init(key, actor_params=None) -> APGState:
         if actor_params is None:
-            raise ValueError("apg fine-tunes a trained actor: pass actor_params (the policy "
-                             "of the stage it starts from)")
+            raise ValueError(
+                "apg fine-tunes a trained actor: pass actor_params (the policy "
+                "of the stage it starts from)"
+            )
         # A copy: the training chunk donates its input state.
         actor_params = jax.tree.map(jnp.copy, actor_params)
-        return APGState(gnn.train_state(actor, actor_params, optimizer),
-                        jax.tree.map(jnp.copy, actor_params), key, jnp.array(0, jnp.int32))
+        return APGState(
+            gnn.train_state(actor, actor_params, optimizer),
+            jax.tree.map(jnp.copy, actor_params),
+            key,
+            jnp.array(0, jnp.int32),
+        )
 
     cost_and_grad = jax.value_and_grad(
-        lambda params, state: window_cost(actor, params, state, world, apg.window,
-                                          apg.collision_weight, apg.safe_distance,
-                                          apg.temperature), has_aux=True)
+        lambda params, state: window_cost(
+            actor,
+            params,
+            state,
+            world,
+            apg.window,
+            apg.collision_weight,
+            apg.safe_distance,
+            apg.temperature,
+        ),
+        has_aux=True,
+    )
 
     def update(carry, _):
         train_state, state = carry
@@ -143,19 +172,21 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         # window is skipped, parameters, optimizer state and step unchanged, and counted.
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)  # noqa: E731
-        terms.update(cost=cost, grad_norm=optax.global_norm(grads),
-                     skipped=1.0 - finite.astype(jnp.float32))
-        return (keep(train_state.apply_gradients(grads=grads), train_state),
-                jax.lax.stop_gradient(state)), terms
+        terms.update(
+            cost=cost, grad_norm=optax.global_norm(grads), skipped=1.0 - finite.astype(jnp.float32)
+        )
+        return (
+            keep(train_state.apply_gradients(grads=grads), train_state),
+            jax.lax.stop_gradient(state),
+        ), terms
 
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
-        worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key,
-                                                                      apg.trajectories))
-        (train_state, _), terms = jax.lax.scan(update, (state.actor, worlds), None,
-                                               length=windows)
-        policy_params = tail_average(state.policy_params, train_state.params, state.epoch + 1,
-                                     apg.epochs, apg.average_epochs)
+        worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key, apg.trajectories))
+        (train_state, _), terms = jax.lax.scan(update, (state.actor, worlds), None, length=windows)
+        policy_params = tail_average(
+            state.policy_params, train_state.params, state.epoch + 1, apg.epochs, apg.average_epochs
+        )
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update({name: jnp.nanmean(v) for name, v in terms.items()})
         return APGState(train_state, policy_params, key, state.epoch + 1), metrics
@@ -163,5 +194,6 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     def train_chunk(state: APGState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)
 
-    return APGLearner(actor, optimizer, init,
-                      jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+    return APGLearner(
+        actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
+    )

@@ -11,6 +11,7 @@ previous prices and the pairs that still satisfy eps-complementary slackness.
 Everything is jit-able, vmap-able and usable inside `lax.scan` (no host callbacks); the
 number of bidding rounds is capped, so the solver always terminates.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -68,8 +69,7 @@ def _maybe(pred, f, x):
     a select that evaluates f for every lane, whereas a batched while_loop runs its body
     only if some lane's pred holds (and keeps x in the others).
     """
-    return lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros((), bool), f(c[1])),
-                          (pred, x))[1]
+    return lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros((), bool), f(c[1])), (pred, x))[1]
 
 
 def _owners(assign: jax.Array) -> jax.Array:
@@ -81,8 +81,11 @@ def _owners(assign: jax.Array) -> jax.Array:
     b, n = assign.shape
     rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (b, n))
     target = jnp.where(assign >= 0, assign, n)  # out of range: dropped
-    return jnp.full((b, n), -1, jnp.int32).at[
-        jnp.arange(b, dtype=jnp.int32)[:, None], target].max(rows, mode="drop")
+    return (
+        jnp.full((b, n), -1, jnp.int32)
+        .at[jnp.arange(b, dtype=jnp.int32)[:, None], target]
+        .max(rows, mode="drop")
+    )
 
 
 def _cs_slack(cost, lo, inv, prices, assign):
@@ -142,19 +145,18 @@ def _bid_until_assigned(cost, lo, inv, state: _BidState, eps, max_rounds) -> _Bi
         top = value == w1[:, None]
         j1 = jnp.min(jnp.where(top, idx, n), axis=-1)
         if n > 1:  # a tie for the best column means a zero gap; else mask the best out
-            w2 = jnp.where(jnp.sum(top, axis=-1) > 1, w1,
-                           jnp.max(jnp.where(top, -jnp.inf, value), axis=-1))
+            w2 = jnp.where(
+                jnp.sum(top, axis=-1) > 1, w1, jnp.max(jnp.where(top, -jnp.inf, value), axis=-1)
+            )
         else:  # a single column has no second-best; the bid is then just eps
             w2 = w1
         won = (idx == j1[:, None]) & bidder[:, None]
         # The price must rise by a few ulp at least, or rounding swallows the bid.
-        raised = jnp.maximum(-row - (w2 - eps)[:, None],
-                             s.prices + jnp.abs(s.prices) * _ULP_GUARD)
+        raised = jnp.maximum(-row - (w2 - eps)[:, None], s.prices + jnp.abs(s.prices) * _ULP_GUARD)
         displaced = (s.assign == j1[:, None]) & bidder[:, None]
         return _BidState(
             prices=jnp.where(won, raised, s.prices),
-            assign=jnp.where((idx == i[:, None]), j1[:, None],
-                             jnp.where(displaced, -1, s.assign)),
+            assign=jnp.where((idx == i[:, None]), j1[:, None], jnp.where(displaced, -1, s.assign)),
             bids=s.bids + bidder,
             rounds=s.rounds + 1,
         )
@@ -189,8 +191,9 @@ def _auction_square(cost, lo, inv, prices, assign, eps_start, eps_final, max_rou
     Returns (assign (B, N) permutations, prices (B, N), converged (B,), bids (B,),
     gap bound (B,)).
     """
-    n_phases = 1 + jnp.max(jnp.ceil(
-        jnp.log(eps_start / eps_final) / jnp.log(_EPS_FACTOR) - 1e-3)).astype(jnp.int32)
+    n_phases = 1 + jnp.max(
+        jnp.ceil(jnp.log(eps_start / eps_final) / jnp.log(_EPS_FACTOR) - 1e-3)
+    ).astype(jnp.int32)
 
     def eps_of(phase):
         eps = jnp.maximum(eps_start / _EPS_FACTOR ** phase.astype(jnp.float32), eps_final)
@@ -213,21 +216,27 @@ def _auction_square(cost, lo, inv, prices, assign, eps_start, eps_final, max_rou
         next_phase = phase + jnp.all(s.assign >= 0).astype(jnp.int32)
         assign, gap, dirty = _maybe(
             (next_phase > phase) & (next_phase < n_phases),
-            lambda x: keep(s.prices, x[0], next_phase, unique=True), (s.assign, gap, dirty))
+            lambda x: keep(s.prices, x[0], next_phase, unique=True),
+            (s.assign, gap, dirty),
+        )
         return next_phase, s._replace(assign=assign), gap, dirty
 
     b = assign.shape[0]
     phase = jnp.int32(0)
     assign, gap, dirty = keep(prices, assign, phase, unique=False)
-    init = (phase, _BidState(prices, assign, jnp.zeros((b,), jnp.int32), jnp.int32(0)),
-            gap, dirty)
+    init = (phase, _BidState(prices, assign, jnp.zeros((b,), jnp.int32), jnp.int32(0)), gap, dirty)
     phase, s, gap, dirty = lax.while_loop(cond, body, init)
     done = jnp.all(s.assign >= 0, axis=-1)
     converged = (phase == n_phases) | ((phase == n_phases - 1) & done)
     # Duality: for any prices, cost(a) - optimum <= sum_i slack_i (<= N * eps_final).
     # Unless bids came after the last eps-CS check, that check's sum is the bound.
-    gap = _maybe(jnp.any(dirty & converged), lambda g: jnp.where(
-        dirty, jnp.sum(_cs_slack(cost, lo, inv, s.prices, s.assign), axis=-1), g), gap)
+    gap = _maybe(
+        jnp.any(dirty & converged),
+        lambda g: jnp.where(
+            dirty, jnp.sum(_cs_slack(cost, lo, inv, s.prices, s.assign), axis=-1), g
+        ),
+        gap,
+    )
     assign = _maybe(jnp.any(~done), _complete, s.assign)
     return assign, s.prices, converged, s.bids, jnp.where(converged, gap, jnp.inf)
 
@@ -248,8 +257,7 @@ def _units(lo, hi, eps_final, eps_start, warm):
     return lo, scale, jnp.maximum(eps_s, eps_f), jnp.broadcast_to(eps_f, scale.shape)
 
 
-def _pad_square(cost, row_valid, col_valid, init_prices, init_assignment, eps_final,
-                eps_start):
+def _pad_square(cost, row_valid, col_valid, init_prices, init_assignment, eps_final, eps_start):
     """Normalize and pad one (n, m) problem to a square one; see `auction` for args.
 
     Returns (square (N, N), prices (N,), assign (N,), eps_start (), eps_final (),
@@ -259,8 +267,12 @@ def _pad_square(cost, row_valid, col_valid, init_prices, init_assignment, eps_fi
     size = max(n, m)
     valid = row_valid[:, None] & col_valid[None, :]
     lo, scale, eps_s, eps_f = _units(
-        jnp.min(jnp.where(valid, cost, jnp.inf)), jnp.max(jnp.where(valid, cost, -jnp.inf)),
-        eps_final, eps_start, init_prices is not None)
+        jnp.min(jnp.where(valid, cost, jnp.inf)),
+        jnp.max(jnp.where(valid, cost, -jnp.inf)),
+        eps_final,
+        eps_start,
+        init_prices is not None,
+    )
     # Every dummy or invalid entry costs _DUMMY_COST > 1 + N * eps. Swapping an
     # (invalid row, valid col) and a (valid row, invalid col) pair for a valid pair and a
     # dummy pair lowers the cost by more than N * eps, so an eps-optimal padded solution
@@ -291,8 +303,9 @@ def _unpad(assign, prices, converged, bids, gap, scale, row_valid, col_valid):
 
 
 @jax.jit
-def _auction_flat(cost, row_valid, col_valid, init_prices, init_assignment, eps_final,
-                  eps_start, max_rounds):
+def _auction_flat(
+    cost, row_valid, col_valid, init_prices, init_assignment, eps_final, eps_start, max_rounds
+):
     """Flattened batch (B, n, m) -> AuctionResult with leading dim B.
 
     row_valid, col_valid: (B, n), (B, m) bool, or None for all valid. A square problem
@@ -302,30 +315,55 @@ def _auction_flat(cost, row_valid, col_valid, init_prices, init_assignment, eps_
     """
     b, n, m = cost.shape
     if row_valid is None and col_valid is None and n == m:
-        lo, scale, eps_s, eps_f = _units(jnp.min(cost, axis=(1, 2)), jnp.max(cost, axis=(1, 2)),
-                                         eps_final, eps_start, init_prices is not None)
-        prices = (jnp.zeros((b, n), jnp.float32) if init_prices is None
-                  else init_prices / scale[:, None])
-        assign = (jnp.full((b, n), -1, jnp.int32) if init_assignment is None
-                  else _valid_columns(init_assignment, m))
+        lo, scale, eps_s, eps_f = _units(
+            jnp.min(cost, axis=(1, 2)),
+            jnp.max(cost, axis=(1, 2)),
+            eps_final,
+            eps_start,
+            init_prices is not None,
+        )
+        prices = (
+            jnp.zeros((b, n), jnp.float32) if init_prices is None else init_prices / scale[:, None]
+        )
+        assign = (
+            jnp.full((b, n), -1, jnp.int32)
+            if init_assignment is None
+            else _valid_columns(init_assignment, m)
+        )
         assign, prices, converged, bids, gap = _auction_square(
-            cost, lo, 1.0 / scale, prices, assign, eps_s, eps_f, max_rounds)
+            cost, lo, 1.0 / scale, prices, assign, eps_s, eps_f, max_rounds
+        )
         return AuctionResult(assign, prices * scale[:, None], converged, bids, gap * scale)
 
     row_valid = jnp.ones((b, n), bool) if row_valid is None else row_valid
     col_valid = jnp.ones((b, m), bool) if col_valid is None else col_valid
     square, prices, assign, eps_s, eps_f, scale = jax.vmap(_pad_square)(
-        cost, row_valid, col_valid, init_prices, init_assignment, eps_final, eps_start)
+        cost, row_valid, col_valid, init_prices, init_assignment, eps_final, eps_start
+    )
     assign, prices, converged, bids, gap = _auction_square(
-        square, jnp.zeros((b,), jnp.float32), jnp.ones((b,), jnp.float32), prices, assign,
-        eps_s, eps_f, max_rounds)
-    return jax.vmap(_unpad)(assign, prices, converged, bids, gap, scale, row_valid,
-                            col_valid)
+        square,
+        jnp.zeros((b,), jnp.float32),
+        jnp.ones((b,), jnp.float32),
+        prices,
+        assign,
+        eps_s,
+        eps_f,
+        max_rounds,
+    )
+    return jax.vmap(_unpad)(assign, prices, converged, bids, gap, scale, row_valid, col_valid)
 
 
-def auction(cost, *, row_valid=None, col_valid=None, init_prices=None,
-            init_assignment=None, eps_final=None, eps_start=None, max_iters=None
-            ) -> AuctionResult:
+def auction(
+    cost,
+    *,
+    row_valid=None,
+    col_valid=None,
+    init_prices=None,
+    init_assignment=None,
+    eps_final=None,
+    eps_start=None,
+    max_iters=None,
+) -> AuctionResult:
     """Minimum-cost assignment of rows to columns by eps-scaling auction.
 
     Args:
@@ -361,16 +399,21 @@ def auction(cost, *, row_valid=None, col_valid=None, init_prices=None,
         return jnp.broadcast_to(jnp.asarray(x, dtype), (*batch, last)).reshape(b, last)
 
     def per_batch(x):
-        return None if x is None else jnp.broadcast_to(
-            jnp.asarray(x, jnp.float32), batch).reshape(b)
+        return (
+            None if x is None else jnp.broadcast_to(jnp.asarray(x, jnp.float32), batch).reshape(b)
+        )
 
     if max_iters is None:
         max_iters = 1000 + 200 * max(n, m)
 
     result = _auction_flat(
-        cost, None if row_valid is None else per_problem(row_valid, n, True, bool),
+        cost,
+        None if row_valid is None else per_problem(row_valid, n, True, bool),
         None if col_valid is None else per_problem(col_valid, m, True, bool),
         None if init_prices is None else per_problem(init_prices, m, 0.0, jnp.float32),
         None if init_assignment is None else per_problem(init_assignment, n, -1, jnp.int32),
-        per_batch(eps_final), per_batch(eps_start), jnp.asarray(max_iters, jnp.int32))
+        per_batch(eps_final),
+        per_batch(eps_start),
+        jnp.asarray(max_iters, jnp.int32),
+    )
     return AuctionResult(*(x.reshape(*batch, *x.shape[1:]) for x in result))

@@ -61,13 +61,15 @@ def init(example_item: PyTree, capacity: int) -> BufferState:
     leaves = jax.tree_util.tree_leaves(example_item)
     if not leaves:
         raise ValueError("example_item must contain at least one array")
+
     def empty(x):
         dtype = x.dtype if hasattr(x, "dtype") else jnp.asarray(x).dtype
         return jnp.zeros((capacity, *jnp.shape(x)), dtype=dtype)
 
     data = jax.tree_util.tree_map(empty, example_item)
-    return BufferState(data=data, insert_pos=jnp.zeros((), jnp.int32),
-                       size=jnp.zeros((), jnp.int32))
+    return BufferState(
+        data=data, insert_pos=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32)
+    )
 
 
 def _batch_size(items: PyTree) -> int:

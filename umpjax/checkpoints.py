@@ -42,8 +42,10 @@ def policy_dir(workdir: str, stage: str) -> str:
 
 def has_checkpoint(workdir: str, stage: str) -> bool:
     """Whether `workdir` holds a learner checkpoint of `stage`."""
-    return os.path.isdir(stage_dir(workdir, stage)) and \
-        manager(workdir, stage).latest_step() is not None
+    return (
+        os.path.isdir(stage_dir(workdir, stage))
+        and manager(workdir, stage).latest_step() is not None
+    )
 
 
 def has_exported_policy(workdir: str, stage: str) -> bool:
@@ -65,18 +67,27 @@ def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointMan
     """orbax saves into a temporary directory and renames it on commit: never half-written."""
     return ocp.CheckpointManager(
         stage_dir(workdir, stage),
-        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True))
+        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+    )
 
 
 def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> None:
-    mngr.save(epoch, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                             record=ocp.args.JsonSave(record)))
+    mngr.save(
+        epoch,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state), record=ocp.args.JsonSave(record)
+        ),
+    )
     mngr.wait_until_finished()
 
 
 def _restore_step(mngr: ocp.CheckpointManager, abstract: Any, epoch: int):
-    restored = mngr.restore(epoch, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()))
+    restored = mngr.restore(
+        epoch,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()
+        ),
+    )
     return restored.state, restored.record
 
 
@@ -87,12 +98,14 @@ def _does_not_fit(error: Exception) -> bool:
 
 
 def _first_line(error: Exception) -> str:
-    return f"{type(error).__name__}: {str(error).strip().splitlines()[0][:160]}" \
-        if str(error).strip() else type(error).__name__
+    return (
+        f"{type(error).__name__}: {str(error).strip().splitlines()[0][:160]}"
+        if str(error).strip()
+        else type(error).__name__
+    )
 
 
-def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None,
-            warn=warn):
+def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, warn=warn):
     """(state, record) at `epoch` (default: the newest intact step), shaped like the pytree
     `like`.
 
@@ -111,19 +124,25 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None,
             failures.append((step, error))
             continue
         for bad, error in failures:
-            warn(f"warning: checkpoint {mngr.directory}/{bad} is unreadable "
-                 f"({_first_line(error)}); using step {step}")
+            warn(
+                f"warning: checkpoint {mngr.directory}/{bad} is unreadable "
+                f"({_first_line(error)}); using step {step}"
+            )
         return state, record
     fit = [(step, error) for step, error in failures if _does_not_fit(error)]
     if fit:  # orbax lists every key of both trees: keep the first line
         step, error = fit[0]
         reason = str(error).split(". Expected", 1)[0].split("\n", 1)[0]
-        raise ValueError(f"checkpoint {mngr.directory}/{step}: its state does not fit this "
-                         f"version's learner ({reason}); it was written by another version "
-                         f"or config: train again in a new workdir")
-    raise ValueError(f"checkpoint {mngr.directory}: no intact step ("
-                     + "; ".join(f"{step}: {_first_line(error)}" for step, error in failures)
-                     + "); train again in a new workdir")
+        raise ValueError(
+            f"checkpoint {mngr.directory}/{step}: its state does not fit this "
+            f"version's learner ({reason}); it was written by another version "
+            f"or config: train again in a new workdir"
+        )
+    raise ValueError(
+        f"checkpoint {mngr.directory}: no intact step ("
+        + "; ".join(f"{step}: {_first_line(error)}" for step, error in failures)
+        + "); train again in a new workdir"
+    )
 
 
 def discard_after(mngr: ocp.CheckpointManager, epoch: int, warn=warn) -> None:
@@ -150,22 +169,25 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
     path = os.path.join(workdir, "config.json")
     if not os.path.exists(path):
         raise FileNotFoundError(
-            f"checkpoint={workdir!r}: no config.json there; pass the --workdir of a "
-            f"train.py run")
+            f"checkpoint={workdir!r}: no config.json there; pass the --workdir of a train.py run"
+        )
     try:
         with open(path) as f:
             return ml_collections.ConfigDict(json.load(f))
     except (OSError, ValueError, TypeError) as error:
-        raise ValueError(f"{path}: not a training config written by train.py "
-                         f"({_first_line(error)})") from None
+        raise ValueError(
+            f"{path}: not a training config written by train.py ({_first_line(error)})"
+        ) from None
 
 
 def latest_stage(workdir: str) -> str:
     """The last stage with a trained policy ('rl' or 'apg' after fine-tuning, else 'il')."""
     stages = trained_stages(workdir)
     if not stages:
-        raise FileNotFoundError(f"checkpoint={workdir!r}: no checkpoint of any stage "
-                                f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}")
+        raise FileNotFoundError(
+            f"checkpoint={workdir!r}: no checkpoint of any stage "
+            f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}"
+        )
     return stages[-1]
 
 
@@ -182,6 +204,7 @@ def restore_policy(workdir: str, stage: str, like: Any) -> tuple[Any, dict]:
     """(params shaped like the pytree `like`, record) of `stage`'s exported policy."""
     params = ocp.StandardCheckpointer().restore(
         os.path.join(policy_dir(workdir, stage), "params"),
-        jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+        jax.tree.map(ocp.utils.to_shape_dtype_struct, like),
+    )
     with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
         return params, json.load(f)

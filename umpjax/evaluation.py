@@ -29,8 +29,9 @@ import numpy as np
 from umpjax import hparams, memory, policies, policy_names, reporting, rollout, workdirs
 from umpjax.world import WorldParams
 
-_WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams)
-                      if f.name not in ("n_agents", "density"))
+_WORLD_FIELDS = tuple(
+    f.name for f in dataclasses.fields(WorldParams) if f.name not in ("n_agents", "density")
+)
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
@@ -127,16 +128,27 @@ def _parse_numbers(name: str, value, ok, expected: str) -> list[float]:
 
 def parse_ints(name: str, value) -> tuple[int, ...]:
     """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
-    return tuple(int(x) for x in _parse_numbers(
-        name, value, float.is_integer,
-        "an integer; expected comma-separated integers, e.g. 20,50,100"))
+    return tuple(
+        int(x)
+        for x in _parse_numbers(
+            name,
+            value,
+            float.is_integer,
+            "an integer; expected comma-separated integers, e.g. 20,50,100",
+        )
+    )
 
 
 def parse_floats(name: str, value) -> tuple[float, ...]:
     """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
-    return tuple(_parse_numbers(
-        name, value, lambda x: x > 0,
-        "a positive number; expected comma-separated numbers, e.g. 0.5,1,2"))
+    return tuple(
+        _parse_numbers(
+            name,
+            value,
+            lambda x: x > 0,
+            "a positive number; expected comma-separated numbers, e.g. 0.5,1,2",
+        )
+    )
 
 
 def parse_policies(value) -> tuple[str, ...]:
@@ -162,9 +174,11 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
     if not learned:
         return {}
     if not checkpoint:
-        raise ValueError(f"policies={','.join(names)!r}: {', '.join(learned)} "
-                         f"{'needs' if len(learned) == 1 else 'need'} "
-                         f"--config.checkpoint=DIR (the --workdir of a train.py run)")
+        raise ValueError(
+            f"policies={','.join(names)!r}: {', '.join(learned)} "
+            f"{'needs' if len(learned) == 1 else 'need'} "
+            f"--config.checkpoint=DIR (the --workdir of a train.py run)"
+        )
     if not os.path.isdir(checkpoint):
         raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
     from umpjax import checkpoints  # only learned policies need orbax
@@ -175,10 +189,12 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
         raise ValueError(f"checkpoint={checkpoint!r}: {error}") from None
     for field in SENSING_FIELDS:
         if getattr(world, field) != getattr(trained, field):
-            raise ValueError(f"{field}={getattr(world, field)!r}: the policies in "
-                             f"checkpoint={checkpoint!r} were trained with world.{field}="
-                             f"{getattr(trained, field)!r}; evaluate with --config.{field}="
-                             f"{getattr(trained, field)!r}")
+            raise ValueError(
+                f"{field}={getattr(world, field)!r}: the policies in "
+                f"checkpoint={checkpoint!r} were trained with world.{field}="
+                f"{getattr(trained, field)!r}; evaluate with --config.{field}="
+                f"{getattr(trained, field)!r}"
+            )
     stages = {}
     for name in learned:
         try:
@@ -186,9 +202,11 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
         except FileNotFoundError as error:
             raise ValueError(str(error)) from None
         if not checkpoints.has_policy(checkpoint, stages[name]):
-            raise ValueError(f"checkpoint={checkpoint!r}: policy {name} needs a "
-                             f"'{stages[name]}' checkpoint, and there is none under "
-                             f"{checkpoints.stage_dir(checkpoint, stages[name])}")
+            raise ValueError(
+                f"checkpoint={checkpoint!r}: policy {name} needs a "
+                f"'{stages[name]}' checkpoint, and there is none under "
+                f"{checkpoints.stage_dir(checkpoint, stages[name])}"
+            )
     return stages
 
 
@@ -211,19 +229,31 @@ def parse_config(config) -> Plan:
     hparams.check_seed("seed", seed)
     world = WorldParams.from_config(
         {name: config[name] for name in _WORLD_FIELDS}
-        | {"n_agents": ns[0], "density": densities[0]})
+        | {"n_agents": ns[0], "density": densities[0]}
+    )
     for n in ns:
         for density in densities:
             world.replace(n_agents=n, density=density)  # validates (raises ValueError)
     sims_per_call = _chunks(num_sims, chunk)[1]
-    memory.check(memory.rollout_bytes(max(ns), sims_per_call, world.horizon),
-                 f"n_agents={max(ns)}, horizon={world.horizon}: a compiled call of "
-                 f"{sims_per_call} simulations", "n_agents, horizon or chunk")
+    memory.check(
+        memory.rollout_bytes(max(ns), sims_per_call, world.horizon),
+        f"n_agents={max(ns)}, horizon={world.horizon}: a compiled call of "
+        f"{sims_per_call} simulations",
+        "n_agents, horizon or chunk",
+    )
     checkpoint = str(config["checkpoint"] or "")
-    return Plan(policies=names, n_agents=ns, densities=densities, num_sims=num_sims,
-                seed=seed, chunk=chunk, gif=bool(config["gif"]),
-                checkpoint=checkpoint, world=world,
-                stages=_learned_stages(names, checkpoint, world))
+    return Plan(
+        policies=names,
+        n_agents=ns,
+        densities=densities,
+        num_sims=num_sims,
+        seed=seed,
+        chunk=chunk,
+        gif=bool(config["gif"]),
+        checkpoint=checkpoint,
+        world=world,
+        stages=_learned_stages(names, checkpoint, world),
+    )
 
 
 # --------------------------------------------------------------------------- running
@@ -235,8 +265,9 @@ def load_learned(plan: Plan) -> dict:
     from umpjax import trained
 
     try:
-        return {name: trained.load_policy(plan.checkpoint, stage)
-                for name, stage in plan.stages.items()}
+        return {
+            name: trained.load_policy(plan.checkpoint, stage) for name, stage in plan.stages.items()
+        }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
 
@@ -280,11 +311,16 @@ def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
     shape_params = params.replace(density=1.0)
 
     def simulate(keys, width):
-        trajectory = rollout.rollout_batch(policy, keys, shape_params, record_positions=record,
-                                           width=width)
+        trajectory = rollout.rollout_batch(
+            policy, keys, shape_params, record_positions=record, width=width
+        )
         first = (trajectory.positions[0], trajectory.goals[0]) if record else None
-        return (rollout.summarize(trajectory, shape_params), trajectory.coverage,
-                trajectory.feasible, trajectory.policy_ok), first
+        return (
+            rollout.summarize(trajectory, shape_params),
+            trajectory.coverage,
+            trajectory.feasible,
+            trajectory.policy_ok,
+        ), first
 
     full_key = (cache_key, shape_params, keys.shape[0], record)
     if cache_key is not None and full_key in cache:
@@ -296,9 +332,16 @@ def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
     return compiled, time.perf_counter() - start
 
 
-def run_cell(policy: policies.Policy, params: WorldParams, seed: int, num_sims: int,
-             chunk: int, record_first: bool = False, cache_key=None,
-             cache: dict | None = None) -> CellResult:
+def run_cell(
+    policy: policies.Policy,
+    params: WorldParams,
+    seed: int,
+    num_sims: int,
+    chunk: int,
+    record_first: bool = False,
+    cache_key=None,
+    cache: dict | None = None,
+) -> CellResult:
     """All simulations of one cell, compiled once and run in equal chunks.
 
     record_first: also return the positions of simulation 0 (for an animation).
@@ -308,33 +351,45 @@ def run_cell(policy: policies.Policy, params: WorldParams, seed: int, num_sims: 
     calls, size = _chunks(num_sims, chunk)
     keys = cell_keys(seed, params.n_agents, params.density, calls * size)
     compiled, compile_seconds = _compiled_cell(
-        policy, params, keys[:size], record_first, cache_key,
-        _COMPILED if cache is None else cache)
+        policy, params, keys[:size], record_first, cache_key, _COMPILED if cache is None else cache
+    )
     width = jnp.float32(params.width)
     start = time.perf_counter()
     outputs, first = [], None
     for i in range(calls):
-        scores, recorded = jax.device_get(compiled(keys[i * size:(i + 1) * size], width))
+        scores, recorded = jax.device_get(compiled(keys[i * size : (i + 1) * size], width))
         outputs.append(scores)
         first = recorded if i == 0 else first
     seconds = time.perf_counter() - start
     summary, coverage, feasible, policy_ok = jax.tree.map(
-        lambda *xs: np.concatenate(xs)[:num_sims], *outputs)
+        lambda *xs: np.concatenate(xs)[:num_sims], *outputs
+    )
     if not feasible.all():
         raise ValueError(
             f"density={params.density!r} (N={params.n_agents}): the initial positions of "
             f"{int((~feasible).sum())} of {num_sims} simulations could not be sampled "
-            f"{params.min_separation} m apart; lower the density or min_separation")
+            f"{params.min_separation} m apart; lower the density or min_separation"
+        )
     positions, goals = first if record_first else (None, None)
-    return CellResult({m: np.asarray(summary[m], np.float64) for m in METRICS},
-                      np.asarray(coverage, np.float64), np.asarray(policy_ok, bool),
-                      seconds, compile_seconds, positions, goals)
+    return CellResult(
+        {m: np.asarray(summary[m], np.float64) for m in METRICS},
+        np.asarray(coverage, np.float64),
+        np.asarray(policy_ok, bool),
+        seconds,
+        compile_seconds,
+        positions,
+        goals,
+    )
 
 
 def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> dict:
     """One row of results.json (docs/design.md §14): the core fields first, then the extras."""
-    row: dict[str, Any] = {"policy": name, "n_agents": params.n_agents,
-                           "density": params.density, "num_sims": plan.num_sims}
+    row: dict[str, Any] = {
+        "policy": name,
+        "n_agents": params.n_agents,
+        "density": params.density,
+        "num_sims": plan.num_sims,
+    }
     for metric in METRICS:
         row[metric] = float(np.mean(result.summary[metric]))
         row[f"{metric}_std"] = float(np.std(result.summary[metric]))  # over simulations
@@ -363,9 +418,9 @@ def results_config(plan: Plan, rows: Sequence[dict]) -> dict:
     the world's N and ρ are the sorted lists of the rows'."""
     world = dataclasses.asdict(plan.world) | {
         "n_agents": sorted({r["n_agents"] for r in rows}),
-        "density": sorted({r["density"] for r in rows})}
-    return {"seed": plan.seed, "world": world, "checkpoint": plan.checkpoint,
-            "stages": plan.stages}
+        "density": sorted({r["density"] for r in rows}),
+    }
+    return {"seed": plan.seed, "world": world, "checkpoint": plan.checkpoint, "stages": plan.stages}
 
 
 def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
@@ -377,25 +432,33 @@ def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
     try:
         results = reporting.load_results(workdir)
         curves = reporting.load_curves(workdir)
-        before = {"seed": results["config"]["seed"], "world": {
-            k: v for k, v in results["config"]["world"].items()
-            if k not in ("n_agents", "density")}}
+        before = {
+            "seed": results["config"]["seed"],
+            "world": {
+                k: v
+                for k, v in results["config"]["world"].items()
+                if k not in ("n_agents", "density")
+            },
+        }
         rows = list(results["rows"])
     except (OSError, ValueError, KeyError, TypeError) as error:
-        raise ValueError(f"{path}: not results of evaluate.py, or coverage.npz beside it "
-                         f"is missing ({type(error).__name__}: {error}); use a new "
-                         f"workdir") from None
+        raise ValueError(
+            f"{path}: not results of evaluate.py, or coverage.npz beside it "
+            f"is missing ({type(error).__name__}: {error}); use a new "
+            f"workdir"
+        ) from None
     now = dataclasses.asdict(plan.world)
-    changed = [f"{k}={now[k]!r} (was {v!r})" for k, v in before["world"].items()
-               if now.get(k) != v]
+    changed = [f"{k}={now[k]!r} (was {v!r})" for k, v in before["world"].items() if now.get(k) != v]
     if before["seed"] != plan.seed:
         changed.insert(0, f"seed={plan.seed!r} (was {before['seed']!r})")
     old_checkpoint = results["config"].get("checkpoint", "")
     if plan.stages and old_checkpoint and old_checkpoint != plan.checkpoint:
         changed.append(f"checkpoint={plan.checkpoint!r} (was {old_checkpoint!r})")
     if changed:
-        raise ValueError(f"workdir={workdir!r}: its results.json holds an evaluation with "
-                         f"another config: {', '.join(changed)}; use a new workdir")
+        raise ValueError(
+            f"workdir={workdir!r}: its results.json holds an evaluation with "
+            f"another config: {', '.join(changed)}; use a new workdir"
+        )
     return rows, curves
 
 
@@ -428,32 +491,42 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
             record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
             learned = policy_names.is_learned(name)
             policy = learned_policies[name] if learned else policies.baseline(name, params)
-            result = run_cell(policy, params, plan.seed,
-                              plan.num_sims, plan.chunk, record_first=record,
-                              cache_key=(name, plan.checkpoint) if learned else name,
-                              cache=learned_cells if learned else None)
+            result = run_cell(
+                policy,
+                params,
+                plan.seed,
+                plan.num_sims,
+                plan.chunk,
+                record_first=record,
+                cache_key=(name, plan.checkpoint) if learned else name,
+                cache=learned_cells if learned else None,
+            )
             row = make_row(name, params, plan, result)
             rows.append(row)
             curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
-            log(f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
+            log(
+                f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
                 f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
-                f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}")
+                f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
+            )
             if row["solver_converged"] < 1:
                 failed = round((1 - row["solver_converged"]) * plan.num_sims)
-                log(f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
-                    f"converge in {failed} of {plan.num_sims} simulations")
+                log(
+                    f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
+                    f"converge in {failed} of {plan.num_sims} simulations"
+                )
             if record:
                 start = time.perf_counter()
-                path = reporting.write_gif(name, params, result.positions, result.goals,
-                                           workdir)
+                path = reporting.write_gif(name, params, result.positions, result.goals, workdir)
                 log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
             merged = merge_rows(earlier, rows)
-            table = reporting.write_results(merged, curves, results_config(plan, merged),
-                                            workdir)
+            table = reporting.write_results(merged, curves, results_config(plan, merged), workdir)
 
     reporting.write_tables_and_figures(rows, curves, plan.grid, plan.world.dt, workdir)
     log("")
     log(table)
-    log(f"wrote {os.path.abspath(workdir)}: results.json, coverage.npz, table.md, figures"
-        + (", table2.md/csv, coverage_grid.md/csv" if plan.grid.is_grid else ""))
+    log(
+        f"wrote {os.path.abspath(workdir)}: results.json, coverage.npz, table.md, figures"
+        + (", table2.md/csv, coverage_grid.md/csv" if plan.grid.is_grid else "")
+    )
     return reporting.load_results(workdir)

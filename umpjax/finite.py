@@ -11,8 +11,11 @@ import numpy as np
 def nonfinite_leaves(tree) -> list[str]:
     """Paths ('actor_params/params/layer_0/kernel') of the floating leaves of `tree` that
     hold a NaN or an Inf, in tree order."""
-    floating = [(path, leaf) for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]
-                if jnp.issubdtype(jnp.result_type(leaf), jnp.floating)]
+    floating = [
+        (path, leaf)
+        for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]
+        if jnp.issubdtype(jnp.result_type(leaf), jnp.floating)
+    ]
     finite = jax.device_get([jnp.all(jnp.isfinite(leaf)) for _, leaf in floating])
     return [_path(path) for (path, _), ok in zip(floating, finite) if not ok]
 
@@ -30,5 +33,4 @@ def first_nonfinite_epoch(metrics: dict) -> tuple[int, str, float] | None:
 
 
 def _path(path) -> str:
-    return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k))))
-                    for k in path)
+    return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)

@@ -176,9 +176,9 @@ class GNNLayer(nn.Module):
     @nn.compact
     def __call__(self, z: Array, senders: Array, receivers: Array) -> Array:
         # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
-        z_hat = GraphFilter(
-            self.features, self.filter_taps, self.activation, name="filter"
-        )(z, senders, receivers)
+        z_hat = GraphFilter(self.features, self.filter_taps, self.activation, name="filter")(
+            z, senders, receivers
+        )
         # eq. 15: Z ← Z + σ(σ(Ẑ W_1) … W_{L_MLP})
         update = MLP(
             self.mlp_features,
@@ -216,8 +216,9 @@ class GNN(nn.Module):
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple) -> Array:
         senders, receivers = graph.senders, graph.receivers
-        z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation,
-                name="readin")(graph.nodes)
+        z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
+            graph.nodes
+        )
         for layer in range(self.num_layers):
             z = GNNLayer(
                 self.features,
@@ -228,8 +229,14 @@ class GNN(nn.Module):
                 residual_init_scale=1.0 / max(self.num_layers, 1),
                 name=f"layer_{layer}",
             )(z, senders, receivers)
-        return MLP(self.mlp_features, self.out_features, self.mlp_layers, self.activation,
-                   last_init_scale=self.readout_init_scale, name="readout")(z)
+        return MLP(
+            self.mlp_features,
+            self.out_features,
+            self.mlp_layers,
+            self.activation,
+            last_init_scale=self.readout_init_scale,
+            name="readout",
+        )(z)
 
 
 # --------------------------------------------------------------------------------------
@@ -265,9 +272,16 @@ class Actor(nn.Module):
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple) -> Array:
-        v = GNN(self.features, self.filter_taps, self.num_layers, self.mlp_layers,
-                self.mlp_features, out_features=2, activation=self.activation,
-                name="gnn")(graph)
+        v = GNN(
+            self.features,
+            self.filter_taps,
+            self.num_layers,
+            self.mlp_layers,
+            self.mlp_features,
+            out_features=2,
+            activation=self.activation,
+            name="gnn",
+        )(graph)
         return radial_squash(v, self.max_speed)
 
 
@@ -288,10 +302,17 @@ class Critic(nn.Module):
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
         x = jnp.concatenate([graph.nodes, actions.astype(graph.nodes.dtype)], axis=-1)
-        q = GNN(self.features, self.filter_taps, self.num_layers, self.mlp_layers,
-                self.mlp_features, out_features=1, activation=self.activation,
-                readout_init_scale=self.readout_init_scale,
-                name="gnn")(graph._replace(nodes=x))
+        q = GNN(
+            self.features,
+            self.filter_taps,
+            self.num_layers,
+            self.mlp_layers,
+            self.mlp_features,
+            out_features=1,
+            activation=self.activation,
+            readout_init_scale=self.readout_init_scale,
+            name="gnn",
+        )(graph._replace(nodes=x))
         return q[..., 0]
 
 
@@ -377,5 +398,10 @@ def train_state(module: nn.Module, params: Any, tx: optax.GradientTransformation
     Its ``step`` is an int32 array rather than ``TrainState.create``'s Python 0, whose call
     signature differs from the array a chunk returns: a second compile of the chunk.
     """
-    return TrainState(step=jnp.array(0, jnp.int32), apply_fn=module.apply, params=params,
-                      tx=tx, opt_state=tx.init(params))
+    return TrainState(
+        step=jnp.array(0, jnp.int32),
+        apply_fn=module.apply,
+        params=params,
+        tx=tx,
+        opt_state=tx.init(params),
+    )

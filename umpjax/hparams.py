@@ -31,23 +31,33 @@ def _integer(low: int, high: int | None = None):
     allowed = f">= {low}" if high is None else f"between {low} and {high}"
 
     def check(name, value):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low \
-                or (high is not None and value > high):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int)
+            or value < low
+            or (high is not None and value > high)
+        ):
             raise ValueError(f"{name}={value!r}: must be an integer {allowed}")
 
     return check
 
 
-def _number(low: float, high: float = math.inf, low_open: bool = False,
-            high_open: bool = False):
+def _number(low: float, high: float = math.inf, low_open: bool = False, high_open: bool = False):
     """A check: a finite number in the interval from low to high (open or closed ends)."""
-    interval = ("(" if low_open else "[") + f"{low:g}, " + (
-        "inf)" if high == math.inf else f"{high:g}" + (")" if high_open else "]"))
+    interval = (
+        ("(" if low_open else "[")
+        + f"{low:g}, "
+        + ("inf)" if high == math.inf else f"{high:g}" + (")" if high_open else "]"))
+    )
 
     def check(name, value):
-        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
-            and math.isfinite(value) and (value > low if low_open else value >= low) \
+        ok = (
+            not isinstance(value, bool)
+            and isinstance(value, (int, float))
+            and math.isfinite(value)
+            and (value > low if low_open else value >= low)
             and (value < high if high_open else value <= high)
+        )
         if not ok:
             raise ValueError(f"{name}={value!r}: must be a finite number in {interval}")
 
@@ -107,8 +117,11 @@ class Block:
         refuse_unknown(cls.name, config, known)
         values = {name: config[name] for name in known if name in config}
         for name, value in values.items():  # JSON and flags may write 3.0 for 3
-            if isinstance(known[name].default, int) and isinstance(value, float) \
-                    and value.is_integer():
+            if (
+                isinstance(known[name].default, int)
+                and isinstance(value, float)
+                and value.is_integer()
+            ):
                 values[name] = int(value)
         return cls(**cls._migrate(values))
 
@@ -121,8 +134,7 @@ def refuse_unknown(block: str, config, known) -> None:
     for name in config.keys():
         if name not in known:
             where = f"{block}.{name}" if block else name
-            raise ValueError(f"{where}: no such config field; known: "
-                             f"{', '.join(sorted(known))}")
+            raise ValueError(f"{where}: no such config field; known: {', '.join(sorted(known))}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,15 +178,21 @@ class ILParams(Block):
     rollout_group: int = _field(0, _integer(0))
 
     def _check_fields(self):
-        _require(self.batch_size <= self.buffer_size,
-                 f"il.buffer_size={self.buffer_size!r}: must be >= "
-                 f"il.batch_size={self.batch_size} (a batch is drawn from the buffer)")
-        _require(self.average_epochs <= self.epochs,
-                 f"il.average_epochs={self.average_epochs!r}: must be between 1 (export the "
-                 f"last epoch's parameters) and il.epochs={self.epochs}")
-        _require(not self.rollout_group or self.trajectories % self.rollout_group == 0,
-                 f"il.rollout_group={self.rollout_group!r}: must be 0 (all trajectories in "
-                 f"one batch) or divide il.trajectories={self.trajectories}")
+        _require(
+            self.batch_size <= self.buffer_size,
+            f"il.buffer_size={self.buffer_size!r}: must be >= "
+            f"il.batch_size={self.batch_size} (a batch is drawn from the buffer)",
+        )
+        _require(
+            self.average_epochs <= self.epochs,
+            f"il.average_epochs={self.average_epochs!r}: must be between 1 (export the "
+            f"last epoch's parameters) and il.epochs={self.epochs}",
+        )
+        _require(
+            not self.rollout_group or self.trajectories % self.rollout_group == 0,
+            f"il.rollout_group={self.rollout_group!r}: must be 0 (all trajectories in "
+            f"one batch) or divide il.trajectories={self.trajectories}",
+        )
 
     @classmethod
     def _migrate(cls, values):
@@ -217,13 +235,17 @@ class TD3Params(Block):
     bc_weight: float = _field(0.0, _NONNEGATIVE)
 
     def _check_fields(self):
-        _require(self.batch_size <= self.buffer_size,
-                 f"rl.buffer_size={self.buffer_size!r}: must be >= "
-                 f"rl.batch_size={self.batch_size} (a batch is drawn from the buffer)")
-        _require(self.policy_delay <= self.updates_per_epoch,
-                 f"rl.policy_delay={self.policy_delay!r}: must be <= "
-                 f"rl.updates_per_epoch={self.updates_per_epoch} (the actor updates every "
-                 f"policy_delay critic updates, at least once an epoch)")
+        _require(
+            self.batch_size <= self.buffer_size,
+            f"rl.buffer_size={self.buffer_size!r}: must be >= "
+            f"rl.batch_size={self.batch_size} (a batch is drawn from the buffer)",
+        )
+        _require(
+            self.policy_delay <= self.updates_per_epoch,
+            f"rl.policy_delay={self.policy_delay!r}: must be <= "
+            f"rl.updates_per_epoch={self.updates_per_epoch} (the actor updates every "
+            f"policy_delay critic updates, at least once an epoch)",
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,9 +271,11 @@ class APGParams(Block):
     n_agents: int = _field(0, _integer(0))
 
     def _check_fields(self):
-        _require(self.average_epochs <= self.epochs,
-                 f"apg.average_epochs={self.average_epochs!r}: must be between 1 (export the "
-                 f"last epoch's parameters) and apg.epochs={self.epochs}")
+        _require(
+            self.average_epochs <= self.epochs,
+            f"apg.average_epochs={self.average_epochs!r}: must be between 1 (export the "
+            f"last epoch's parameters) and apg.epochs={self.epochs}",
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,8 +307,11 @@ def parse_stages(value) -> tuple[str, ...]:
     stages = tuple(s.strip() for s in str(value).split(",") if s.strip())
     allowed = ", ".join(STAGE_PARAMS)
     for stage in stages:
-        _require(stage in STAGE_PARAMS, f"stages={value!r}: unknown stage {stage!r}; "
-                                        f"allowed: {allowed} (comma-separated, in order)")
+        _require(
+            stage in STAGE_PARAMS,
+            f"stages={value!r}: unknown stage {stage!r}; "
+            f"allowed: {allowed} (comma-separated, in order)",
+        )
     _require(bool(stages), f"stages={value!r}: name at least one of {allowed}")
     _require(len(set(stages)) == len(stages), f"stages={value!r}: a stage appears twice")
     return stages
@@ -321,18 +348,29 @@ class TrainingParams:
         run = RunParams.from_config({k: config[k] for k in run_fields if k in config})
         stages = parse_stages(run.stages)
         for stage in stages:
-            _require(stage in config, f"stages={run.stages!r}: the config has no {stage!r} "
-                                      f"block (configs/il_rl.py has every stage's)")
+            _require(
+                stage in config,
+                f"stages={run.stages!r}: the config has no {stage!r} "
+                f"block (configs/il_rl.py has every stage's)",
+            )
         for block in ("world", "network"):
             _require(block in config, f"{block}: the config has no {block!r} block")
-        params = cls(run=run, world=world_from_config(config["world"]),
-                     network=NetworkParams.from_config(config["network"]),
-                     blocks={stage: params.from_config(config[stage])
-                             for stage, params in STAGE_PARAMS.items() if stage in config})
+        params = cls(
+            run=run,
+            world=world_from_config(config["world"]),
+            network=NetworkParams.from_config(config["network"]),
+            blocks={
+                stage: params.from_config(config[stage])
+                for stage, params in STAGE_PARAMS.items()
+                if stage in config
+            },
+        )
         if "apg" in stages:
             window, horizon = params.blocks["apg"].window, params.world.horizon
-            _require(horizon % window == 0, f"apg.window={window!r}: must be a positive "
-                                            f"divisor of the horizon T={horizon}")
+            _require(
+                horizon % window == 0,
+                f"apg.window={window!r}: must be a positive divisor of the horizon T={horizon}",
+            )
         return params
 
 
@@ -340,10 +378,12 @@ def flatten(params: TrainingParams, stages) -> dict:
     """'field' (run), 'world.field', 'network.field' and '<stage>.field' for each of
     `stages` -> value; a stage without a block maps '<stage>' to 'absent'. The run's
     `stages` is left out: running fewer or more stages changes no stage's numbers."""
-    flat = {name: value for name, value in dataclasses.asdict(params.run).items()
-            if name != "stages"}
+    flat = {
+        name: value for name, value in dataclasses.asdict(params.run).items() if name != "stages"
+    }
     blocks = {"world": params.world, "network": params.network} | {
-        stage: params.blocks.get(stage) for stage in stages}
+        stage: params.blocks.get(stage) for stage in stages
+    }
     for block, values in blocks.items():
         if values is None:
             flat[block] = "absent"
@@ -355,6 +395,8 @@ def flatten(params: TrainingParams, stages) -> dict:
 def differences(old: TrainingParams, new: TrainingParams, stages) -> dict:
     """name -> (old value, new value) of the fields of `flatten` that differ."""
     a, b = flatten(old, stages), flatten(new, stages)
-    return {name: (a.get(name, "absent"), b.get(name, "absent"))
-            for name in list(a) + [n for n in b if n not in a]
-            if a.get(name, "absent") != b.get(name, "absent")}
+    return {
+        name: (a.get(name, "absent"), b.get(name, "absent"))
+        for name in list(a) + [n for n in b if n not in a]
+        if a.get(name, "absent") != b.get(name, "absent")
+    }

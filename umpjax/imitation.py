@@ -64,8 +64,9 @@ def cosine_schedule(initial: float, final: float, steps: int) -> float | optax.S
 def learning_rate_schedule(il: ILParams) -> float | optax.Schedule:
     """IL learning rate: `learning_rate` throughout (paper), or a cosine decay to
     `learning_rate_final` over all `epochs·updates_per_epoch` updates."""
-    return cosine_schedule(il.learning_rate, il.learning_rate_final,
-                           il.epochs * il.updates_per_epoch)
+    return cosine_schedule(
+        il.learning_rate, il.learning_rate_final, il.epochs * il.updates_per_epoch
+    )
 
 
 def tail_average(average, params, epoch, epochs: int, average_epochs: int):
@@ -74,11 +75,11 @@ def tail_average(average, params, epoch, epochs: int, average_epochs: int):
     `params` itself. `epoch`: epochs completed, this one included (1-based)."""
     k = epoch - (epochs - average_epochs)  # 1 on the window's first epoch
     return jax.tree.map(
-        lambda a, p: jnp.where(k <= 1, p, a + (p - a) / jnp.asarray(k, p.dtype)), average, params)
+        lambda a, p: jnp.where(k <= 1, p, a + (p - a) / jnp.asarray(k, p.dtype)), average, params
+    )
 
 
-def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample,
-                   world: WorldParams) -> jax.Array:
+def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample, world: WorldParams) -> jax.Array:
     """Eq. 16: mean over robots of ||Φ(O, S) − U*||², batch fields (B, N, 2)."""
     u = actor.apply(actor_params, observe(batch.positions, batch.goals, batch.velocity, world))
     return jnp.mean(jnp.sum((u - batch.expert_action.reshape(u.shape)) ** 2, axis=-1))
@@ -93,10 +94,17 @@ def drop_velocity(batch: Sample, key: jax.Array, rate: float) -> Sample:
     return batch._replace(velocity=jnp.where(keep >= rate, batch.velocity, 0.0))
 
 
-def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
-            world: WorldParams, trajectories: int,
-            expert_warm_eps_start: float | None = None, action_noise: float = 0.0,
-            group: int = 0) -> Sample:
+def collect(
+    actor: gnn.Actor,
+    actor_params,
+    key: jax.Array,
+    expert_prob,
+    world: WorldParams,
+    trajectories: int,
+    expert_warm_eps_start: float | None = None,
+    action_noise: float = 0.0,
+    group: int = 0,
+) -> Sample:
     """Rollouts with mixed drivers; returns every visited state, fields (B·T, N, ...).
 
     group: roll out the trajectories `group` at a time, one batch after the other (0: all
@@ -113,16 +121,14 @@ def collect(actor: gnn.Actor, actor_params, key: jax.Array, expert_prob,
     student = policies.learned(actor.apply, actor_params)
 
     def record(memory, state, action, extras, next_state):
-        return memory, Sample(state.positions, state.goals, state.velocity,
-                              extras["expert_action"])
+        return memory, Sample(state.positions, state.goals, state.velocity, extras["expert_action"])
 
     def one(key):
         reset_key, driver_key, noise_key = jax.random.split(key, 3)
         driver = policies.dagger(expert, student, jax.random.uniform(driver_key) < expert_prob)
         if action_noise > 0.0:
             driver = policies.with_noise(driver, action_noise)
-        return unroll(driver, reset(reset_key, world), noise_key, world, world.horizon,
-                      record)[1]
+        return unroll(driver, reset(reset_key, world), noise_key, world, world.horizon, record)[1]
 
     keys = jax.random.split(key, trajectories)
     group = group or trajectories
@@ -144,15 +150,20 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         state = reset(state_key, world)
         sensing = sense(state, world)
         if actor_params is None:
-            actor_params = actor.init(init_key,
-                                      graphs_tuple(sensing.observation, sensing.neighbors))
+            actor_params = actor.init(
+                init_key, graphs_tuple(sensing.observation, sensing.neighbors)
+            )
         else:  # a copy: the training chunk donates its input state
             actor_params = jax.tree.map(jnp.copy, actor_params)
         example = Sample(state.positions, state.goals, state.velocity, state.velocity)
         # Two buffers: a chunk donates its input state.
-        return ILState(gnn.train_state(actor, actor_params, optimizer),
-                       jax.tree.map(jnp.copy, actor_params),
-                       buffer.init(example, il.buffer_size), key, jnp.array(0, jnp.int32))
+        return ILState(
+            gnn.train_state(actor, actor_params, optimizer),
+            jax.tree.map(jnp.copy, actor_params),
+            buffer.init(example, il.buffer_size),
+            key,
+            jnp.array(0, jnp.int32),
+        )
 
     def update(carry, key):
         train_state, replay = carry
@@ -162,20 +173,31 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         if il.velocity_dropout > 0.0:
             batch = drop_velocity(batch, dropout_key, il.velocity_dropout)
         loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(
-            actor, train_state.params, batch, world)
+            actor, train_state.params, batch, world
+        )
         return (train_state.apply_gradients(grads=grads), replay), loss
 
     def epoch(state: ILState, _):
         key, collect_key, update_key = jax.random.split(state.key, 3)
         beta = expert_probability(state.epoch, il)
-        samples = collect(actor, state.actor.params, collect_key, beta, world,
-                          il.trajectories, config.expert_warm_eps_start,
-                          il.action_noise, il.rollout_group)
+        samples = collect(
+            actor,
+            state.actor.params,
+            collect_key,
+            beta,
+            world,
+            il.trajectories,
+            config.expert_warm_eps_start,
+            il.action_noise,
+            il.rollout_group,
+        )
         replay = buffer.add_batch(state.buffer, samples)
         (train_state, replay), losses = jax.lax.scan(
-            update, (state.actor, replay), jax.random.split(update_key, il.updates_per_epoch))
-        policy_params = tail_average(state.policy_params, train_state.params, state.epoch + 1,
-                                     il.epochs, il.average_epochs)
+            update, (state.actor, replay), jax.random.split(update_key, il.updates_per_epoch)
+        )
+        policy_params = tail_average(
+            state.policy_params, train_state.params, state.epoch + 1, il.epochs, il.average_epochs
+        )
         metrics = evaluate_actor(actor, policy_params, eval_keys, world)
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
         return ILState(train_state, policy_params, replay, key, state.epoch + 1), metrics
@@ -183,5 +205,6 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     def train_chunk(state: ILState, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)
 
-    return ImitationLearner(actor, optimizer, init,
-                            jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+    return ImitationLearner(
+        actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
+    )

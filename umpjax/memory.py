@@ -31,8 +31,9 @@ def stage_bytes(world, block, eval_sims: int) -> int:
     at_once = getattr(block, "rollout_group", 0) or trajectories
     stored = (getattr(block, "buffer_size", 0) + trajectories * horizon) * n * STATE_BYTES
     batch = 2 * getattr(block, "batch_size", 0) * PAIR_BYTES * n**2  # a state and the next
-    return stored + max(rollout_bytes(n, at_once, horizon),
-                        rollout_bytes(n, eval_sims, horizon), batch)
+    return stored + max(
+        rollout_bytes(n, at_once, horizon), rollout_bytes(n, eval_sims, horizon), batch
+    )
 
 
 def available_bytes() -> tuple[int, str]:
@@ -59,6 +60,8 @@ def check(needed: int, subject: str, remedy: str) -> None:
     """
     available, where = available_bytes()
     if needed > available:
-        raise ValueError(f"{subject}: needs about {needed / 1e9:.3g} GB at its peak "
-                         f"(estimate), more than the {available / 1e9:.3g} GB of {where}; "
-                         f"lower {remedy}")
+        raise ValueError(
+            f"{subject}: needs about {needed / 1e9:.3g} GB at its peak "
+            f"(estimate), more than the {available / 1e9:.3g} GB of {where}; "
+            f"lower {remedy}"
+        )

@@ -31,8 +31,14 @@ def pair_collisions(positions: jax.Array, threshold: float) -> jax.Array:
     return jnp.sum(robot_collisions(positions, threshold)) // 2
 
 
-def reward(positions: jax.Array, goals: jax.Array, assignment: jax.Array, radius: float,
-           alpha: float, beta: float) -> jax.Array:
+def reward(
+    positions: jax.Array,
+    goals: jax.Array,
+    assignment: jax.Array,
+    radius: float,
+    alpha: float,
+    beta: float,
+) -> jax.Array:
     """Eq. 17: r_i = exp(−d_i²/β²) − α·p_i(t), d_i = ||x_i − g_σ(i)|| for the LSAP σ, p_i
     the robots closer than 2R (eq. 8).
 

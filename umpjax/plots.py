@@ -21,8 +21,18 @@ from matplotlib.figure import Figure
 Curve = tuple[np.ndarray, np.ndarray]  # (mean (T+1,), std (T+1,)) of c(t)
 
 _MIN_ROBOT_PIXELS = 5  # animations draw robots at least this wide
-_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
-           "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
+_COLORS = (
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+)
 
 
 def _figure(width: float, height: float, layout: str | None = None) -> Figure:
@@ -47,8 +57,9 @@ def _draw_curves(ax, curves: Mapping[str, Curve], dt: float):
         mean, std = np.asarray(mean, float), np.asarray(std, float)
         time = dt * np.arange(mean.shape[-1])
         ax.plot(time, mean, color=color, label=label, lw=1.6)
-        ax.fill_between(time, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1),
-                        color=color, alpha=0.2, lw=0)
+        ax.fill_between(
+            time, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=color, alpha=0.2, lw=0
+        )
     ax.set_xlabel("time (s)")
     ax.set_ylabel("coverage c(t)")
     ax.set_ylim(0, 1.02)
@@ -56,8 +67,9 @@ def _draw_curves(ax, curves: Mapping[str, Curve], dt: float):
     ax.grid(alpha=0.3)
 
 
-def plot_coverage(curves: Mapping[str, Curve], dt: float, path: str,
-                  title: str | None = None) -> str:
+def plot_coverage(
+    curves: Mapping[str, Curve], dt: float, path: str, title: str | None = None
+) -> str:
     """Fig. 3: c(t) of several policies, mean line and ±std band each.
 
     curves: {label: (mean (T+1,), std (T+1,))}; dt: seconds per step.
@@ -71,8 +83,13 @@ def plot_coverage(curves: Mapping[str, Curve], dt: float, path: str,
     return _save(fig, path)
 
 
-def plot_coverage_by(panels: Mapping[str, Mapping[str, Curve]], dt: float, path: str,
-                     title: str | None = None, legend_title: str | None = None) -> str:
+def plot_coverage_by(
+    panels: Mapping[str, Mapping[str, Curve]],
+    dt: float,
+    path: str,
+    title: str | None = None,
+    legend_title: str | None = None,
+) -> str:
     """Figs. 4 and 5: one panel per policy, one c(t) curve per team size (or density).
 
     panels: {panel title (policy): {curve label ("N=50"): (mean, std)}}.
@@ -83,9 +100,8 @@ def plot_coverage_by(panels: Mapping[str, Mapping[str, Curve]], dt: float, path:
     for ax, (name, curves) in zip(axes.flat, panels.items()):
         _draw_curves(ax, curves, dt)
         ax.set_title(name)
-        ax.legend(loc="lower right", fontsize="small", title=legend_title,
-                  title_fontsize="small")
-    for ax in list(axes.flat)[len(panels):]:
+        ax.legend(loc="lower right", fontsize="small", title=legend_title, title_fontsize="small")
+    for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     if title:
         fig.suptitle(title)
@@ -93,9 +109,15 @@ def plot_coverage_by(panels: Mapping[str, Mapping[str, Curve]], dt: float, path:
     return _save(fig, path)
 
 
-def plot_heatmap(grid, ns: Sequence[int], densities: Sequence[float], path: str,
-                 title: str | None = None, label: str = "discounted coverage",
-                 fmt: str = ".2f") -> str:
+def plot_heatmap(
+    grid,
+    ns: Sequence[int],
+    densities: Sequence[float],
+    path: str,
+    title: str | None = None,
+    label: str = "discounted coverage",
+    fmt: str = ".2f",
+) -> str:
     """Fig. 6: a value over team size N (columns) and density ρ (rows), cells annotated.
 
     grid: (len(densities), len(ns)) array, or {panel title: such an array} for one panel
@@ -105,9 +127,11 @@ def plot_heatmap(grid, ns: Sequence[int], densities: Sequence[float], path: str,
     panels = {name: np.asarray(values, float) for name, values in panels.items()}
     for name, values in panels.items():
         if values.shape != (len(densities), len(ns)):
-            raise ValueError(f"plot_heatmap: panel {name!r} has shape {values.shape}, "
-                             f"expected (len(densities), len(ns)) = "
-                             f"{(len(densities), len(ns))}")
+            raise ValueError(
+                f"plot_heatmap: panel {name!r} has shape {values.shape}, "
+                f"expected (len(densities), len(ns)) = "
+                f"{(len(densities), len(ns))}"
+            )
     finite = np.concatenate([v[np.isfinite(v)] for v in panels.values()] + [np.zeros(0)])
     vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
     if vmax <= vmin:
@@ -119,8 +143,9 @@ def plot_heatmap(grid, ns: Sequence[int], densities: Sequence[float], path: str,
     axes = fig.subplots(rows, cols, squeeze=False)
     image = None
     for index, (ax, (name, values)) in enumerate(zip(axes.flat, panels.items())):
-        image = ax.imshow(values, origin="lower", cmap="viridis", vmin=vmin, vmax=vmax,
-                          aspect="auto")
+        image = ax.imshow(
+            values, origin="lower", cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto"
+        )
         ax.set_xticks(range(len(ns)), [str(n) for n in ns])
         ax.set_yticks(range(len(densities)), [f"{d:g}" for d in densities])
         if index // cols == rows - 1 or index + cols >= len(panels):
@@ -132,13 +157,20 @@ def plot_heatmap(grid, ns: Sequence[int], densities: Sequence[float], path: str,
         middle = (vmin + vmax) / 2
         for (r, c), value in np.ndenumerate(values):
             if np.isfinite(value):
-                ax.text(c, r, format(value, fmt), ha="center", va="center", fontsize=8,
-                        color="black" if value > middle else "white")
-    for ax in list(axes.flat)[len(panels):]:
+                ax.text(
+                    c,
+                    r,
+                    format(value, fmt),
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="black" if value > middle else "white",
+                )
+    for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     if title and len(panels) > 1:
         fig.suptitle(title)
-    fig.colorbar(image, ax=list(axes.flat)[:len(panels)], label=label, shrink=0.9)
+    fig.colorbar(image, ax=list(axes.flat)[: len(panels)], label=label, shrink=0.9)
     return _save(fig, path)
 
 
@@ -148,10 +180,11 @@ def read_columns(csv_path: str) -> dict[str, np.ndarray]:
     with open(csv_path, newline="") as f:
         records = list(csv.DictReader(f))
     columns = {}
-    for name in (records[0].keys() if records else ()):
+    for name in records[0].keys() if records else ():
         try:
-            columns[name] = np.array([float(r[name]) if r[name] not in ("", None) else np.nan
-                                      for r in records])
+            columns[name] = np.array(
+                [float(r[name]) if r[name] not in ("", None) else np.nan for r in records]
+            )
         except ValueError:
             continue
     return columns
@@ -165,23 +198,27 @@ def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
     counts = np.cumsum(finite)
 
     def shifted(a):
-        return np.concatenate([np.zeros(window), a[:-window]])[:len(a)]
+        return np.concatenate([np.zeros(window), a[:-window]])[: len(a)]
 
     count = counts - shifted(counts)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, (sums - shifted(sums)) / count, np.nan)
 
 
-def plot_training_curves(source, path: str, window: int = 9, x: str = "epoch",
-                         title: str | None = None) -> str:
+def plot_training_curves(
+    source, path: str, window: int = 9, x: str = "epoch", title: str | None = None
+) -> str:
     """Fig. 2: every numeric column of a training log over epochs, one subplot each.
 
     source: a CSV path (header row, e.g. `epoch,loss,coverage,collisions,...`) or a dict
     {column: values}. Each subplot shows the raw values faintly and their `window`-epoch
     trailing mean (the paper uses 9).
     """
-    columns = read_columns(source) if isinstance(source, (str, os.PathLike)) else {
-        name: np.asarray(values, float) for name, values in source.items()}
+    columns = (
+        read_columns(source)
+        if isinstance(source, (str, os.PathLike))
+        else {name: np.asarray(values, float) for name, values in source.items()}
+    )
     if not columns:
         raise ValueError(f"plot_training_curves: no numeric columns in {source!r}")
     steps = columns.pop(x, None)
@@ -196,13 +233,14 @@ def plot_training_curves(source, path: str, window: int = 9, x: str = "epoch",
     for ax, name, color in zip(axes.flat, names, _COLORS * 10):
         values = columns[name]
         ax.plot(steps, values, color=color, alpha=0.3, lw=0.8)
-        ax.plot(steps, rolling_mean(values, window), color=color, lw=1.8,
-                label=f"{window}-{x} mean")
+        ax.plot(
+            steps, rolling_mean(values, window), color=color, lw=1.8, label=f"{window}-{x} mean"
+        )
         ax.set_title(name)
         ax.grid(alpha=0.3)
         if name == "loss" and np.all(values[np.isfinite(values)] > 0):
             ax.set_yscale("log")
-    for ax in list(axes.flat)[len(names):]:
+    for ax in list(axes.flat)[len(names) :]:
         ax.set_visible(False)
     for ax in axes[-1]:
         ax.set_xlabel(x)
@@ -220,9 +258,20 @@ def _knn_segments(x: np.ndarray, k: int) -> np.ndarray:
     return np.stack([np.repeat(x, k, axis=0), x[neighbors.reshape(-1)]], axis=1)
 
 
-def animate_rollout(positions, goals, radius: float, coverage_radius: float, width: float,
-                    k: int, path: str, fps: int = 10, stride: int = 4, dpi: int = 80,
-                    dt: float = 0.1, title: str | None = None) -> str:
+def animate_rollout(
+    positions,
+    goals,
+    radius: float,
+    coverage_radius: float,
+    width: float,
+    k: int,
+    path: str,
+    fps: int = 10,
+    stride: int = 4,
+    dpi: int = 80,
+    dt: float = 0.1,
+    title: str | None = None,
+) -> str:
     """A GIF of one simulation: robots as disks of radius R (at least a few pixels wide;
     red while closer than 2R to another), goals as crosses (green while covered), the kNN
     communication edges of each frame as faint lines, and the time in the title.
@@ -252,12 +301,19 @@ def animate_rollout(positions, goals, radius: float, coverage_radius: float, wid
     diameter = max(2 * radius, _MIN_ROBOT_PIXELS / pixels_per_metre)
     edges = LineCollection(np.zeros((0, 2, 2)), colors="0.5", linewidths=0.4, alpha=0.35)
     ax.add_collection(edges)
-    goal_marks = ax.scatter(goals[:, 0], goals[:, 1], marker="x", s=12, linewidths=0.7,
-                            c=np.full(n, "0.6"))
-    robots = EllipseCollection(np.full(n, diameter), np.full(n, diameter), np.zeros(n),
-                               units="xy", offsets=positions[0],
-                               offset_transform=ax.transData, facecolors="tab:blue",
-                               edgecolors="none")
+    goal_marks = ax.scatter(
+        goals[:, 0], goals[:, 1], marker="x", s=12, linewidths=0.7, c=np.full(n, "0.6")
+    )
+    robots = EllipseCollection(
+        np.full(n, diameter),
+        np.full(n, diameter),
+        np.zeros(n),
+        units="xy",
+        offsets=positions[0],
+        offset_transform=ax.transData,
+        facecolors="tab:blue",
+        edgecolors="none",
+    )
     ax.add_collection(robots)
 
     writer = PillowWriter(fps=fps)
@@ -268,17 +324,21 @@ def animate_rollout(positions, goals, radius: float, coverage_radius: float, wid
             d = np.linalg.norm(x[:, None] - x[None], axis=-1)
             np.fill_diagonal(d, np.inf)
             colliding = d.min(axis=1) < 2 * radius
-            covered = np.linalg.norm(goals[:, None] - x[None], axis=-1).min(axis=1) \
-                < coverage_radius
+            covered = (
+                np.linalg.norm(goals[:, None] - x[None], axis=-1).min(axis=1) < coverage_radius
+            )
             edges.set_segments(_knn_segments(x, k))
             robots.set_offsets(x)
-            robots.set_facecolors(np.where(colliding[:, None],
-                                           [[0.84, 0.15, 0.16, 1.0]],
-                                           [[0.12, 0.47, 0.71, 1.0]]))
-            goal_marks.set_color(np.where(covered[:, None], [[0.17, 0.63, 0.17, 1.0]],
-                                          [[0.6, 0.6, 0.6, 1.0]]))
-            ax.set_title(f"{title + ' · ' if title else ''}t = {t * dt:.1f} s · "
-                         f"covered {covered.mean():.0%} · colliding {colliding.sum()}",
-                         fontsize=9)
+            robots.set_facecolors(
+                np.where(colliding[:, None], [[0.84, 0.15, 0.16, 1.0]], [[0.12, 0.47, 0.71, 1.0]])
+            )
+            goal_marks.set_color(
+                np.where(covered[:, None], [[0.17, 0.63, 0.17, 1.0]], [[0.6, 0.6, 0.6, 1.0]])
+            )
+            ax.set_title(
+                f"{title + ' · ' if title else ''}t = {t * dt:.1f} s · "
+                f"covered {covered.mean():.0%} · colliding {colliding.sum()}",
+                fontsize=9,
+            )
             writer.grab_frame()
     return path

@@ -44,8 +44,9 @@ class LsapCarry(NamedTuple):
     converged: jax.Array  # () every solve so far converged
 
 
-def lsap_solve(state: State, carry: LsapCarry | None,
-               warm_eps_start: float | None = None) -> LsapCarry:
+def lsap_solve(
+    state: State, carry: LsapCarry | None, warm_eps_start: float | None = None
+) -> LsapCarry:
     """P_LSAP(t) of eq. 11 on D_ij = ||x_i - g_j||, warm-started from the last solve.
 
     warm_eps_start: first ε of a warm solve (cost units). The default (ε_final at once)
@@ -57,8 +58,9 @@ def lsap_solve(state: State, carry: LsapCarry | None,
     if carry is None:
         result = assignment.auction(cost)
         return LsapCarry(result.prices, result.assignment, result.converged)
-    result = assignment.auction(cost, init_prices=carry.prices,
-                                init_assignment=carry.assignment, eps_start=warm_eps_start)
+    result = assignment.auction(
+        cost, init_prices=carry.prices, init_assignment=carry.assignment, eps_start=warm_eps_start
+    )
     return LsapCarry(result.prices, result.assignment, carry.converged & result.converged)
 
 
@@ -147,8 +149,9 @@ def hop(params: WorldParams, hops: int) -> Policy:
 
         def local(robot_ids, goal_ids):
             cost = pairwise_distances(state.positions[robot_ids], state.goals[goal_ids])
-            return assignment.auction(cost, row_valid=_first_occurrence(robot_ids),
-                                      col_valid=_first_occurrence(goal_ids))
+            return assignment.auction(
+                cost, row_valid=_first_occurrence(robot_ids), col_valid=_first_occurrence(goal_ids)
+            )
 
         result = jax.vmap(local)(robots, goals)
         own = result.assignment[:, 0]  # row 0 is the robot itself
@@ -172,8 +175,10 @@ def baseline(name: str, params: WorldParams) -> Policy:
         return hop0(params)
     if hops is not None:
         return hop(params, hops)
-    raise ValueError(f"policy={name!r}: unknown baseline; allowed: "
-                     f"{policy_names.BASELINES_ALLOWED}, or gnn with a checkpoint")
+    raise ValueError(
+        f"policy={name!r}: unknown baseline; allowed: "
+        f"{policy_names.BASELINES_ALLOWED}, or gnn with a checkpoint"
+    )
 
 
 def learned(apply_fn: Callable, actor_params) -> Policy:

@@ -45,8 +45,10 @@ def learned_name(stage: str) -> str:
     """The name of the learned policy of checkpoint stage `stage` ('rl' -> 'gnn_rl')."""
     name = f"gnn_{stage}"
     if LEARNED.get(name) != stage:
-        raise ValueError(f"stage={stage!r}: no learned policy of that stage; allowed: "
-                         f"{', '.join(s for s in LEARNED.values() if s)}")
+        raise ValueError(
+            f"stage={stage!r}: no learned policy of that stage; allowed: "
+            f"{', '.join(s for s in LEARNED.values() if s)}"
+        )
     return name
 
 

@@ -24,15 +24,20 @@ from umpjax.world import WorldParams
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
 PAPER_TABLE1 = {
-    "LSAP": (0.84, 4.10, 42.80), "CAPT": (0.70, 0.00, 2.18),
-    "GNN (IL)": (0.72, 45.20, 75.90), "GNN (RL)": (0.76, 0.02, 1.28),
-    "0-Hop": (0.57, 10241.38, 10614.20), "1-Hop": (0.70, 40.90, 147.58),
+    "LSAP": (0.84, 4.10, 42.80),
+    "CAPT": (0.70, 0.00, 2.18),
+    "GNN (IL)": (0.72, 45.20, 75.90),
+    "GNN (RL)": (0.76, 0.02, 1.28),
+    "0-Hop": (0.57, 10241.38, 10614.20),
+    "1-Hop": (0.70, 40.90, 147.58),
 }
 # Paper Table II: GNN (RL) collisions per 100 robots, {ρ: values for N = 20..500}.
 PAPER_TABLE2_NS = (20, 50, 100, 200, 500)
 PAPER_TABLE2 = {
-    0.2: (152.20, 119.56, 99.94, 72.45, 57.76), 0.5: (16.40, 10.08, 9.24, 8.30, 8.28),
-    1.0: (0.20, 0.28, 0.00, 0.20, 0.89), 2.0: (0.40, 0.00, 0.50, 0.01, 0.04),
+    0.2: (152.20, 119.56, 99.94, 72.45, 57.76),
+    0.5: (16.40, 10.08, 9.24, 8.30, 8.28),
+    1.0: (0.20, 0.28, 0.00, 0.20, 0.89),
+    2.0: (0.40, 0.00, 0.50, 0.01, 0.04),
     5.0: (0.00, 0.04, 0.04, 0.04, 0.10),
 }
 
@@ -48,12 +53,20 @@ def paper_values(label: str | None, params: WorldParams) -> dict:
         return {}
     out = {}
     if params.n_agents == 100 and params.density == 1.0 and label in PAPER_TABLE1:
-        out.update(zip(("paper_discounted_coverage", "paper_collisions",
-                        "paper_near_collisions"), PAPER_TABLE1[label]))
-    if label == "GNN (RL)" and params.density in PAPER_TABLE2 \
-            and params.n_agents in PAPER_TABLE2_NS:
-        out["paper_collisions_per_100"] = \
-            PAPER_TABLE2[params.density][PAPER_TABLE2_NS.index(params.n_agents)]
+        out.update(
+            zip(
+                ("paper_discounted_coverage", "paper_collisions", "paper_near_collisions"),
+                PAPER_TABLE1[label],
+            )
+        )
+    if (
+        label == "GNN (RL)"
+        and params.density in PAPER_TABLE2
+        and params.n_agents in PAPER_TABLE2_NS
+    ):
+        out["paper_collisions_per_100"] = PAPER_TABLE2[params.density][
+            PAPER_TABLE2_NS.index(params.n_agents)
+        ]
     if out:
         out["paper_reference"] = label
     return out
@@ -101,14 +114,15 @@ def format_table(rows: Sequence[dict]) -> str:
     head += ["solver converged", "seconds (run + compile)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
-        cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}",
-                 str(row["num_sims"])]
+        cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}", str(row["num_sims"])]
         for _, metric, paper, digits in _TABLE_METRICS:
             cells.append(_pm(row, metric, digits))
             if any(paper in r for r in rows):
                 cells.append(f"{row[paper]:.2f}" if paper in row else "—")
-        cells += [f"{row['solver_converged']:.0%}",
-                  f"{row['seconds'] + row['compile_seconds']:.1f}"]
+        cells += [
+            f"{row['solver_converged']:.0%}",
+            f"{row['seconds'] + row['compile_seconds']:.1f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -123,20 +137,27 @@ def _lookup(rows, name, n, density):
 def grid_values(rows: Sequence[dict], grid: Grid, name: str, metric: str) -> np.ndarray:
     """`metric` of policy `name` over the grid: `(len(densities), len(n_agents))`, rows ρ,
     columns N."""
-    return np.array([[_lookup(rows, name, n, d)[metric] for n in grid.n_agents]
-                     for d in grid.densities])
+    return np.array(
+        [[_lookup(rows, name, n, d)[metric] for n in grid.n_agents] for d in grid.densities]
+    )
 
 
-def write_grid_tables(rows: Sequence[dict], grid: Grid, workdir: str, stem: str,
-                      metric: str, title: str, digits: int) -> None:
+def write_grid_tables(
+    rows: Sequence[dict], grid: Grid, workdir: str, stem: str, metric: str, title: str, digits: int
+) -> None:
     """`stem`.md (one table per policy, rows ρ, columns N, mean ± std) and `stem`.csv."""
     md = [f"# {title}", "", "Mean ± std over simulations; rows ρ (robots/m²), columns N."]
     with open(os.path.join(workdir, f"{stem}.csv"), "w", newline="") as f:
         out = csv.writer(f)
         out.writerow(["policy", "density"] + [f"N={n}" for n in grid.n_agents])
         for name in grid.policies:
-            md += ["", f"## {name}", "", "| ρ \\ N | " + " | ".join(map(str, grid.n_agents))
-                   + " |", "|" + "---|" * (len(grid.n_agents) + 1)]
+            md += [
+                "",
+                f"## {name}",
+                "",
+                "| ρ \\ N | " + " | ".join(map(str, grid.n_agents)) + " |",
+                "|" + "---|" * (len(grid.n_agents) + 1),
+            ]
             for d in grid.densities:
                 cells, values = [], []
                 for n in grid.n_agents:
@@ -159,56 +180,106 @@ def _closest(values: Sequence[float], target: float) -> float:
     return min(values, key=lambda v: abs(math.log(v / target)))
 
 
-def write_figures(rows: Sequence[dict], curves: dict, grid: Grid, dt: float,
-                  workdir: str) -> list[str]:
+def write_figures(
+    rows: Sequence[dict], curves: dict, grid: Grid, dt: float, workdir: str
+) -> list[str]:
     """Fig. 3 for the N=100, ρ=1 cell (or the closest), Figs. 4–6 for grids.
 
     curves: (policy, N, ρ) -> (mean, std) of c(t) over simulations, each `(T+1,)`.
     """
     n0, d0 = _closest(grid.n_agents, 100), _closest(grid.densities, 1.0)
-    written = [plots.plot_coverage(
-        {name: curves[name, n0, d0] for name in grid.policies}, dt,
-        os.path.join(workdir, "coverage.png"),
-        title=f"coverage, N={n0}, ρ={d0:g} ({rows[0]['num_sims']} simulations)")]
+    written = [
+        plots.plot_coverage(
+            {name: curves[name, n0, d0] for name in grid.policies},
+            dt,
+            os.path.join(workdir, "coverage.png"),
+            title=f"coverage, N={n0}, ρ={d0:g} ({rows[0]['num_sims']} simulations)",
+        )
+    ]
     if len(grid.n_agents) > 1:
-        written.append(plots.plot_coverage_by(
-            {name: {f"N={n}": curves[name, n, d0] for n in grid.n_agents}
-             for name in grid.policies}, dt, os.path.join(workdir, "coverage_by_n.png"),
-            title=f"coverage by team size, ρ={d0:g}"))
+        written.append(
+            plots.plot_coverage_by(
+                {
+                    name: {f"N={n}": curves[name, n, d0] for n in grid.n_agents}
+                    for name in grid.policies
+                },
+                dt,
+                os.path.join(workdir, "coverage_by_n.png"),
+                title=f"coverage by team size, ρ={d0:g}",
+            )
+        )
     if len(grid.densities) > 1:
-        written.append(plots.plot_coverage_by(
-            {name: {f"ρ={d:g}": curves[name, n0, d] for d in grid.densities}
-             for name in grid.policies}, dt, os.path.join(workdir, "coverage_by_density.png"),
-            title=f"coverage by density, N={n0}"))
+        written.append(
+            plots.plot_coverage_by(
+                {
+                    name: {f"ρ={d:g}": curves[name, n0, d] for d in grid.densities}
+                    for name in grid.policies
+                },
+                dt,
+                os.path.join(workdir, "coverage_by_density.png"),
+                title=f"coverage by density, N={n0}",
+            )
+        )
     if grid.is_grid:
-        written.append(plots.plot_heatmap(
-            {name: grid_values(rows, grid, name, "discounted_coverage")
-             for name in grid.policies}, grid.n_agents, grid.densities,
-            os.path.join(workdir, "coverage_heatmap.png"), title="discounted coverage"))
+        written.append(
+            plots.plot_heatmap(
+                {
+                    name: grid_values(rows, grid, name, "discounted_coverage")
+                    for name in grid.policies
+                },
+                grid.n_agents,
+                grid.densities,
+                os.path.join(workdir, "coverage_heatmap.png"),
+                title="discounted coverage",
+            )
+        )
     return written
 
 
-def write_tables_and_figures(rows: Sequence[dict], curves: dict, grid: Grid, dt: float,
-                             workdir: str) -> None:
+def write_tables_and_figures(
+    rows: Sequence[dict], curves: dict, grid: Grid, dt: float, workdir: str
+) -> None:
     """The figures of `write_figures` and, for grids, table2 and coverage_grid."""
     if grid.is_grid:
-        write_grid_tables(rows, grid, workdir, "table2", "collisions_per_100",
-                          "Collisions per 100 robots (paper Table II)", 2)
-        write_grid_tables(rows, grid, workdir, "coverage_grid", "discounted_coverage",
-                          "Discounted coverage (paper Fig. 6)", 3)
+        write_grid_tables(
+            rows,
+            grid,
+            workdir,
+            "table2",
+            "collisions_per_100",
+            "Collisions per 100 robots (paper Table II)",
+            2,
+        )
+        write_grid_tables(
+            rows,
+            grid,
+            workdir,
+            "coverage_grid",
+            "discounted_coverage",
+            "Discounted coverage (paper Fig. 6)",
+            3,
+        )
     write_figures(rows, curves, grid, dt, workdir)
 
 
-def write_gif(name: str, params: WorldParams, positions: np.ndarray, goals: np.ndarray,
-              workdir: str) -> str:
+def write_gif(
+    name: str, params: WorldParams, positions: np.ndarray, goals: np.ndarray, workdir: str
+) -> str:
     """One recorded simulation of a cell as `rollout_<name>.gif`.
 
     positions: `(T+1, N, 2)`; goals: `(N, 2)`.
     """
     return plots.animate_rollout(
-        positions, goals, params.radius, params.coverage_radius,
-        params.width, params.k, os.path.join(workdir, f"rollout_{name}.gif"),
-        dt=params.dt, title=f"{name} N={params.n_agents} ρ={params.density:g}")
+        positions,
+        goals,
+        params.radius,
+        params.coverage_radius,
+        params.width,
+        params.k,
+        os.path.join(workdir, f"rollout_{name}.gif"),
+        dt=params.dt,
+        title=f"{name} N={params.n_agents} ρ={params.density:g}",
+    )
 
 
 # --------------------------------------------------------------------------- files
@@ -220,18 +291,22 @@ def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str
 
     config: the `config` block of results.json (docs/design.md §14).
     """
-    workdirs.write_json_atomic(os.path.join(workdir, "results.json"),
-                               {"rows": list(rows), "config": config})
+    workdirs.write_json_atomic(
+        os.path.join(workdir, "results.json"), {"rows": list(rows), "config": config}
+    )
     cells = [curves[row_key(r)] for r in rows]
     world = config["world"]
     path = os.path.join(workdir, "coverage.npz")
     with open(path + ".tmp", "wb") as f:
-        np.savez(f, policy=np.array([r["policy"] for r in rows]),
-                 n_agents=np.array([r["n_agents"] for r in rows]),
-                 density=np.array([r["density"] for r in rows]),
-                 mean=np.stack([mean for mean, _ in cells]),
-                 std=np.stack([std for _, std in cells]),
-                 time=world["dt"] * np.arange(world["horizon"] + 1))
+        np.savez(
+            f,
+            policy=np.array([r["policy"] for r in rows]),
+            n_agents=np.array([r["n_agents"] for r in rows]),
+            density=np.array([r["density"] for r in rows]),
+            mean=np.stack([mean for mean, _ in cells]),
+            std=np.stack([std for _, std in cells]),
+            time=world["dt"] * np.arange(world["horizon"] + 1),
+        )
     os.replace(path + ".tmp", path)
     table = format_table(rows)
     with open(os.path.join(workdir, "table.md"), "w") as f:
@@ -248,14 +323,21 @@ def load_results(workdir: str) -> dict:
 def load_curves(workdir: str) -> dict:
     """(policy, N, ρ) -> (mean, std) of c(t), from `workdir`/coverage.npz."""
     data = np.load(os.path.join(workdir, "coverage.npz"))
-    return {(str(p), int(n), float(d)): (m, s) for p, n, d, m, s in zip(
-        data["policy"], data["n_agents"], data["density"], data["mean"], data["std"])}
+    return {
+        (str(p), int(n), float(d)): (m, s)
+        for p, n, d, m, s in zip(
+            data["policy"], data["n_agents"], data["density"], data["mean"], data["std"]
+        )
+    }
 
 
 def redraw_figures(workdir: str) -> list[str]:
     """Figs. 3–6 again from results.json and coverage.npz, without re-running anything."""
     results = load_results(workdir)
     rows, world = results["rows"], results["config"]["world"]
-    grid = Grid(policies=tuple(dict.fromkeys(r["policy"] for r in rows)),
-                n_agents=tuple(world["n_agents"]), densities=tuple(world["density"]))
+    grid = Grid(
+        policies=tuple(dict.fromkeys(r["policy"] for r in rows)),
+        n_agents=tuple(world["n_agents"]),
+        densities=tuple(world["density"]),
+    )
     return write_figures(rows, load_curves(workdir), grid, world["dt"], workdir)

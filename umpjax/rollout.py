@@ -38,9 +38,11 @@ class Trajectory(NamedTuple):
 
 
 def _scores(state: State, params: WorldParams):
-    return (metrics.coverage(state.positions, state.goals, params.coverage_radius),
-            metrics.pair_collisions(state.positions, 2 * params.radius),
-            metrics.pair_collisions(state.positions, 4 * params.radius))
+    return (
+        metrics.coverage(state.positions, state.goals, params.coverage_radius),
+        metrics.pair_collisions(state.positions, 2 * params.radius),
+        metrics.pair_collisions(state.positions, 4 * params.radius),
+    )
 
 
 def _policy_ok(carry) -> jax.Array:
@@ -52,8 +54,15 @@ def _policy_ok(carry) -> jax.Array:
 Record = Callable[[Any, State, jax.Array, Any, State], tuple[Any, Any]]
 
 
-def unroll(policy: Policy, state: State, key: jax.Array, params: WorldParams, length: int,
-           record: Record, memory: Any = ()) -> tuple[tuple[State, Any, Any], Any]:
+def unroll(
+    policy: Policy,
+    state: State,
+    key: jax.Array,
+    params: WorldParams,
+    length: int,
+    record: Record,
+    memory: Any = (),
+) -> tuple[tuple[State, Any, Any], Any]:
     """`length` steps of `policy` from `state`, one `lax.scan`.
 
     Each step senses the state (`world.sense`), asks the policy for `(carry, action,
@@ -77,29 +86,43 @@ def unroll(policy: Policy, state: State, key: jax.Array, params: WorldParams, le
     return jax.lax.scan(body, (state, carry, memory), jax.random.split(key, length))
 
 
-def rollout(policy: Policy, key: jax.Array, params: WorldParams,
-            record_positions: bool = False, width: jax.Array | None = None) -> Trajectory:
+def rollout(
+    policy: Policy,
+    key: jax.Array,
+    params: WorldParams,
+    record_positions: bool = False,
+    width: jax.Array | None = None,
+) -> Trajectory:
     """Runs `policy` for T = params.horizon steps from a fresh sample of the world
     (of side `width` if given, see `world.reset`)."""
     reset_key, act_key = jax.random.split(key)
     state = reset(reset_key, params, width)
 
     def record(memory, state, action, extras, next_state):
-        return memory, (_scores(next_state, params),
-                        next_state.positions if record_positions else None)
+        return memory, (
+            _scores(next_state, params),
+            next_state.positions if record_positions else None,
+        )
 
-    (_, carry, _), (scores, positions) = unroll(policy, state, act_key, params,
-                                                params.horizon, record)
+    (_, carry, _), (scores, positions) = unroll(
+        policy, state, act_key, params, params.horizon, record
+    )
     first = _scores(state, params)
     coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, scores))
     if record_positions:
         positions = jnp.concatenate([state.positions[None], positions])
-    return Trajectory(coverage, collisions, near, positions, state.goals, state.feasible,
-                      _policy_ok(carry))
+    return Trajectory(
+        coverage, collisions, near, positions, state.goals, state.feasible, _policy_ok(carry)
+    )
 
 
-def rollout_batch(policy: Policy, keys: jax.Array, params: WorldParams,
-                  record_positions: bool = False, width: jax.Array | None = None) -> Trajectory:
+def rollout_batch(
+    policy: Policy,
+    keys: jax.Array,
+    params: WorldParams,
+    record_positions: bool = False,
+    width: jax.Array | None = None,
+) -> Trajectory:
     """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B."""
     return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
 
@@ -114,14 +137,16 @@ def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Arra
     }
 
 
-def evaluate_actor(actor, actor_params, keys: jax.Array,
-                   world: WorldParams) -> dict[str, jax.Array]:
+def evaluate_actor(
+    actor, actor_params, keys: jax.Array, world: WorldParams
+) -> dict[str, jax.Array]:
     """The greedy policy on held-out seeds: means of the Table I numbers, plus Fig. 2's
     average coverage Σ_t c(t)/T and collisions per agent Σ_t Σ_i p_i(t) / (N T)."""
     trajectory = rollout_batch(learned(actor.apply, actor_params), keys, world)
     scores = {name: jnp.mean(v) for name, v in summarize(trajectory, world).items()}
     scores["coverage"] = jnp.mean(trajectory.coverage)
     # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
-    scores["collisions_per_agent"] = (2.0 * jnp.sum(trajectory.collisions, axis=-1).mean()
-                                      / (world.n_agents * world.horizon))
+    scores["collisions_per_agent"] = (
+        2.0 * jnp.sum(trajectory.collisions, axis=-1).mean() / (world.n_agents * world.horizon)
+    )
     return scores

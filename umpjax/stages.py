@@ -39,7 +39,10 @@ class Stage(NamedTuple):
 
 # Stage name -> factory of its learner, in pipeline order (that of `hparams.STAGE_PARAMS`).
 FACTORIES: dict[str, Callable[[Any, WorldParams], Any]] = {
-    "il": make_imitation, "rl": make_td3, "apg": make_apg}
+    "il": make_imitation,
+    "rl": make_td3,
+    "apg": make_apg,
+}
 
 
 def make_stage(config, name: str, world: WorldParams) -> Stage:
@@ -64,5 +67,6 @@ def abstract_actor_params(actor: gnn.Actor, world: WorldParams):
 def abstract_state(stage: Stage, world: WorldParams):
     """Shapes and dtypes of `stage`'s learner state, from its own `init`: what a checkpoint
     of the stage restores into."""
-    return jax.eval_shape(stage.init, jax.random.PRNGKey(0),
-                          abstract_actor_params(stage.actor, world))
+    return jax.eval_shape(
+        stage.init, jax.random.PRNGKey(0), abstract_actor_params(stage.actor, world)
+    )

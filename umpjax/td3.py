@@ -73,29 +73,50 @@ def learning_rates(epoch, rl) -> tuple[jax.Array, jax.Array]:
     """(actor lr, critic lr) at `epoch` (§IV-B): frozen actor and critic lr `critic_lr` for
     `actor_frozen_epochs`; linear over `ramp_epochs` to `actor_lr_final`, `critic_lr_final`;
     then constant. Paper: 100 epochs at (0, 1e-4), 50 to (1e-5, 5e-5), constant to 500."""
-    progress = jnp.clip((jnp.asarray(epoch, jnp.float32) - rl.actor_frozen_epochs)
-                        / rl.ramp_epochs, 0.0, 1.0)
+    progress = jnp.clip(
+        (jnp.asarray(epoch, jnp.float32) - rl.actor_frozen_epochs) / rl.ramp_epochs, 0.0, 1.0
+    )
     actor_lr = progress * rl.actor_lr_final
     critic_lr = rl.critic_lr + progress * (rl.critic_lr_final - rl.critic_lr)
     return actor_lr, critic_lr
 
 
-def td3_target(critic, target_critic_params, target_actor_params, actor, next_graph,
-               reward_, key, rl, max_speed) -> jax.Array:
+def td3_target(
+    critic,
+    target_critic_params,
+    target_actor_params,
+    actor,
+    next_graph,
+    reward_,
+    key,
+    rl,
+    max_speed,
+) -> jax.Array:
     """y = r + γ·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per robot.
 
     The authors' target has no `done` term: every robot stays in the task to the horizon.
     """
     next_action = actor.apply(target_actor_params, next_graph)
-    noise = jnp.clip(rl.target_noise * jax.random.normal(key, next_action.shape),
-                     -rl.target_noise_clip, rl.target_noise_clip)
+    noise = jnp.clip(
+        rl.target_noise * jax.random.normal(key, next_action.shape),
+        -rl.target_noise_clip,
+        rl.target_noise_clip,
+    )
     next_action = clip_speed(next_action + noise, max_speed)
     q_next = critic.apply(target_critic_params, next_graph, next_action)  # (2, nodes)
     return reward_ + rl.gamma * jnp.min(q_next, axis=0)
 
 
-def actor_objective(actor, critic, actor_params, critic_params, graph, expert_action,
-                    bc_weight: float, max_speed: float) -> tuple[jax.Array, jax.Array]:
+def actor_objective(
+    actor,
+    critic,
+    actor_params,
+    critic_params,
+    graph,
+    expert_action,
+    bc_weight: float,
+    max_speed: float,
+) -> tuple[jax.Array, jax.Array]:
     """(loss, bc) of the actor: −mean Q_1(s, π(s)) (plain TD3, bc_weight = 0), or TD3+BC's
     −mean Q_1/mean|Q_1| + bc_weight·bc, bc = mean ||π(s) − u*||²/u_max² (always returned:
     how far the actor has moved from the expert)."""
@@ -108,31 +129,35 @@ def actor_objective(actor, critic, actor_params, critic_params, graph, expert_ac
     return -jnp.mean(q) / q_scale + bc_weight * bc, bc
 
 
-def collect(actor, actor_params, key, world: WorldParams, rl,
-            expert_warm_eps_start: float | None = None) -> Transition:
+def collect(
+    actor, actor_params, key, world: WorldParams, rl, expert_warm_eps_start: float | None = None
+) -> Transition:
     """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...).
 
     The record's memory is the LSAP solved on the current state, warm-started step to
     step: it gives the expert action there, and, solved again on the next state, the
     assignment of eq. 17's reward.
     """
-    driver = policies.with_noise(policies.learned(actor.apply, actor_params),
-                                 rl.explore_noise, world.max_speed)
+    driver = policies.with_noise(
+        policies.learned(actor.apply, actor_params), rl.explore_noise, world.max_speed
+    )
 
     def record(lsap, state, action, extras, next_state):
-        expert_u = policies.head_to(state.positions, state.goals[lsap.assignment],
-                                    world.max_speed, world.dt)
+        expert_u = policies.head_to(
+            state.positions, state.goals[lsap.assignment], world.max_speed, world.dt
+        )
         lsap = policies.lsap_solve(next_state, lsap, expert_warm_eps_start)
-        r = metrics.reward(next_state.positions, next_state.goals, lsap.assignment,
-                           world.radius, rl.alpha, rl.beta)
-        return lsap, Transition(state.positions, state.goals, state.velocity, action, r,
-                                expert_u)
+        r = metrics.reward(
+            next_state.positions, next_state.goals, lsap.assignment, world.radius, rl.alpha, rl.beta
+        )
+        return lsap, Transition(state.positions, state.goals, state.velocity, action, r, expert_u)
 
     def one(key):
         reset_key, noise_key = jax.random.split(key)
         state = reset(reset_key, world)
-        return unroll(driver, state, noise_key, world, world.horizon, record,
-                      policies.lsap_solve(state, None))[1]
+        return unroll(
+            driver, state, noise_key, world, world.horizon, record, policies.lsap_solve(state, None)
+        )[1]
 
     transitions = jax.vmap(one)(jax.random.split(key, rl.trajectories))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
@@ -148,28 +173,42 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
     actor_optimizer = optax.inject_hyperparams(optax.adamw)(
-        learning_rate=0.0, weight_decay=rl.weight_decay)
+        learning_rate=0.0, weight_decay=rl.weight_decay
+    )
     critic_optimizer = optax.inject_hyperparams(optax.adamw)(
-        learning_rate=rl.critic_lr, weight_decay=rl.weight_decay)
+        learning_rate=rl.critic_lr, weight_decay=rl.weight_decay
+    )
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
     def init(key, actor_params=None) -> TD3State:
         if actor_params is None:
-            raise ValueError("rl fine-tunes a trained actor: pass actor_params (the policy "
-                             "of the stage it starts from)")
+            raise ValueError(
+                "rl fine-tunes a trained actor: pass actor_params (the policy "
+                "of the stage it starts from)"
+            )
         critic_key, state_key, key = jax.random.split(key, 3)
         state = reset(state_key, world)
         graph = observe(state.positions, state.goals, state.velocity, world)
         critic_params = critic.init(critic_key, graph, state.velocity)
-        example = Transition(state.positions, state.goals, state.velocity, state.velocity,
-                             jnp.zeros(world.n_agents), state.velocity)
+        example = Transition(
+            state.positions,
+            state.goals,
+            state.velocity,
+            state.velocity,
+            jnp.zeros(world.n_agents),
+            state.velocity,
+        )
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
         return TD3State(
             gnn.train_state(actor, actor_params, actor_optimizer),
             gnn.train_state(critic, critic_params, critic_optimizer),
-            copy(actor_params), copy(critic_params), buffer.init(example, rl.buffer_size), key,
-            jnp.array(0, jnp.int32))
+            copy(actor_params),
+            copy(critic_params),
+            buffer.init(example, rl.buffer_size),
+            key,
+            jnp.array(0, jnp.int32),
+        )
 
     def critic_loss(critic_params, graph, action, target):
         q = critic.apply(critic_params, graph, action)  # (2, nodes)
@@ -180,38 +219,70 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         batch = buffer.sample(state.buffer, sample_key, rl.batch_size)
         graph = observe(batch.positions, batch.goals, batch.velocity, world)
         action = batch.action.reshape(-1, 2)
-        before = State(batch.positions, batch.goals, batch.velocity,
-                       t=jnp.zeros((), jnp.int32), feasible=jnp.array(True))
+        before = State(
+            batch.positions,
+            batch.goals,
+            batch.velocity,
+            t=jnp.zeros((), jnp.int32),
+            feasible=jnp.array(True),
+        )
         after = step(before, batch.action, world)  # the transition's s', not stored
         next_graph = observe(after.positions, after.goals, after.velocity, world)
-        target = td3_target(critic, state.target_critic_params, state.target_actor_params,
-                            actor, next_graph, batch.reward.reshape(-1), noise_key, rl,
-                            world.max_speed)
+        target = td3_target(
+            critic,
+            state.target_critic_params,
+            state.target_actor_params,
+            actor,
+            next_graph,
+            batch.reward.reshape(-1),
+            noise_key,
+            rl,
+            world.max_speed,
+        )
         (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(
-            state.critic.params, graph, action, jax.lax.stop_gradient(target))
+            state.critic.params, graph, action, jax.lax.stop_gradient(target)
+        )
         critic_state = state.critic.apply_gradients(grads=grads)
 
         def delayed(_):
             (a_loss, bc), grads = jax.value_and_grad(actor_objective, argnums=2, has_aux=True)(
-                actor, critic, state.actor.params, critic_state.params, graph,
-                batch.expert_action.reshape(-1, 2), rl.bc_weight, world.max_speed)
+                actor,
+                critic,
+                state.actor.params,
+                critic_state.params,
+                graph,
+                batch.expert_action.reshape(-1, 2),
+                rl.bc_weight,
+                world.max_speed,
+            )
             actor_state = state.actor.apply_gradients(grads=grads)
-            return (actor_state, a_loss, bc,
-                    optax.incremental_update(actor_state.params, state.target_actor_params,
-                                             rl.tau),
-                    optax.incremental_update(critic_state.params, state.target_critic_params,
-                                             rl.tau))
+            return (
+                actor_state,
+                a_loss,
+                bc,
+                optax.incremental_update(actor_state.params, state.target_actor_params, rl.tau),
+                optax.incremental_update(critic_state.params, state.target_critic_params, rl.tau),
+            )
 
         def skip(_):
-            return (state.actor, jnp.nan, jnp.nan, state.target_actor_params,
-                    state.target_critic_params)
+            return (
+                state.actor,
+                jnp.nan,
+                jnp.nan,
+                state.target_actor_params,
+                state.target_critic_params,
+            )
 
         # state.critic.step: critic updates before this one.
         actor_state, a_loss, bc, target_actor, target_critic = jax.lax.cond(
-            state.critic.step % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None)
-        state = state._replace(actor=actor_state, critic=critic_state,
-                               target_actor_params=target_actor,
-                               target_critic_params=target_critic)
+            state.critic.step % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None
+        )
+        state = state._replace(
+            actor=actor_state,
+            critic=critic_state,
+            target_actor_params=target_actor,
+            target_critic_params=target_critic,
+        )
         return state, {"critic_loss": c_loss, "actor_loss": a_loss, "bc_loss": bc, "q": q}
 
     def set_learning_rates(state: TD3State) -> TD3State:
@@ -221,27 +292,32 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         actor_lr, critic_lr = learning_rates(state.epoch, rl)
         return state._replace(
             actor=state.actor.replace(opt_state=with_lr(state.actor.opt_state, actor_lr)),
-            critic=state.critic.replace(opt_state=with_lr(state.critic.opt_state, critic_lr)))
+            critic=state.critic.replace(opt_state=with_lr(state.critic.opt_state, critic_lr)),
+        )
 
     def epoch(state: TD3State, _):
         key, collect_key, update_key = jax.random.split(state.key, 3)
         state = set_learning_rates(state._replace(key=key))
-        transitions = collect(actor, state.actor.params, collect_key, world, rl,
-                              config.expert_warm_eps_start)
+        transitions = collect(
+            actor, state.actor.params, collect_key, world, rl, config.expert_warm_eps_start
+        )
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
-        state, losses = jax.lax.scan(update, state,
-                                     jax.random.split(update_key, rl.updates_per_epoch))
+        state, losses = jax.lax.scan(
+            update, state, jax.random.split(update_key, rl.updates_per_epoch)
+        )
         scores = evaluate_actor(actor, state.actor.params, eval_keys, world)
-        scores.update(critic_loss=jnp.mean(losses["critic_loss"]),
-                      actor_loss=jnp.nanmean(losses["actor_loss"]),
-                      bc_loss=jnp.nanmean(losses["bc_loss"]), q=jnp.mean(losses["q"]),
-                      reward=jnp.mean(transitions.reward),
-                      actor_lr=state.actor.opt_state.hyperparams["learning_rate"],
-                      critic_lr=state.critic.opt_state.hyperparams["learning_rate"])
+        scores.update(
+            critic_loss=jnp.mean(losses["critic_loss"]),
+            actor_loss=jnp.nanmean(losses["actor_loss"]),
+            bc_loss=jnp.nanmean(losses["bc_loss"]),
+            q=jnp.mean(losses["q"]),
+            reward=jnp.mean(transitions.reward),
+            actor_lr=state.actor.opt_state.hyperparams["learning_rate"],
+            critic_lr=state.critic.opt_state.hyperparams["learning_rate"],
+        )
         return state._replace(epoch=state.epoch + 1), scores
 
     def train_chunk(state: TD3State, epochs: int):
         return jax.lax.scan(epoch, state, None, length=epochs)
 
-    return TD3Learner(actor, critic, init,
-                      jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+    return TD3Learner(actor, critic, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))

@@ -49,16 +49,23 @@ def _length_delimited(field: int, payload: bytes) -> bytes:
     return _varint(field << 3 | 2) + _varint(len(payload)) + payload
 
 
-def _event(step: int, wall_time: float, *, file_version: str | None = None,
-           scalars: dict[str, float] | None = None) -> bytes:
+def _event(
+    step: int,
+    wall_time: float,
+    *,
+    file_version: str | None = None,
+    scalars: dict[str, float] | None = None,
+) -> bytes:
     event = b"\x09" + struct.pack("<d", wall_time) + b"\x10" + _varint(step)
     if file_version is not None:
         event += _length_delimited(3, file_version.encode())
     if scalars:
         summary = b"".join(
-            _length_delimited(1, _length_delimited(1, tag.encode())
-                              + b"\x15" + struct.pack("<f", float(value)))
-            for tag, value in scalars.items())
+            _length_delimited(
+                1, _length_delimited(1, tag.encode()) + b"\x15" + struct.pack("<f", float(value))
+            )
+            for tag, value in scalars.items()
+        )
         event += _length_delimited(5, summary)
     return event
 
@@ -74,8 +81,12 @@ class SummaryWriter:
 
     def _write(self, record: bytes):
         header = struct.pack("<Q", len(record))
-        self._file.write(header + struct.pack("<I", _masked_crc(header)) + record
-                         + struct.pack("<I", _masked_crc(record)))
+        self._file.write(
+            header
+            + struct.pack("<I", _masked_crc(header))
+            + record
+            + struct.pack("<I", _masked_crc(record))
+        )
 
     def scalars(self, step: int, values: dict[str, float]):
         self._write(_event(step, time.time(), scalars=values))

@@ -23,8 +23,9 @@ def load_actor_params(workdir: str, stage: str | None = None):
     config = checkpoints.read_config(workdir)
     stage = checkpoints.latest_stage(workdir) if stage is None else stage
     world = hparams.world_from_config(config.world)
-    actor = gnn.actor_from_config(hparams.NetworkParams.from_config(config.network),
-                                  world.max_speed)
+    actor = gnn.actor_from_config(
+        hparams.NetworkParams.from_config(config.network), world.max_speed
+    )
     if checkpoints.has_checkpoint(workdir, stage):
         like = stages.abstract_state(stages.make_stage(config, stage, world), world)
         state, record = checkpoints.restore(checkpoints.manager(workdir, stage), like)
@@ -32,16 +33,21 @@ def load_actor_params(workdir: str, stage: str | None = None):
         where = f"{checkpoints.stage_dir(workdir, stage)}/{record['epoch']}"
     elif checkpoints.has_exported_policy(workdir, stage):
         params, record = checkpoints.restore_policy(
-            workdir, stage, stages.abstract_actor_params(actor, world))
+            workdir, stage, stages.abstract_actor_params(actor, world)
+        )
         where = checkpoints.policy_dir(workdir, stage)
     else:
-        raise FileNotFoundError(f"checkpoint={workdir!r}: no '{stage}' checkpoint under "
-                                f"{checkpoints.stage_dir(workdir, stage)}")
+        raise FileNotFoundError(
+            f"checkpoint={workdir!r}: no '{stage}' checkpoint under "
+            f"{checkpoints.stage_dir(workdir, stage)}"
+        )
     bad = nonfinite_leaves(params)
     if bad:
-        raise ValueError(f"checkpoint {where}: the policy's parameters are not finite (NaN "
-                         f"or Inf in {bad[0]}); it diverged in training: train again with "
-                         f"other settings")
+        raise ValueError(
+            f"checkpoint {where}: the policy's parameters are not finite (NaN "
+            f"or Inf in {bad[0]}); it diverged in training: train again with "
+            f"other settings"
+        )
     return actor, params, record
 
 
@@ -56,8 +62,7 @@ def export_policies(workdir: str, out: str) -> list[str]:
     """Writes `out` as an exported workdir of `workdir`'s trained policies: config.json,
     `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
     Returns the stages exported. `out` must not exist yet (nothing is overwritten)."""
-    exported = [stage for stage in checkpoints.STAGES
-                if checkpoints.has_checkpoint(workdir, stage)]
+    exported = [stage for stage in checkpoints.STAGES if checkpoints.has_checkpoint(workdir, stage)]
     if not exported:
         checkpoints.latest_stage(workdir)  # raises the one-line error
     if os.path.exists(out):

@@ -35,8 +35,11 @@ def stage_key(seed: int, stage: str) -> jax.Array:
 
 def _format_duration(seconds: float) -> str:
     seconds = int(round(seconds))
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
-        f"{seconds // 60}m{seconds % 60:02d}s"
+    return (
+        f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+        if seconds >= 3600
+        else f"{seconds // 60}m{seconds % 60:02d}s"
+    )
 
 
 def _write_csv(path: str, history: list[dict]) -> None:
@@ -49,11 +52,26 @@ def _write_csv(path: str, history: list[dict]) -> None:
 
 
 def _progress(stage, epoch, total, row, rate, eta):
-    shown = "  ".join(f"{name} {row[name]:.4g}" for name in
-                      ("loss", "critic_loss", "actor_loss", "bc_loss", "q", "reward", "cost",
-                       "discounted_coverage", "collisions") if name in row)
-    print(f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
-          f"{_format_duration(eta)}", flush=True)
+    shown = "  ".join(
+        f"{name} {row[name]:.4g}"
+        for name in (
+            "loss",
+            "critic_loss",
+            "actor_loss",
+            "bc_loss",
+            "q",
+            "reward",
+            "cost",
+            "discounted_coverage",
+            "collisions",
+        )
+        if name in row
+    )
+    print(
+        f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
+        f"{_format_duration(eta)}",
+        flush=True,
+    )
 
 
 def _divergence(stage: str, epoch: int, metrics: dict, state) -> str | None:
@@ -66,8 +84,9 @@ def _divergence(stage: str, epoch: int, metrics: dict, state) -> str | None:
         index, name, value = first
         return f"{stage} epoch {epoch - epochs + index + 1}: {name}={value}"
     # Everything but the replay buffer, which holds world states (and can be large).
-    bad = finite.nonfinite_leaves({name: getattr(state, name) for name in state._fields
-                                   if name != "buffer"})
+    bad = finite.nonfinite_leaves(
+        {name: getattr(state, name) for name in state._fields if name != "buffer"}
+    )
     return f"{stage} epoch {epoch}: {bad[0]} holds NaN or Inf" if bad else None
 
 
@@ -77,11 +96,18 @@ def _check_upstream(stage: str, workdir: str, recorded, upstream) -> None:
             f"{stage}: trained from {recorded['stage']} epoch {recorded['epoch']}, but "
             f"{upstream['stage']}'s checkpoint in {workdir} is now epoch "
             f"{upstream['epoch']}: the stages are out of step; train {stage} in a new "
-            f"workdir")
+            f"workdir"
+        )
 
 
-def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_params=None,
-              upstream: dict | None = None):
+def run_stage(
+    config,
+    stage: str,
+    workdir: str,
+    world: WorldParams,
+    init_actor_params=None,
+    upstream: dict | None = None,
+):
     """Trains one stage to its last epoch, resuming from its newest intact checkpoint.
     Returns the params of the policy it exports.
 
@@ -121,31 +147,38 @@ def run_stage(config, stage: str, workdir: str, world: WorldParams, init_actor_p
         diverged = _divergence(stage, epoch + epochs, metrics, state)
         if diverged:
             writer.close()
-            raise ValueError(f"{diverged}: training diverged; stopped, and the last finite "
-                             f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                             f"the learning rates or change the config")
+            raise ValueError(
+                f"{diverged}: training diverged; stopped, and the last finite "
+                f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                f"the learning rates or change the config"
+            )
         for i in range(epochs):
             row = {"epoch": epoch + i + 1}
             row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
             history.append(row)
-            writer.scalars(row["epoch"], {f"{stage}/{k}": v for k, v in row.items()
-                                          if k != "epoch"})
+            writer.scalars(
+                row["epoch"], {f"{stage}/{k}": v for k, v in row.items() if k != "epoch"}
+            )
         epoch += epochs
         done_here += epochs
-        checkpoints.save(mngr, epoch, state,
-                         {"epoch": epoch, "history": history, "upstream": upstream})
+        checkpoints.save(
+            mngr, epoch, state, {"epoch": epoch, "history": history, "upstream": upstream}
+        )
         _write_csv(csv_path, history)
         rate = done_here / (time.time() - started)
         _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
     writer.close()
-    print(f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
-          flush=True)
+    print(
+        f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
+        flush=True,
+    )
     plots.plot_training_curves(csv_path, os.path.join(workdir, f"training_{stage}.png"))
     return state.policy_params
 
 
-def _check_owned_config(workdir: str, params: hparams.TrainingParams,
-                        allow_config_change: bool) -> None:
+def _check_owned_config(
+    workdir: str, params: hparams.TrainingParams, allow_config_change: bool
+) -> None:
     """A workdir owns the config it was trained with: refuses a config that differs in a
     field that changes the numbers of a stage already trained there (logging fields
     only with `allow_config_change`). Blocks of stages not trained yet may change."""
@@ -163,16 +196,21 @@ def _check_owned_config(workdir: str, params: hparams.TrainingParams,
     allowed = hparams.LOGGING_FIELDS if allow_config_change else ()
     refused = {name: values for name, values in changed.items() if name not in allowed}
     if refused:
-        hint = ("; --allow_config_change lets " + ", ".join(hparams.LOGGING_FIELDS)
-                + " change") if set(refused) & set(hparams.LOGGING_FIELDS) else ""
+        hint = (
+            ("; --allow_config_change lets " + ", ".join(hparams.LOGGING_FIELDS) + " change")
+            if set(refused) & set(hparams.LOGGING_FIELDS)
+            else ""
+        )
         raise ValueError(
             f"workdir={workdir!r} was trained with another config: "
             + ", ".join(f"{name}={new!r} (was {old!r})" for name, (old, new) in refused.items())
-            + f"; train in a new workdir, or rerun with the config in {path}{hint}")
+            + f"; train in a new workdir, or rerun with the config in {path}{hint}"
+        )
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str,
-                       allow_config_change: bool = False) -> None:
+def train_and_evaluate(
+    config: ml_collections.ConfigDict, workdir: str, allow_config_change: bool = False
+) -> None:
     """Runs every stage of `config.stages` in order in one workdir (resumable anywhere).
 
     Everything is checked before anything is written: every field of the config, the
@@ -181,17 +219,23 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str,
     """
     params = hparams.TrainingParams.from_config(config)
     world, stages = params.world, params.stages
-    memory.check(max(memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims)
-                     for stage in stages),
-                 f"world.n_agents={world.n_agents}",
-                 f"world.n_agents or the trajectories, buffer_size, batch_size of "
-                 f"{', '.join(stages)}")
+    memory.check(
+        max(
+            memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims)
+            for stage in stages
+        ),
+        f"world.n_agents={world.n_agents}",
+        f"world.n_agents or the trajectories, buffer_size, batch_size of {', '.join(stages)}",
+    )
     with workdirs.lock(workdir):
         _check_owned_config(workdir, params, allow_config_change)
         checkpoints.write_config(workdir, config)
-        print(f"training {', '.join(stages)} in {workdir}: N={world.n_agents} "
-              f"density={world.density} w={world.width:.2f} T={world.horizon} "
-              f"on {jax.devices()[0].platform}", flush=True)
+        print(
+            f"training {', '.join(stages)} in {workdir}: N={world.n_agents} "
+            f"density={world.density} w={world.width:.2f} T={world.horizon} "
+            f"on {jax.devices()[0].platform}",
+            flush=True,
+        )
         for stage in stages:
             upstream, actor_params = params.blocks[stage].starts_from, None
             if upstream is not None:

@@ -64,10 +64,16 @@ def lock(workdir: str):
             except FileExistsError:
                 owner = _owner(path)
                 if owner is not None and _running(owner):
-                    raise ValueError(f"workdir={workdir!r}: in use by process {owner} (its "
-                                     f"lock is {path}); wait for it to finish") from None
-                print(f"warning: {path}: taking over the stale lock of process {owner}, "
-                      f"which is no longer running", file=sys.stderr, flush=True)
+                    raise ValueError(
+                        f"workdir={workdir!r}: in use by process {owner} (its "
+                        f"lock is {path}); wait for it to finish"
+                    ) from None
+                print(
+                    f"warning: {path}: taking over the stale lock of process {owner}, "
+                    f"which is no longer running",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 with contextlib.suppress(FileNotFoundError):
                     os.remove(path)
     finally:

@@ -42,16 +42,24 @@ class WorldParams:
     gamma: float = 0.99
 
     def __post_init__(self):
-        _require(isinstance(self.n_agents, int) and self.n_agents >= 2,
-                 f"n_agents={self.n_agents!r}: must be an integer >= 2")
-        _require(isinstance(self.k, int) and 1 <= self.k < self.n_agents,
-                 f"k={self.k!r}: must be an integer with 1 <= k < n_agents={self.n_agents}")
-        _require(isinstance(self.horizon, int) and 1 <= self.horizon <= MAX_HORIZON,
-                 f"horizon={self.horizon!r}: must be an integer between 1 and {MAX_HORIZON}")
+        _require(
+            isinstance(self.n_agents, int) and self.n_agents >= 2,
+            f"n_agents={self.n_agents!r}: must be an integer >= 2",
+        )
+        _require(
+            isinstance(self.k, int) and 1 <= self.k < self.n_agents,
+            f"k={self.k!r}: must be an integer with 1 <= k < n_agents={self.n_agents}",
+        )
+        _require(
+            isinstance(self.horizon, int) and 1 <= self.horizon <= MAX_HORIZON,
+            f"horizon={self.horizon!r}: must be an integer between 1 and {MAX_HORIZON}",
+        )
         for name in ("density", "radius", "dt", "max_speed", "coverage_radius"):
             value = getattr(self, name)
-            _require(isinstance(value, (int, float)) and value > 0 and math.isfinite(value),
-                     f"{name}={value!r}: must be a positive finite number")
+            _require(
+                isinstance(value, (int, float)) and value > 0 and math.isfinite(value),
+                f"{name}={value!r}: must be a positive finite number",
+            )
         _require(self.min_separation >= 0, f"min_separation={self.min_separation!r}: must be >= 0")
         _require(0 < self.gamma <= 1, f"gamma={self.gamma!r}: must be in (0, 1]")
         fraction = self.n_agents * math.pi * (self.min_separation / 2) ** 2 / self.width**2
@@ -61,7 +69,8 @@ class WorldParams:
                 f"density={self.density!r}: robots {self.min_separation} m apart cannot be "
                 f"sampled at this density (packing fraction {fraction:.2f} > "
                 f"{_MAX_PACKING_FRACTION}); use density <= {max_density:.2f} or a smaller "
-                f"min_separation")
+                f"min_separation"
+            )
 
     @property
     def width(self) -> float:
@@ -147,10 +156,16 @@ def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -
     width = params.width if width is None else width
     robot_key, goal_key = jax.random.split(key)
     positions, ok_robots = sample_separated(
-        robot_key, params.n_agents, width, params.min_separation)
+        robot_key, params.n_agents, width, params.min_separation
+    )
     goals, ok_goals = sample_separated(goal_key, params.n_agents, width, params.min_separation)
-    return State(positions=positions, goals=goals, velocity=jnp.zeros_like(positions),
-                 t=jnp.array(0, jnp.int32), feasible=ok_robots & ok_goals)
+    return State(
+        positions=positions,
+        goals=goals,
+        velocity=jnp.zeros_like(positions),
+        t=jnp.array(0, jnp.int32),
+        feasible=ok_robots & ok_goals,
+    )
 
 
 def clip_speed(action: jax.Array, max_speed: float) -> jax.Array:
@@ -162,8 +177,7 @@ def clip_speed(action: jax.Array, max_speed: float) -> jax.Array:
 def step(state: State, action: jax.Array, params: WorldParams) -> State:
     """Single-integrator dynamics x <- x + dt·u with u clipped to u_max (eq. 5)."""
     u = clip_speed(action, params.max_speed)
-    return state._replace(positions=state.positions + params.dt * u, velocity=u,
-                          t=state.t + 1)
+    return state._replace(positions=state.positions + params.dt * u, velocity=u, t=state.t + 1)
 
 
 def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -209,7 +223,8 @@ def sense(state: State, params: WorldParams) -> Sensing:
     goal_offsets = state.goals[nearest_goals] - x[:, None, :]
     robot_offsets = x[neighbors] - x[:, None, :]
     observation = jnp.concatenate(
-        [state.velocity, goal_offsets.reshape(n, -1), robot_offsets.reshape(n, -1)], axis=1)
+        [state.velocity, goal_offsets.reshape(n, -1), robot_offsets.reshape(n, -1)], axis=1
+    )
     return Sensing(observation=observation, neighbors=neighbors, nearest_goals=nearest_goals)
 
 
@@ -228,12 +243,19 @@ def graphs_tuple(observation: jax.Array, neighbors: jax.Array) -> jraph.GraphsTu
     senders = (nbrs + offsets).reshape(-1)
     receivers = jnp.repeat(jnp.arange(batch * n, dtype=jnp.int32), k)
     return jraph.GraphsTuple(
-        nodes=nodes, edges=None, senders=senders, receivers=receivers, globals=None,
-        n_node=jnp.full((batch,), n, jnp.int32), n_edge=jnp.full((batch,), n * k, jnp.int32))
+        nodes=nodes,
+        edges=None,
+        senders=senders,
+        receivers=receivers,
+        globals=None,
+        n_node=jnp.full((batch,), n, jnp.int32),
+        n_edge=jnp.full((batch,), n * k, jnp.int32),
+    )
 
 
-def observe(positions: jax.Array, goals: jax.Array, velocity: jax.Array,
-            params: WorldParams) -> jraph.GraphsTuple:
+def observe(
+    positions: jax.Array, goals: jax.Array, velocity: jax.Array, params: WorldParams
+) -> jraph.GraphsTuple:
     """The GNN's input for a batch of world states, (..., N, 2) each: one GraphsTuple of
     their observations on their kNN graphs. Replay buffers store world states and call this,
     which costs less memory than storing observations and graphs."""
