@@ -170,7 +170,9 @@ def bench_apg(config, world, actor_params):
             world.horizon // a.window,
             compile_s,
             robot_steps,
-            flops(window, actor_params, states),
+            # XLA's cost analysis counts a loop body once; the window's scan runs it
+            # `window` times.
+            flops(window, actor_params, states) * a.window,
         )
     ]
 
