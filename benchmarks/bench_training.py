@@ -29,6 +29,7 @@ import optax
 
 from configs import il_rl
 from umpjax import apg, buffer, imitation, td3
+from umpjax.hparams import APGParams
 from umpjax.policies import learned
 from umpjax.rollout import evaluate_actor, rollout_batch
 from umpjax.training import world_from_config
@@ -143,23 +144,12 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
 
 def bench_apg(config, world, actor_params):
     learner = apg.make_apg(config, world)
-    a = config.apg
+    a = APGParams.from_config(config.apg)
     states = jax.vmap(lambda k: reset(k, world))(
         jax.random.split(jax.random.PRNGKey(2), a.trajectories)
     )
     window = jax.jit(
-        jax.grad(
-            lambda p, s: apg.window_cost(
-                learner.actor,
-                p,
-                s,
-                world,
-                a.window,
-                a.collision_weight,
-                a.safe_distance,
-                a.temperature,
-            )[0]
-        )
+        jax.grad(lambda p, s: apg.window_cost(learner.actor, p, s, world, a, a.window)[0])
     )
     seconds, compile_s = timed(window, actor_params, states)
     robot_steps = a.trajectories * a.window * world.n_agents

@@ -7,6 +7,7 @@ import pytest
 
 from tiny_configs import tiny_config
 from umpjax import apg
+from umpjax.hparams import APGParams
 from umpjax.imitation import make_imitation
 from umpjax.training import world_from_config
 from umpjax.world import reset
@@ -52,19 +53,10 @@ def test_a_gradient_step_lowers_the_window_cost(tiny_apg):
     config, world, actor_params = tiny_apg
     learner = apg.make_apg(config, world)
     states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
-    a = config.apg
+    a = APGParams.from_config(config.apg)
 
     def cost(params):
-        return apg.window_cost(
-            learner.actor,
-            params,
-            states,
-            world,
-            world.horizon,
-            a.collision_weight,
-            a.safe_distance,
-            a.temperature,
-        )[0]
+        return apg.window_cost(learner.actor, params, states, world, a, world.horizon)[0]
 
     value, grads = jax.jit(jax.value_and_grad(cost))(actor_params)
     assert np.isfinite(float(value))

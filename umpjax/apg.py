@@ -6,13 +6,15 @@ parameters can be taken exactly, as in Brax's APG and SHAC (Xu et al. 2022), ins
 being estimated by a critic as in TD3. The cost is a smooth stand-in for the two Table I
 numbers, discounted like eq. 10:
 
-    J = Σ_t γ^t [ (1/N) Σ_j softmin_τ,i ||x_i(t) − g_j||            (coverage, eq. 7)
-                  + α_c (1/N) Σ_{i<l} max(0, 1 − ||x_i − x_l|| / d_safe)² ]   (collisions)
+    J = Σ_t [ γ^t (1/N) Σ_j softmin_τ,i ||x_i(t) − g_j||               (coverage, eq. 7)
+              + γ_c^t α_c (1/N) Σ_{i<l} max(0, 1 − ||x_i − x_l|| / d_safe)² ]  (collisions)
 
 The softmin over robots is −τ log Σ_i exp(−d_ij/τ): each goal pulls its nearest robot, and
 with weight exp(−Δ/τ) the robots Δ farther behind it, so that a robot that is second to a
 goal still feels the goals nobody else is taking. The collision term is a hinge on the pair
-distance below d_safe (> 2R), so robots feel each other before they touch.
+distance below d_safe (> 2R), so robots feel each other before they touch. Its discount
+γ_c may be 1: Table I counts collisions at every step alike, and a discounted penalty
+barely sees a pair that stays in contact late in the episode.
 
 One epoch: `trajectories` fresh simulations run for T steps in windows of `window` steps
 (truncated backpropagation: the window's start state is a constant); after each window,
@@ -82,13 +84,12 @@ def window_cost(
     actor_params,
     state: State,
     world: WorldParams,
+    apg: APGParams,
     length: int,
-    collision_weight: float,
-    safe_distance: float,
-    temperature: float,
 ) -> tuple[jax.Array, tuple[State, dict]]:
-    """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of γ^t·cost, mean over
-    the batch. Returns (cost, (state after the window, mean terms)).
+    """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of the discounted
+    cost (its weights and temperature from `apg`), mean over the batch. Returns (cost,
+    (state after the window, mean terms)).
 
     A scan of its own rather than `rollout.unroll`: the GNN sees one `GraphsTuple` of the
     whole batch per step, which differentiates faster than `unroll` vmapped over the
@@ -99,12 +100,14 @@ def window_cost(
         sensing = jax.vmap(lambda s: sense(s, world))(state)
         u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
         state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
-        cover = jax.vmap(lambda x, g: coverage_cost(x, g, temperature))(
+        cover = jax.vmap(lambda x, g: coverage_cost(x, g, apg.temperature))(
             state.positions, state.goals
         )
-        collide = jax.vmap(lambda x: collision_cost(x, safe_distance))(state.positions)
-        discount = world.gamma ** state.t.astype(jnp.float32)
-        cost = jnp.mean(discount * (cover + collision_weight * collide))
+        collide = jax.vmap(lambda x: collision_cost(x, apg.safe_distance))(state.positions)
+        t = state.t.astype(jnp.float32)
+        cost = jnp.mean(
+            world.gamma**t * cover + apg.collision_gamma**t * apg.collision_weight * collide
+        )
         return state, (cost, jnp.mean(cover), jnp.mean(collide))
 
     state, (costs, cover, collide) = jax.lax.scan(body, state, None, length=length)
@@ -152,16 +155,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         )
 
     cost_and_grad = jax.value_and_grad(
-        lambda params, state: window_cost(
-            actor,
-            params,
-            state,
-            world,
-            apg.window,
-            apg.collision_weight,
-            apg.safe_distance,
-            apg.temperature,
-        ),
+        lambda params, state: window_cost(actor, params, state, world, apg, apg.window),
         has_aux=True,
     )
 

@@ -266,6 +266,9 @@ class APGParams(Block):
     collision_weight: float = _field(1.0, _NONNEGATIVE)
     safe_distance: float = _field(0.15, _number(0.0, low_open=True))  # m, > 2R
     temperature: float = _field(0.25, _number(0.0, low_open=True))  # m, of the softmin
+    # Per-step discount of the collision term: 0.99 discounts it like the coverage (eq. 10);
+    # 1 weighs every step alike, as Table I counts collisions.
+    collision_gamma: float = _field(0.99, _FRACTION)
     # Team size of the APG rollouts and of its held-out evaluation (0: the world's): the
     # GNN is size-free, so IL can train small and APG fine-tune at the size evaluated.
     n_agents: int = _field(0, _integer(0))
