@@ -1,12 +1,16 @@
-"""Shared, compiled-once rollouts (JAX compile time dominates these tests)."""
+"""Shared, compiled-once rollouts (JAX compile time dominates these tests), and the
+persistent compile cache of the command lines, so a second run loads what the first
+compiled (UMPJAX_COMPILE_CACHE=off disables it)."""
 
 import chex
 import jax
 import numpy as np
 import pytest
 
-from umpjax import policies, rollout
+from umpjax import cli, policies, rollout
 from umpjax.world import WorldParams
+
+cli.enable_compile_cache(cli.default_compile_cache())
 
 # w ≈ 3.2: every robot reaches its goal well before T = 100 (0.5 m/s, d ≤ 4.5 m).
 EXPERT_WORLD = WorldParams(n_agents=10, density=1.0, horizon=100)

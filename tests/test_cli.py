@@ -16,7 +16,7 @@ from test_evaluation import BAD_EVALUATION_FIELDS, tiny_config as evaluation_con
 from test_hparams import BAD_TRAINING_FIELDS, with_field
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints, evaluation
+from umpjax import checkpoints, cli, evaluation
 from umpjax.training import train_and_evaluate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -103,6 +103,11 @@ COMMANDS = [
         None,
         "error: n_agents=100000, horizon=200: a compiled call of 50 simulations: needs about",
     ),
+    (
+        ["evaluate.py", "--config=configs/evaluate.py", "--compile_cache=README.md"],
+        None,
+        f"error: compile_cache={os.path.join(ROOT, 'README.md')!r}: is a file",
+    ),
 ]
 
 
@@ -126,3 +131,31 @@ def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
         assert run.returncode != 0, args
         assert len(lines) == 1 and lines[0].startswith(expected), (args, stderr)
     assert _listing(existing_workdir) == before
+
+
+def test_the_compile_cache_refuses_a_file_and_warns_on_an_unwritable_directory(tmp_path, capsys):
+    a_file = tmp_path / "cache"
+    a_file.write_text("")
+    with pytest.raises(ValueError, match=r"compile_cache=.*cache': is a file; give a directory"):
+        cli.enable_compile_cache(str(a_file))
+    assert cli.enable_compile_cache(str(a_file / "below")) is None  # not a directory
+    assert "cannot write there" in capsys.readouterr().err
+    assert cli.enable_compile_cache("off") is None
+
+
+def test_a_second_process_loads_what_the_first_compiled(tmp_path):
+    program = (
+        "import jax, jax.numpy as jnp; from umpjax import cli; "
+        f"cli.enable_compile_cache({str(tmp_path)!r}); "
+        "hits = []; "
+        "jax.monitoring.register_event_listener(lambda e, **k: hits.append(e)); "
+        "jax.jit(lambda x: jnp.sin(x) * 2)(jnp.ones(3)).block_until_ready(); "
+        "print('/jax/compilation_cache/cache_hits' in hits)"
+    )
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", program], capture_output=True, text=True, cwd=ROOT, check=True
+        ).stdout.split()[-1]
+        for _ in range(2)
+    ]
+    assert runs == ["False", "True"] and os.listdir(tmp_path)

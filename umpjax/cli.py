@@ -1,19 +1,76 @@
 """The command lines' frame: every expected failure (a bad flag, config file or field, a
 bad workdir or checkpoint) is one line `error: ...` on stderr and exit status 1, no
-traceback.
+traceback; and JAX's persistent compilation cache, on by default (docs/design.md §17).
 """
 
 from __future__ import annotations
 
+import os
 import re
 import sys
+import tempfile
 
+import jax
 from absl import app, flags
 from ml_collections import config_flags
+
+# The compile cache's directory comes from --compile_cache, else from this variable, else
+# the user's cache directory; one of OFF disables it.
+COMPILE_CACHE_ENV = "UMPJAX_COMPILE_CACHE"
+OFF = ("", "off", "none", "0")
+# Keep every compiled program, not only those over jax's default of 1 s: the many small
+# ones (keys, reductions, one training chunk's helpers) add up on a busy CPU.
+MIN_COMPILE_SECONDS = 0.0
 
 # Raised for bad input: configs, workdirs, checkpoints, files (a config file that does not
 # load surfaces as an OSError where the config is first read).
 ERRORS = (ValueError, OSError)
+
+
+def default_compile_cache() -> str:
+    """$UMPJAX_COMPILE_CACHE if set, else `<user cache dir>/umpjax/jax` ($XDG_CACHE_HOME or
+    ~/.cache)."""
+    if COMPILE_CACHE_ENV in os.environ:
+        return os.environ[COMPILE_CACHE_ENV]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "umpjax", "jax")
+
+
+def enable_compile_cache(path: str) -> str | None:
+    """Points JAX's persistent compilation cache at `path` (created if missing), so a
+    program compiled by an earlier process is loaded instead of compiled again; call it
+    before the first compile. Returns the directory, or None when `path` is one of OFF or
+    cannot be written (a warning on stderr, and every program compiles as without the
+    cache). ValueError in one line if `path` is an existing file."""
+    if path.strip().lower() in OFF:
+        return None
+    path = os.path.abspath(os.path.expanduser(path))
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(
+            f"compile_cache={path!r}: is a file; give a directory, or off to disable the cache"
+        )
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as error:
+        print(
+            f"warning: compile_cache={path!r}: cannot write there ({error.strerror}); "
+            f"compiling without the persistent cache",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    return path
+
+
+flags.DEFINE_string(
+    "compile_cache",
+    default_compile_cache(),
+    f"Directory of JAX's persistent compilation cache (default ${COMPILE_CACHE_ENV} or "
+    f"<user cache dir>/umpjax/jax); off disables it.",
+)
 
 
 def _last_line(error: BaseException) -> str:
@@ -58,10 +115,11 @@ def parse_flags(argv):
 
 
 def run(main) -> None:
-    """app.run(main) with one-line errors."""
+    """app.run(main) with one-line errors, the compile cache enabled first."""
 
     def checked(argv):
         try:
+            enable_compile_cache(flags.FLAGS.compile_cache)
             main(argv)
         except ERRORS as error:
             sys.exit(f"error: {_last_line(error)}")
