@@ -50,6 +50,46 @@ def test_il_then_rl_in_one_workdir(il_rl_run):
 
 
 @pytest.mark.slow
+def test_tensorboard_reads_back_scalars_config_hparams_and_images(il_rl_run):
+    """The events, read with TensorBoard's own reader, hold what training wrote."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams.plugin_data_pb2 import HParamsPluginData
+
+    config, workdir = il_rl_run
+
+    def events(*parts):
+        reader = EventAccumulator(
+            os.path.join(workdir, "logs", *parts), size_guidance={"images": 0, "tensors": 0}
+        )
+        return reader.Reload()
+
+    for stage in ("il", "rl"):
+        rows = _csv(os.path.join(workdir, "logs", f"{stage}.csv"))
+        run = events(stage)
+        coverage = run.Scalars(f"{stage}/discounted_coverage")
+        assert [e.step for e in coverage] == [int(r["epoch"]) for r in rows]
+        np.testing.assert_allclose(
+            [e.value for e in coverage], [float(r["discounted_coverage"]) for r in rows], rtol=1e-6
+        )
+        text = run.Tensors("config/text_summary")[0].tensor_proto.string_val[0].decode()
+        assert '"n_agents": 6' in text and f'"stages": "{config.stages}"' in text
+        assert set(run.Tags()["images"]) == {"training_curves", "rollout"}
+        assert run.Images("rollout")[0].encoded_image_string[:6] == b"GIF89a"
+        assert run.Images("training_curves")[0].encoded_image_string[:4] == b"\x89PNG"
+
+        session = events(stage, "hparams")
+        content = session.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+        hp = HParamsPluginData.FromString(content).session_start_info.hparams
+        assert hp[f"{stage}.epochs"].number_value == config[stage].epochs
+        assert hp["world.n_agents"].number_value == 6
+        assert not any(name.startswith("apg.") for name in hp)
+        final = session.Scalars("hparams/discounted_coverage")[0]
+        assert final.step == len(rows) and final.value == pytest.approx(
+            float(rows[-1]["discounted_coverage"]), rel=1e-6
+        )
+
+
+@pytest.mark.slow
 def test_rl_starts_from_the_final_il_actor(il_rl_run):
     config, workdir = il_rl_run
     _, _, il_record = trained.load_actor_params(workdir, "il")

@@ -41,7 +41,8 @@ def _figure(width: float, height: float, layout: str | None = None) -> Figure:
     return fig
 
 
-def _save(fig: Figure, path: str, dpi: int = 120) -> str:
+def save_figure(fig: Figure, path: str, dpi: int = 120) -> str:
+    """Writes `fig` to `path` (its folder created if missing); returns `path`."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     return path
@@ -80,7 +81,7 @@ def plot_coverage(
     ax.legend(loc="lower right")
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_coverage_by(
@@ -106,7 +107,7 @@ def plot_coverage_by(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_heatmap(
@@ -171,7 +172,7 @@ def plot_heatmap(
     if title and len(panels) > 1:
         fig.suptitle(title)
     fig.colorbar(image, ax=list(axes.flat)[: len(panels)], label=label, shrink=0.9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def read_columns(csv_path: str) -> dict[str, np.ndarray]:
@@ -208,6 +209,13 @@ def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
 def plot_training_curves(
     source, path: str, window: int = 9, x: str = "epoch", title: str | None = None
 ) -> str:
+    """`training_curves_figure` written to `path`; returns `path`."""
+    return save_figure(training_curves_figure(source, window, x, title), path)
+
+
+def training_curves_figure(
+    source, window: int = 9, x: str = "epoch", title: str | None = None
+) -> Figure:
     """Fig. 2: every numeric column of a training log over epochs, one subplot each.
 
     source: a CSV path (header row, e.g. `epoch,loss,coverage,collisions,...`) or a dict
@@ -247,7 +255,7 @@ def plot_training_curves(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def _knn_segments(x: np.ndarray, k: int) -> np.ndarray:

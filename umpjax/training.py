@@ -1,5 +1,5 @@
 """The training loop that owns a workdir: stages (IL, then RL), compiled chunks of epochs,
-checkpoints, resume, progress, CSV and TensorBoard logs, the Fig. 2 curves.
+checkpoints, resume, progress, CSV and TensorBoard logs (tensorboardX), the Fig. 2 curves.
 
 Python only runs between chunks: each chunk of `epochs_per_chunk` epochs is one compiled
 call; after it the metrics are logged and the stage's whole state is checkpointed, so a
@@ -10,6 +10,8 @@ with the same numbers as an uninterrupted run.
 from __future__ import annotations
 
 import csv
+import io
+import json
 import os
 import sys
 import time
@@ -17,10 +19,27 @@ import time
 import jax
 import ml_collections
 import numpy as np
+from PIL import Image
+from tensorboardX import SummaryWriter
+from tensorboardX.proto.summary_pb2 import Summary
 
-from umpjax import checkpoints, finite, hparams, memory, plots, stages, trained, workdirs
-from umpjax.tensorboard import SummaryWriter
+from umpjax import (
+    checkpoints,
+    finite,
+    hparams,
+    memory,
+    plots,
+    policies,
+    reporting,
+    rollout,
+    stages,
+    trained,
+    workdirs,
+)
 from umpjax.world import WorldParams
+
+# The held-out numbers a stage's hparams entry reports (TensorBoard's HPARAMS tab).
+HPARAM_METRICS = ("discounted_coverage", "collisions")
 
 
 def world_from_config(config) -> WorldParams:
@@ -71,6 +90,57 @@ def _progress(stage, epoch, total, row, rate, eta):
         f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
         f"{_format_duration(eta)}",
         flush=True,
+    )
+
+
+def _stage_hparams(config, stage: str) -> dict:
+    """The config as TensorBoard hparams: the world, the network, the run fields and this
+    stage's block (not the other stages'), flattened to `block.field`, each value a
+    bool, int, float or str."""
+    flat = {}
+
+    def visit(prefix, tree):
+        for name, value in tree.items():
+            if isinstance(value, dict):
+                if prefix or name not in checkpoints.STAGES or name == stage:
+                    visit(f"{prefix}{name}.", value)
+            else:
+                flat[prefix + name] = (
+                    value if isinstance(value, (bool, int, float, str)) else str(value)
+                )
+
+    visit("", config.to_dict())
+    return flat
+
+
+def _log_stage_end(writer, config, stage, learner, state, world, csv_path, workdir, history):
+    """What a finished stage adds to TensorBoard: the Fig. 2 curves (also written as
+    `training_<stage>.png`), a GIF of one rollout of the exported policy (also written
+    beside the events), and the stage's hparams with its final held-out numbers."""
+    epoch = history[-1]["epoch"]
+    figure = plots.training_curves_figure(csv_path)
+    plots.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
+    writer.add_figure("training_curves", figure, epoch, close=False)
+    simulate = jax.jit(
+        lambda params, key: rollout.rollout(
+            policies.learned(learner.actor.apply, params), key, world, record_positions=True
+        )
+    )
+    trajectory = jax.device_get(simulate(state.policy_params, jax.random.PRNGKey(config.eval_seed)))
+    path = reporting.write_gif(stage, world, trajectory.positions, trajectory.goals, writer.logdir)
+    with open(path, "rb") as f:
+        gif = f.read()
+    width, height = Image.open(io.BytesIO(gif)).size
+    # add_video would encode the frames again through moviepy: the GIF is already drawn.
+    image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif)
+    writer.file_writer.add_summary(
+        Summary(value=[Summary.Value(tag="rollout", image=image)]), epoch
+    )
+    writer.add_hparams(
+        _stage_hparams(config, stage),
+        {f"hparams/{name}": history[-1][name] for name in HPARAM_METRICS if name in history[-1]},
+        name="hparams",
+        global_step=epoch,
     )
 
 
@@ -138,6 +208,7 @@ def run_stage(
         return state.policy_params
 
     writer = SummaryWriter(os.path.join(logdir, stage))
+    writer.add_text("config", "```\n" + json.dumps(config.to_dict(), indent=2) + "\n```", epoch)
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
     while epoch < total:
@@ -156,23 +227,24 @@ def run_stage(
             row = {"epoch": epoch + i + 1}
             row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
             history.append(row)
-            writer.scalars(
-                row["epoch"], {f"{stage}/{k}": v for k, v in row.items() if k != "epoch"}
-            )
+            for name, value in row.items():
+                if name != "epoch":
+                    writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
         epoch += epochs
         done_here += epochs
         checkpoints.save(
             mngr, epoch, state, {"epoch": epoch, "history": history, "upstream": upstream}
         )
         _write_csv(csv_path, history)
+        writer.flush()
         rate = done_here / (time.time() - started)
         _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
-    writer.close()
     print(
         f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
         flush=True,
     )
-    plots.plot_training_curves(csv_path, os.path.join(workdir, f"training_{stage}.png"))
+    _log_stage_end(writer, config, stage, learner, state, world, csv_path, workdir, history)
+    writer.close()
     return state.policy_params
 
 
