@@ -26,7 +26,16 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from umpjax import hparams, memory, policies, policy_names, reporting, rollout, workdirs
+from umpjax import (
+    hparams,
+    memory,
+    policies,
+    policy_names,
+    progress,
+    reporting,
+    rollout,
+    workdirs,
+)
 from umpjax.world import WorldParams
 
 _WORLD_FIELDS = tuple(
@@ -485,42 +494,48 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     rows = []
     learned_cells = {}  # compiled learned cells, for this call only (see _COMPILED)
     total = len(plan.cells) * len(plan.policies)
-    for cell, (n, density) in enumerate(plan.cells):
-        params = plan.params(n, density)
-        for name in plan.policies:
-            record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
-            learned = policy_names.is_learned(name)
-            policy = learned_policies[name] if learned else policies.baseline(name, params)
-            result = run_cell(
-                policy,
-                params,
-                plan.seed,
-                plan.num_sims,
-                plan.chunk,
-                record_first=record,
-                cache_key=(name, plan.checkpoint) if learned else name,
-                cache=learned_cells if learned else None,
-            )
-            row = make_row(name, params, plan, result)
-            rows.append(row)
-            curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
-            log(
-                f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
-                f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
-                f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
-            )
-            if row["solver_converged"] < 1:
-                failed = round((1 - row["solver_converged"]) * plan.num_sims)
-                log(
-                    f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
-                    f"converge in {failed} of {plan.num_sims} simulations"
+    with progress.Bar("evaluation", total, 0, "cells") as bar:
+        for cell, (n, density) in enumerate(plan.cells):
+            params = plan.params(n, density)
+            for name in plan.policies:
+                record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
+                learned = policy_names.is_learned(name)
+                policy = learned_policies[name] if learned else policies.baseline(name, params)
+                result = run_cell(
+                    policy,
+                    params,
+                    plan.seed,
+                    plan.num_sims,
+                    plan.chunk,
+                    record_first=record,
+                    cache_key=(name, plan.checkpoint) if learned else name,
+                    cache=learned_cells if learned else None,
                 )
-            if record:
-                start = time.perf_counter()
-                path = reporting.write_gif(name, params, result.positions, result.goals, workdir)
-                log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
-            merged = merge_rows(earlier, rows)
-            table = reporting.write_results(merged, curves, results_config(plan, merged), workdir)
+                row = make_row(name, params, plan, result)
+                rows.append(row)
+                curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
+                log(
+                    f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
+                    f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
+                    f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
+                )
+                if row["solver_converged"] < 1:
+                    failed = round((1 - row["solver_converged"]) * plan.num_sims)
+                    log(
+                        f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
+                        f"converge in {failed} of {plan.num_sims} simulations"
+                    )
+                if record:
+                    start = time.perf_counter()
+                    path = reporting.write_gif(
+                        name, params, result.positions, result.goals, workdir
+                    )
+                    log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
+                merged = merge_rows(earlier, rows)
+                table = reporting.write_results(
+                    merged, curves, results_config(plan, merged), workdir
+                )
+                bar.update(len(rows))
 
     reporting.write_tables_and_figures(rows, curves, plan.grid, plan.world.dt, workdir)
     log("")

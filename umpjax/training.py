@@ -30,6 +30,7 @@ from umpjax import (
     memory,
     plots,
     policies,
+    progress,
     reporting,
     rollout,
     stages,
@@ -70,8 +71,9 @@ def _write_csv(path: str, history: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def _progress(stage, epoch, total, row, rate, eta):
-    shown = "  ".join(
+def _metrics_line(row) -> str:
+    """The metrics of an epoch that the progress shows."""
+    return "  ".join(
         f"{name} {row[name]:.4g}"
         for name in (
             "loss",
@@ -85,11 +87,6 @@ def _progress(stage, epoch, total, row, rate, eta):
             "collisions",
         )
         if name in row
-    )
-    print(
-        f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
-        f"{_format_duration(eta)}",
-        flush=True,
     )
 
 
@@ -211,34 +208,41 @@ def run_stage(
     writer.add_text("config", "```\n" + json.dumps(config.to_dict(), indent=2) + "\n```", epoch)
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
-    while epoch < total:
-        epochs = min(chunk, total - epoch)
-        state, metrics = learner.train_chunk(state, epochs)
-        metrics = jax.device_get(metrics)
-        diverged = _divergence(stage, epoch + epochs, metrics, state)
-        if diverged:
-            writer.close()
-            raise ValueError(
-                f"{diverged}: training diverged; stopped, and the last finite "
-                f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                f"the learning rates or change the config"
+    with progress.Bar(f"[{stage}]", total, epoch, "epochs") as bar:
+        while epoch < total:
+            epochs = min(chunk, total - epoch)
+            state, metrics = learner.train_chunk(state, epochs)
+            metrics = jax.device_get(metrics)
+            diverged = _divergence(stage, epoch + epochs, metrics, state)
+            if diverged:
+                writer.close()
+                raise ValueError(
+                    f"{diverged}: training diverged; stopped, and the last finite "
+                    f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                    f"the learning rates or change the config"
+                )
+            for i in range(epochs):
+                row = {"epoch": epoch + i + 1}
+                row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
+                history.append(row)
+                for name, value in row.items():
+                    if name != "epoch":
+                        writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
+            epoch += epochs
+            done_here += epochs
+            checkpoints.save(
+                mngr, epoch, state, {"epoch": epoch, "history": history, "upstream": upstream}
             )
-        for i in range(epochs):
-            row = {"epoch": epoch + i + 1}
-            row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
-            history.append(row)
-            for name, value in row.items():
-                if name != "epoch":
-                    writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
-        epoch += epochs
-        done_here += epochs
-        checkpoints.save(
-            mngr, epoch, state, {"epoch": epoch, "history": history, "upstream": upstream}
-        )
-        _write_csv(csv_path, history)
-        writer.flush()
-        rate = done_here / (time.time() - started)
-        _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
+            _write_csv(csv_path, history)
+            writer.flush()
+            rate = done_here / (time.time() - started)
+            shown = _metrics_line(history[-1])
+            bar.update(
+                epoch,
+                f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
+                f"{_format_duration((total - epoch) / rate)}",
+                status=shown,
+            )
     print(
         f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
         flush=True,
