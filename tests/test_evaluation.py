@@ -11,7 +11,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from umpjax import evaluation, plots, policy_names, reporting
+from umpjax import evaluation, plots, policies, policy_names, reporting
 from umpjax.world import WorldParams
 
 
@@ -94,6 +94,9 @@ def test_a_grid_writes_tables_figures_and_curves(grid):
         assert f.read().splitlines()[0] == "policy,density,N=6,N=8"
     curves = np.load(os.path.join(workdir, "coverage.npz"))
     assert curves["mean"].shape == curves["std"].shape == (4, 11)  # rows × (T+1)
+    assert curves["ci95"].shape == (4, 2, 11)  # rows × [low, high] × (T+1)
+    assert np.all(curves["ci95"][:, 0] <= curves["mean"] + 1e-12)
+    assert np.all(curves["mean"] <= curves["ci95"][:, 1] + 1e-12)
     assert list(curves["policy"]) == ["hop0"] * 4
     # The curves reproduce the rows: Σ γ^t c(t) / Σ γ^t is the discounted coverage.
     weights = 0.99 ** np.arange(11)
@@ -127,6 +130,31 @@ def test_one_simulation_has_zero_std(tmp_path):
     assert row["num_sims"] == 1
     assert row["discounted_coverage_std"] == row["collisions_std"] == 0.0
     assert row["near_collisions_std"] == 0.0
+    assert row["collisions_ci95"] == [row["collisions"]] * 2
+
+
+def test_the_intervals_are_a_seeded_bootstrap_of_the_simulations(tmp_path):
+    """Each *_ci95 field is the 2.5 and 97.5 percentiles of the means of 10,000 resamples
+    (with replacement) of the cell's simulations, drawn from default_rng(seed)."""
+    num_sims, seed = 7, 5
+    results = evaluation.evaluate(
+        tiny_config(num_sims=num_sims, seed=seed), str(tmp_path), log=lambda *a: None
+    )
+    (row,) = results["rows"]
+    params = WorldParams(n_agents=6, density=1.0, horizon=10)
+    cell = evaluation.run_cell(policies.hop0(params), params, seed, num_sims, chunk=50)
+    per_simulation = dict(cell.summary, collisions_per_100=cell.summary["collisions"] / 0.06)
+    picks = np.random.default_rng(seed).integers(0, num_sims, (10_000, num_sims))
+    for metric, values in per_simulation.items():
+        direct = np.percentile(values[picks].mean(axis=1), [2.5, 97.5])
+        np.testing.assert_allclose(row[f"{metric}_ci95"], direct, rtol=1e-12, atol=1e-12)
+        assert row[f"{metric}_ci95"][0] <= row[metric] <= row[f"{metric}_ci95"][1]
+    curves = np.load(os.path.join(tmp_path, "coverage.npz"))
+    direct = np.percentile(cell.coverage[picks].mean(axis=1), [2.5, 97.5], axis=0)
+    np.testing.assert_allclose(curves["ci95"][0], direct, rtol=1e-12, atol=1e-12)
+    table = open(os.path.join(tmp_path, "table.md")).read()
+    low, high = row["discounted_coverage_ci95"]
+    assert f"{row['discounted_coverage']:.3f} ± " in table and f"[{low:.3f}, {high:.3f}]" in table
 
 
 def test_simulation_keys_depend_on_the_cell_only():
@@ -247,7 +275,10 @@ def test_the_report_and_the_evaluation_do_not_import_the_configs_package():
 def test_plots_write_files(tmp_path):
     rng = np.random.default_rng(0)
     mean = np.linspace(0, 0.8, 21)
-    curves = {"a": (mean, 0.1 + 0 * mean), "b": (mean / 2, 0.05 + 0 * mean)}
+    curves = {
+        "a": (mean, 0.1 + 0 * mean, np.stack([mean - 0.02, mean + 0.02])),
+        "b": (mean / 2, 0.05 + 0 * mean, np.stack([mean / 2 - 0.01, mean / 2 + 0.01])),
+    }
     paths = [
         plots.plot_coverage(curves, 0.1, str(tmp_path / "c.png"), title="t"),
         plots.plot_coverage_by({"a": curves, "b": curves}, 0.1, str(tmp_path / "by.png")),

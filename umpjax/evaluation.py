@@ -34,6 +34,7 @@ from umpjax import (
     progress,
     reporting,
     rollout,
+    stats,
     workdirs,
 )
 from umpjax.world import WorldParams
@@ -399,12 +400,13 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
         "density": params.density,
         "num_sims": plan.num_sims,
     }
-    for metric in METRICS:
-        row[metric] = float(np.mean(result.summary[metric]))
-        row[f"{metric}_std"] = float(np.std(result.summary[metric]))  # over simulations
-    per_100 = result.summary["collisions"] / (params.n_agents / 100)
-    row["collisions_per_100"] = float(np.mean(per_100))
-    row["collisions_per_100_std"] = float(np.std(per_100))
+    per_simulation = dict(result.summary)
+    per_simulation["collisions_per_100"] = result.summary["collisions"] / (params.n_agents / 100)
+    for metric, values in per_simulation.items():
+        row[metric] = float(np.mean(values))
+        row[f"{metric}_std"] = float(np.std(values))  # over simulations
+    for metric, values in per_simulation.items():
+        row[f"{metric}_ci95"] = stats.bootstrap_ci95(values, plan.seed).tolist()
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))
     row["seconds"] = round(result.seconds, 3)
@@ -513,7 +515,11 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                 )
                 row = make_row(name, params, plan, result)
                 rows.append(row)
-                curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
+                curves[name, n, density] = (
+                    result.coverage.mean(0),
+                    result.coverage.std(0),
+                    stats.bootstrap_ci95(result.coverage, plan.seed),
+                )
                 log(
                     f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
                     f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "

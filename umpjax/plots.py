@@ -18,7 +18,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
 
-Curve = tuple[np.ndarray, np.ndarray]  # (mean (T+1,), std (T+1,)) of c(t)
+# (mean (T+1,), std (T+1,), 95 % interval of the mean (2, T+1)) of c(t) over simulations
+Curve = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 _MIN_ROBOT_PIXELS = 5  # animations draw robots at least this wide
 _COLORS = (
@@ -54,13 +55,16 @@ def _grid_shape(count: int) -> tuple[int, int]:
 
 
 def _draw_curves(ax, curves: Mapping[str, Curve], dt: float):
-    for color, (label, (mean, std)) in zip(_COLORS * 10, curves.items()):
-        mean, std = np.asarray(mean, float), np.asarray(std, float)
+    """Each curve: the mean, a faint ±std band (the spread of the simulations) and a
+    darker band, the 95 % interval of the mean."""
+    for color, (label, (mean, std, ci95)) in zip(_COLORS * 10, curves.items()):
+        mean, std, ci95 = (np.asarray(a, float) for a in (mean, std, ci95))
         time = dt * np.arange(mean.shape[-1])
         ax.plot(time, mean, color=color, label=label, lw=1.6)
         ax.fill_between(
-            time, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=color, alpha=0.2, lw=0
+            time, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=color, alpha=0.1, lw=0
         )
+        ax.fill_between(time, ci95[0], ci95[1], color=color, alpha=0.35, lw=0)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("coverage c(t)")
     ax.set_ylim(0, 1.02)
@@ -71,9 +75,9 @@ def _draw_curves(ax, curves: Mapping[str, Curve], dt: float):
 def plot_coverage(
     curves: Mapping[str, Curve], dt: float, path: str, title: str | None = None
 ) -> str:
-    """Fig. 3: c(t) of several policies, mean line and ±std band each.
+    """Fig. 3: c(t) of several policies, mean line, ±std band and 95 % interval band each.
 
-    curves: {label: (mean (T+1,), std (T+1,))}; dt: seconds per step.
+    curves: {label: (mean (T+1,), std (T+1,), ci95 (2, T+1))}; dt: seconds per step.
     """
     fig = _figure(6, 4)
     ax = fig.add_subplot()
@@ -93,7 +97,7 @@ def plot_coverage_by(
 ) -> str:
     """Figs. 4 and 5: one panel per policy, one c(t) curve per team size (or density).
 
-    panels: {panel title (policy): {curve label ("N=50"): (mean, std)}}.
+    panels: {panel title (policy): {curve label ("N=50"): (mean, std, ci95)}}.
     """
     rows, cols = _grid_shape(len(panels))
     fig = _figure(4.2 * cols, 3.3 * rows)

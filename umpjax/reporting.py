@@ -94,7 +94,9 @@ def row_key(row: dict) -> tuple:
 
 
 def _pm(row: dict, metric: str, digits: int) -> str:
-    return f"{row[metric]:.{digits}f} ± {row[metric + '_std']:.{digits}f}"
+    """'mean ± std [low, high]': the 95 % interval of the mean (docs/design.md §14)."""
+    mean, std, (low, high) = row[metric], row[metric + "_std"], row[metric + "_ci95"]
+    return f"{mean:.{digits}f} ± {std:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 _TABLE_METRICS = (  # (column, metric, paper key, digits)
@@ -106,8 +108,9 @@ _TABLE_METRICS = (  # (column, metric, paper key, digits)
 
 
 def format_table(rows: Sequence[dict]) -> str:
-    """Markdown table of all rows, mean ± std over simulations; a paper column beside each
-    metric for which some row has the paper's number."""
+    """Markdown table of all rows, mean ± std over simulations and the 95 % bootstrap
+    interval of the mean; a paper column beside each metric for which some row has the
+    paper's number."""
     head = ["policy", "N", "ρ", "sims"]
     for column, _, paper, _ in _TABLE_METRICS:
         head += [column] + (["paper"] if any(paper in row for row in rows) else [])
@@ -145,8 +148,14 @@ def grid_values(rows: Sequence[dict], grid: Grid, name: str, metric: str) -> np.
 def write_grid_tables(
     rows: Sequence[dict], grid: Grid, workdir: str, stem: str, metric: str, title: str, digits: int
 ) -> None:
-    """`stem`.md (one table per policy, rows ρ, columns N, mean ± std) and `stem`.csv."""
-    md = [f"# {title}", "", "Mean ± std over simulations; rows ρ (robots/m²), columns N."]
+    """`stem`.md (one table per policy, rows ρ, columns N, mean ± std [95 % interval]) and
+    `stem`.csv (the means)."""
+    md = [
+        f"# {title}",
+        "",
+        "Mean ± std over simulations [95 % bootstrap interval of the mean]; rows ρ "
+        "(robots/m²), columns N.",
+    ]
     with open(os.path.join(workdir, f"{stem}.csv"), "w", newline="") as f:
         out = csv.writer(f)
         out.writerow(["policy", "density"] + [f"N={n}" for n in grid.n_agents])
@@ -185,7 +194,8 @@ def write_figures(
 ) -> list[str]:
     """Fig. 3 for the N=100, ρ=1 cell (or the closest), Figs. 4–6 for grids.
 
-    curves: (policy, N, ρ) -> (mean, std) of c(t) over simulations, each `(T+1,)`.
+    curves: (policy, N, ρ) -> (mean, std, ci95) of c(t) over simulations, `(T+1,)` each
+    and ci95 `(2, T+1)`.
     """
     n0, d0 = _closest(grid.n_agents, 100), _closest(grid.densities, 1.0)
     written = [
@@ -303,8 +313,9 @@ def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str
             policy=np.array([r["policy"] for r in rows]),
             n_agents=np.array([r["n_agents"] for r in rows]),
             density=np.array([r["density"] for r in rows]),
-            mean=np.stack([mean for mean, _ in cells]),
-            std=np.stack([std for _, std in cells]),
+            mean=np.stack([mean for mean, _, _ in cells]),
+            std=np.stack([std for _, std, _ in cells]),
+            ci95=np.stack([ci95 for _, _, ci95 in cells]),
             time=world["dt"] * np.arange(world["horizon"] + 1),
         )
     os.replace(path + ".tmp", path)
@@ -321,12 +332,17 @@ def load_results(workdir: str) -> dict:
 
 
 def load_curves(workdir: str) -> dict:
-    """(policy, N, ρ) -> (mean, std) of c(t), from `workdir`/coverage.npz."""
+    """(policy, N, ρ) -> (mean, std, ci95) of c(t), from `workdir`/coverage.npz."""
     data = np.load(os.path.join(workdir, "coverage.npz"))
     return {
-        (str(p), int(n), float(d)): (m, s)
-        for p, n, d, m, s in zip(
-            data["policy"], data["n_agents"], data["density"], data["mean"], data["std"]
+        (str(p), int(n), float(d)): (m, s, c)
+        for p, n, d, m, s, c in zip(
+            data["policy"],
+            data["n_agents"],
+            data["density"],
+            data["mean"],
+            data["std"],
+            data["ci95"],
         )
     }
 
