@@ -1,0 +1,112 @@
+"""The world as an environment in the shape JAX RL libraries use (gymnax, JaxMARL), without
+depending on them (docs/design.md §18):
+
+    env = Env(WorldParams(n_agents=20))
+    observations, state = env.reset(key)
+    observations, state, rewards, dones, info = env.step(key, state, actions)
+
+Built on `world.reset`, `world.step` and `world.sense` (not a second simulator): the
+observations are `world.Sensing` (each robot's 2(1 + 2k) numbers and its k nearest robots
+and goals, §4), the actions (N, 2) velocities clipped to u_max (eq. 4), the rewards the
+per-robot reward of eq. 17 that TD3 learns from (§10). `Env` is a frozen, hashable
+dataclass, so `reset` and `step` are pure functions that `jax.jit` and `jax.vmap` take.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from umpjax import hparams, metrics, policies, rollout, world
+from umpjax.world import Sensing, WorldParams
+
+
+class Spec(NamedTuple):
+    """Shape, dtype and bounds of an array (the bounds inclusive; ±inf when unbounded)."""
+
+    shape: tuple[int, ...]
+    dtype: Any
+    low: float
+    high: float
+
+
+class EnvState(NamedTuple):
+    """world: the simulation (`world.State`, its step count `t`); lsap: the LSAP of it,
+    which the reward of eq. 17 needs, kept to warm-start the next step's solve."""
+
+    world: world.State
+    lsap: policies.LsapCarry
+
+
+_TD3 = hparams.TD3Params()
+
+
+@dataclasses.dataclass(frozen=True)
+class Env:
+    """N robots and N goals in a w × w square, T steps (`params`, docs/design.md §3).
+
+    alpha, beta: eq. 17, r_i = exp(−d_i²/β²) − α·p_i(t) with d_i the distance of robot i
+    to its goal in the LSAP of the state after the step (the RL config's defaults);
+    warm_eps_start: the first ε of that LSAP's warm-started solve (§6).
+    """
+
+    params: WorldParams = WorldParams()
+    alpha: float = _TD3.alpha
+    beta: float = _TD3.beta
+    warm_eps_start: float | None = hparams.RunParams().expert_warm_eps_start
+
+    @property
+    def num_agents(self) -> int:
+        return self.params.n_agents
+
+    def observation_spec(self) -> Sensing:
+        """A `Spec` per field of the observations `world.Sensing`."""
+        n, k = self.params.n_agents, self.params.k
+        return Sensing(
+            observation=Spec((n, self.params.obs_dim), jnp.float32, -jnp.inf, jnp.inf),
+            neighbors=Spec((n, k), jnp.int32, 0, n - 1),
+            nearest_goals=Spec((n, k), jnp.int32, 0, n - 1),
+        )
+
+    def action_spec(self) -> Spec:
+        """(N, 2) velocities; a velocity of norm over u_max is scaled down to u_max (eq. 4),
+        so the box [−u_max, u_max]² holds every action that is applied as given and more."""
+        u_max = self.params.max_speed
+        return Spec((self.params.n_agents, 2), jnp.float32, -u_max, u_max)
+
+    def reset(self, key: jax.Array) -> tuple[Sensing, EnvState]:
+        """A fresh world (`world.reset`: separated robots and goals), t = 0."""
+        state = world.reset(key, self.params)
+        return world.sense(state, self.params), EnvState(state, policies.lsap_solve(state, None))
+
+    def step(
+        self, key: jax.Array, state: EnvState, actions: jax.Array
+    ) -> tuple[Sensing, EnvState, jax.Array, jax.Array, dict]:
+        """One step of eq. 5 with `actions` (N, 2).
+
+        Returns (observations, state, rewards (N,) of eq. 17, dones (N,) True from
+        t = T on, info). info: `coverage` c(t) (eq. 7), `collisions` and `near_collisions`
+        (robot pairs closer than 2R and 4R, §5) of the new state, and `solver_converged`,
+        every LSAP solve of the episode so far converged. The key is the API's: the
+        dynamics are deterministic. There is no automatic reset: after T steps call
+        `reset`.
+        """
+        del key
+        params = self.params
+        after = world.step(state.world, actions, params)
+        lsap = policies.lsap_solve(after, state.lsap, self.warm_eps_start)
+        rewards = metrics.reward(
+            after.positions, after.goals, lsap.assignment, params.radius, self.alpha, self.beta
+        )
+        coverage, collisions, near_collisions = rollout.scores(after, params)
+        info = {
+            "coverage": coverage,
+            "collisions": collisions,
+            "near_collisions": near_collisions,
+            "solver_converged": lsap.converged,
+        }
+        dones = jnp.full((params.n_agents,), after.t >= params.horizon)
+        return world.sense(after, params), EnvState(after, lsap), rewards, dones, info
