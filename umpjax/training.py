@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import sys
 import time
@@ -205,7 +204,7 @@ def run_stage(
         return state.policy_params
 
     writer = SummaryWriter(os.path.join(logdir, stage))
-    writer.add_text("config", "```\n" + json.dumps(config.to_dict(), indent=2) + "\n```", epoch)
+    writer.add_text("config", "```\n" + config.to_json_best_effort(indent=2) + "\n```", epoch)
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
     with progress.Bar(f"[{stage}]", total, epoch, "epochs") as bar:
