@@ -405,7 +405,7 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
     for metric, values in per_simulation.items():
         row[metric] = float(np.mean(values))
         row[f"{metric}_std"] = float(np.std(values))  # over simulations
-    for metric, values in per_simulation.items():
+    for metric, values in per_simulation.items():  # after the means: the core stays first
         row[f"{metric}_ci95"] = stats.bootstrap_ci95(values, plan.seed).tolist()
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))

@@ -94,7 +94,8 @@ def write_report(
         _image(
             os.path.join(out, "table1", "coverage.png"),
             out,
-            "Fig. 3: coverage c(t), mean ± std over simulations",
+            "Fig. 3: coverage c(t), mean, ± std over simulations (faint) and the 95 % "
+            "interval of the mean (dark)",
         ),
         "## Table II: collisions per 100 robots\n",
         read("grid", "table2.md"),
