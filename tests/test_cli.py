@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 
+import jax
 import pytest
 from test_evaluation import BAD_EVALUATION_FIELDS, tiny_config as evaluation_config
 from test_hparams import BAD_TRAINING_FIELDS, with_field
@@ -113,6 +114,9 @@ COMMANDS = [
 
 def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
     before = _listing(existing_workdir)
+    # The compile cache this process uses, or off where it could not be written (its
+    # warning would be a second line).
+    env = os.environ | {cli.COMPILE_CACHE_ENV: jax.config.jax_compilation_cache_dir or "off"}
     runs = []
     for args, cwd, _ in COMMANDS:  # all at once: each pays for starting JAX
         script = os.path.join(ROOT, args[0])
@@ -120,6 +124,7 @@ def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
             subprocess.Popen(
                 [sys.executable, script, *args[1:], f"--workdir={existing_workdir}"],
                 cwd=str(tmp_path) if cwd else ROOT,
+                env=env,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
