@@ -45,14 +45,16 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The shipped policy (pretrained/cpu): the quick IL at N = 50 (the GNN is size-free;
     the expert's solves are cheaper, so twice the trajectories fit), then the APG stage
-    instead of TD3 (docs/experiments.md compares them)."""
+    instead of TD3, with collisions weighed alike at every step, as Table I counts them
+    (docs/experiments.md compares the variants)."""
     config = quick(config)
     config.stages = "il,apg"
     config.world.n_agents = 50
     config.il.update(trajectories=32, batch_size=32)
     config.apg.update(
-        epochs=150,
+        epochs=200,
         collision_weight=5.0,
+        collision_gamma=1.0,
         safe_distance=0.25,
         learning_rate_final=1e-5,
         average_epochs=20,

@@ -24,4 +24,4 @@ def test_shipped_policy_loads_and_covers_goals_at_another_team_size():
     assert np.all(np.asarray(traj.coverage[:, -1]) > np.asarray(traj.coverage[:, 0]))
     assert np.all(np.isfinite(np.asarray(scores["discounted_coverage"])))
     _, _, record = trained.load_actor_params(SHIPPED, "apg")
-    assert record["epoch"] == 150
+    assert record["epoch"] == 200
