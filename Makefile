@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WORKDIR ?= runs/demo
 
-.PHONY: install demo lint test test-fast bench paper clean
+.PHONY: install demo lint test test-fast bench gpu-check paper clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
 	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
 	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
+
+# On an accelerator machine: devices, solver, rollout and training timings (<= 8 min), as
+# JSON in benchmarks/results/gpu_check.json; `--quick` (toy sizes) is its CPU test.
+gpu-check: $(STAMP)
+	$(PY) benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json
 
 # Every table and figure of the paper from the checkpoints of WORKDIR, and a report, in
 # runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified).
