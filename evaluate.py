@@ -16,12 +16,14 @@ from umpjax import cli, evaluation
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
 cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
+cli.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    cli.initialize_distributed()  # several processes: one run (README, "Scaling out")
     logging.set_verbosity(logging.ERROR)  # orbax logs every file it reads at INFO
     evaluation.evaluate(flags.FLAGS.config, _WORKDIR.value)
 

@@ -24,12 +24,14 @@ flags.DEFINE_bool(
     "Let a rerun of a workdir change the fields that only set how often it logs "
     "and checkpoints (umpjax.hparams.LOGGING_FIELDS).",
 )
+cli.define_distributed_flags()
 flags.mark_flags_as_required(["workdir"])
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    cli.initialize_distributed()  # several processes: one run (README, "Scaling out")
     logging.set_verbosity(logging.ERROR)  # orbax logs every file it writes at INFO
     train_and_evaluate(
         flags.FLAGS.config, flags.FLAGS.workdir, allow_config_change=flags.FLAGS.allow_config_change

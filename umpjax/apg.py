@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import gnn
+from umpjax import devices, gnn
 from umpjax.hparams import APGParams, NetworkParams
 from umpjax.imitation import cosine_schedule, tail_average
 from umpjax.rollout import evaluate_actor
@@ -177,6 +177,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
         worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key, apg.trajectories))
+        worlds = devices.split(worlds)  # the windows' simulations split over the devices
         (train_state, _), terms = jax.lax.scan(update, (state.actor, worlds), None, length=windows)
         policy_params = tail_average(
             state.policy_params, train_state.params, state.epoch + 1, apg.epochs, apg.average_epochs
@@ -186,7 +187,8 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         return APGState(train_state, policy_params, key, state.epoch + 1), metrics
 
     def train_chunk(state: APGState, epochs: int):
-        return jax.lax.scan(epoch, state, None, length=epochs)
+        # State and metrics whole on every device (and process): each can read them.
+        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
 
     return APGLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)

@@ -23,6 +23,7 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
+from umpjax import devices
 from umpjax.hparams import STAGE_PARAMS
 
 STAGES = tuple(STAGE_PARAMS)  # pipeline order
@@ -38,6 +39,16 @@ def stage_dir(workdir: str, stage: str) -> str:
 
 def policy_dir(workdir: str, stage: str) -> str:
     return os.path.join(os.path.abspath(workdir), "policies", stage)
+
+
+def seed_workdirs(workdir: str, config) -> list[str]:
+    """Where each seed of a training config (`seed`, `num_seeds`) keeps its checkpoints,
+    logs and config: `workdir` itself for one seed, else `workdir/seed_<seed>` for each of
+    `num_seeds` consecutive seeds (each a one-seed workdir of its own)."""
+    seeds = config.get("num_seeds", 1)
+    if seeds == 1:
+        return [workdir]
+    return [os.path.join(workdir, f"seed_{config['seed'] + i}") for i in range(seeds)]
 
 
 def has_checkpoint(workdir: str, stage: str) -> bool:
@@ -81,6 +92,12 @@ def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> N
     mngr.wait_until_finished()
 
 
+def _target(like: Any) -> Any:
+    """The abstract tree orbax restores into: `like`'s shapes and dtypes, whole on every
+    device, whatever devices the checkpoint was written from."""
+    return devices.replicated(jax.tree.map(ocp.utils.to_shape_dtype_struct, like))
+
+
 def _restore_step(mngr: ocp.CheckpointManager, abstract: Any, epoch: int):
     restored = mngr.restore(
         epoch,
@@ -114,7 +131,7 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, wa
     tried. ValueError in one line when no step can be read, or when the steps hold a state
     of another shape (another version or config).
     """
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    abstract = _target(like)
     steps = [epoch] if epoch is not None else sorted(mngr.all_steps(), reverse=True)
     failures = []
     for step in steps:
@@ -204,7 +221,7 @@ def restore_policy(workdir: str, stage: str, like: Any) -> tuple[Any, dict]:
     """(params shaped like the pytree `like`, record) of `stage`'s exported policy."""
     params = ocp.StandardCheckpointer().restore(
         os.path.join(policy_dir(workdir, stage), "params"),
-        jax.tree.map(ocp.utils.to_shape_dtype_struct, like),
+        _target(like),
     )
     with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
         return params, json.load(f)

@@ -5,6 +5,7 @@ traceback.
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 
@@ -45,6 +46,48 @@ def define_config_file(name: str, default: str | None, help_string: str, **kwarg
         return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
     except (AttributeError, KeyError) as error:
         sys.exit(f"error: {_unknown_field(sys.argv, error)}")
+
+
+def define_distributed_flags() -> None:
+    """The flags of a multi-process run (`initialize_distributed`)."""
+    flags.DEFINE_string(
+        "coordinator_address",
+        None,
+        "HOST:PORT of process 0 in a multi-process run (default: $JAX_COORDINATOR_ADDRESS; "
+        "none: one process)",
+    )
+    flags.DEFINE_integer(
+        "num_processes", None, "processes of the run (default: $JAX_NUM_PROCESSES, or 1)"
+    )
+    flags.DEFINE_integer(
+        "process_id", None, "this process, 0..num_processes-1 (default: $JAX_PROCESS_ID, or 0)"
+    )
+    flags.DEFINE_integer(
+        "distributed_timeout", 300, "seconds to wait for every process to join the coordinator"
+    )
+
+
+def _flag_or_env(name: str, env: str, default: int) -> int:
+    value = getattr(flags.FLAGS, name)
+    if value is not None:
+        return value
+    try:
+        return int(os.environ.get(env, default))
+    except ValueError:
+        raise ValueError(f"{env}={os.environ[env]!r}: must be an integer") from None
+
+
+def initialize_distributed() -> None:
+    """Joins a multi-process run (`umpjax.devices.initialize`) when the flags of
+    `define_distributed_flags` or the environment name a coordinator; call it first."""
+    from umpjax import devices
+
+    devices.initialize(
+        flags.FLAGS.coordinator_address or os.environ.get("JAX_COORDINATOR_ADDRESS", ""),
+        _flag_or_env("num_processes", "JAX_NUM_PROCESSES", 1),
+        _flag_or_env("process_id", "JAX_PROCESS_ID", 0),
+        flags.FLAGS.distributed_timeout,
+    )
 
 
 def parse_flags(argv):

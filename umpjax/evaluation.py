@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import tempfile
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -26,7 +27,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from umpjax import hparams, memory, policies, policy_names, reporting, rollout, workdirs
+from umpjax import devices, hparams, memory, policies, policy_names, reporting, rollout, workdirs
 from umpjax.world import WorldParams
 
 _WORLD_FIELDS = tuple(
@@ -196,18 +197,27 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
                 f"{getattr(trained, field)!r}"
             )
     stages = {}
+    first_seed = seed_workdirs(checkpoint)[0]
     for name in learned:
         try:
-            stages[name] = policy_names.LEARNED[name] or checkpoints.latest_stage(checkpoint)
+            stages[name] = policy_names.LEARNED[name] or checkpoints.latest_stage(first_seed)
         except FileNotFoundError as error:
             raise ValueError(str(error)) from None
-        if not checkpoints.has_policy(checkpoint, stages[name]):
+        if not checkpoints.has_policy(first_seed, stages[name]):
             raise ValueError(
                 f"checkpoint={checkpoint!r}: policy {name} needs a "
                 f"'{stages[name]}' checkpoint, and there is none under "
-                f"{checkpoints.stage_dir(checkpoint, stages[name])}"
+                f"{checkpoints.stage_dir(first_seed, stages[name])}"
             )
     return stages
+
+
+def seed_workdirs(checkpoint: str) -> list[str]:
+    """The one-seed workdirs of a training workdir: itself, or its `seed_<seed>` ones when
+    it was trained with `num_seeds` > 1 (docs/design.md §17)."""
+    from umpjax import checkpoints
+
+    return checkpoints.seed_workdirs(checkpoint, checkpoints.read_config(checkpoint))
 
 
 def parse_config(config) -> Plan:
@@ -260,13 +270,15 @@ def parse_config(config) -> Plan:
 
 
 def load_learned(plan: Plan) -> dict:
-    """Learned policy name -> its `Policy`, loaded before any cell runs (a checkpoint that
-    cannot be read, or holds non-finite parameters, is refused before any work)."""
+    """Learned policy name -> its `Policy` of each seed of the checkpoint, loaded before any
+    cell runs (a checkpoint that cannot be read, or holds non-finite parameters, is refused
+    before any work)."""
     from umpjax import trained
 
     try:
         return {
-            name: trained.load_policy(plan.checkpoint, stage) for name, stage in plan.stages.items()
+            name: [trained.load_policy(d, stage) for d in seed_workdirs(plan.checkpoint)]
+            for name, stage in plan.stages.items()
         }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
@@ -281,9 +293,11 @@ def cell_keys(seed: int, n_agents: int, density: float, count: int) -> jax.Array
 
 
 def _chunks(num_sims: int, chunk: int) -> tuple[int, int]:
-    """(number of calls, sims per call): equal calls, so the cell compiles once."""
+    """(number of calls, sims per call): equal calls, so the cell compiles once, each a
+    multiple of the device count (the simulations split over the devices; the extra ones
+    of the last call are run and dropped)."""
     calls = math.ceil(num_sims / chunk)
-    return calls, math.ceil(num_sims / calls)
+    return calls, devices.round_up(math.ceil(num_sims / calls))
 
 
 @dataclasses.dataclass
@@ -297,6 +311,33 @@ class CellResult:
     compile_seconds: float
     positions: np.ndarray | None = None  # (T+1, N, 2) of simulation 0, if recorded
     goals: np.ndarray | None = None  # (N, 2) of simulation 0, if recorded
+    seed_means: dict | None = None  # METRICS -> (seeds,): each seed's mean, if several
+
+
+def pool_seeds(results: Sequence[CellResult]) -> CellResult:
+    """The cell of several seeds' policies as one: their simulations side by side (S·sims),
+    each seed's means kept (`seed_means`); one seed's result unchanged."""
+    if len(results) == 1:
+        return results[0]
+    first = results[0]
+    return CellResult(
+        {m: np.concatenate([r.summary[m] for r in results]) for m in METRICS},
+        np.concatenate([r.coverage for r in results]),
+        np.concatenate([r.policy_ok for r in results]),
+        sum(r.seconds for r in results),
+        sum(r.compile_seconds for r in results),
+        first.positions,
+        first.goals,
+        {m: np.array([np.mean(r.summary[m]) for r in results]) for m in METRICS},
+    )
+
+
+def seed_interval(means: np.ndarray) -> list[float]:
+    """The 95 % t-interval of the mean over seeds of their means (S >= 2)."""
+    from scipy import stats  # a dependency of jax
+
+    half = stats.t.ppf(0.975, len(means) - 1) * np.std(means, ddof=1) / np.sqrt(len(means))
+    return [float(np.mean(means) - half), float(np.mean(means) + half)]
 
 
 # Compiled cells, keyed by (policy name, its source, the cell's shape). Policies do not
@@ -312,21 +353,23 @@ def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
 
     def simulate(keys, width):
         trajectory = rollout.rollout_batch(
-            policy, keys, shape_params, record_positions=record, width=width
+            policy, devices.split(keys), shape_params, record_positions=record, width=width
         )
         first = (trajectory.positions[0], trajectory.goals[0]) if record else None
-        return (
+        outputs = (
             rollout.summarize(trajectory, shape_params),
             trajectory.coverage,
             trajectory.feasible,
             trajectory.policy_ok,
-        ), first
+        )
+        return devices.replicate((outputs, first))
 
     full_key = (cache_key, shape_params, keys.shape[0], record)
     if cache_key is not None and full_key in cache:
         return cache[full_key], 0.0
     start = time.perf_counter()
-    compiled = jax.jit(simulate).lower(keys, jnp.float32(params.width)).compile()
+    width = devices.replicated(jnp.float32(params.width))
+    compiled = jax.jit(simulate).lower(keys, width).compile()
     if cache_key is not None:
         cache[full_key] = compiled
     return compiled, time.perf_counter() - start
@@ -349,11 +392,11 @@ def run_cell(
     `cache` (default: the module's cache of baselines).
     """
     calls, size = _chunks(num_sims, chunk)
-    keys = cell_keys(seed, params.n_agents, params.density, calls * size)
+    keys = devices.replicated(cell_keys(seed, params.n_agents, params.density, calls * size))
     compiled, compile_seconds = _compiled_cell(
         policy, params, keys[:size], record_first, cache_key, _COMPILED if cache is None else cache
     )
-    width = jnp.float32(params.width)
+    width = devices.replicated(jnp.float32(params.width))
     start = time.perf_counter()
     outputs, first = [], None
     for i in range(calls):
@@ -398,6 +441,11 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
     row["collisions_per_100_std"] = float(np.std(per_100))
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))
+    if result.seed_means is not None:  # several seeds: means pooled over their simulations
+        row["num_seeds"] = len(result.seed_means[METRICS[0]])
+        for metric, means in result.seed_means.items():
+            row[f"{metric}_seeds"] = [float(m) for m in means]
+            row[f"{metric}_seed_ci95"] = seed_interval(means)
     row["seconds"] = round(result.seconds, 3)
     row["compile_seconds"] = round(result.compile_seconds, 3)
     label = policy_names.paper_label(name, plan.stages.get(name))
@@ -463,7 +511,8 @@ def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
 
 
 def _print(*args):
-    print(*args, flush=True)
+    if devices.is_writer():  # every process of a multi-process run evaluates
+        print(*args, flush=True)
 
 
 def evaluate(config, workdir: str, log=_print) -> dict:
@@ -476,8 +525,13 @@ def evaluate(config, workdir: str, log=_print) -> dict:
     """
     plan = parse_config(config)
     learned_policies = load_learned(plan)
-    with workdirs.lock(workdir):
-        return _evaluate(plan, learned_policies, workdir, log)
+    with workdirs.lock(workdir, hold=devices.is_writer()):
+        if devices.is_writer():
+            return _evaluate(plan, learned_policies, workdir, log)
+        # The other processes of a multi-process run compute the same cells with process 0
+        # and write nothing of their own.
+        with tempfile.TemporaryDirectory() as scratch:
+            return _evaluate(plan, learned_policies, scratch, log)
 
 
 def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
@@ -490,16 +544,21 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
         for name in plan.policies:
             record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
             learned = policy_names.is_learned(name)
-            policy = learned_policies[name] if learned else policies.baseline(name, params)
-            result = run_cell(
-                policy,
-                params,
-                plan.seed,
-                plan.num_sims,
-                plan.chunk,
-                record_first=record,
-                cache_key=(name, plan.checkpoint) if learned else name,
-                cache=learned_cells if learned else None,
+            seeds = learned_policies[name] if learned else [policies.baseline(name, params)]
+            result = pool_seeds(
+                [
+                    run_cell(
+                        policy,
+                        params,
+                        plan.seed,
+                        plan.num_sims,
+                        plan.chunk,
+                        record_first=record and i == 0,
+                        cache_key=(name, plan.checkpoint, i) if learned else name,
+                        cache=learned_cells if learned else None,
+                    )
+                    for i, policy in enumerate(seeds)
+                ]
             )
             row = make_row(name, params, plan, result)
             rows.append(row)
@@ -508,12 +567,19 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                 f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
                 f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
                 f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
+                + (
+                    f" · {row['num_seeds']} seeds, C 95% interval {{:.3f}}–{{:.3f}}".format(
+                        *row["discounted_coverage_seed_ci95"]
+                    )
+                    if "num_seeds" in row
+                    else ""
+                )
             )
             if row["solver_converged"] < 1:
-                failed = round((1 - row["solver_converged"]) * plan.num_sims)
+                failed = round((1 - row["solver_converged"]) * len(result.policy_ok))
                 log(
                     f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
-                    f"converge in {failed} of {plan.num_sims} simulations"
+                    f"converge in {failed} of {len(result.policy_ok)} simulations"
                 )
             if record:
                 start = time.perf_counter()

@@ -93,6 +93,11 @@ class Block:
     # The stage whose exported policy a stage starts from (None: from scratch).
     starts_from: ClassVar[str | None] = None
 
+    def split_batches(self) -> dict[str, int]:
+        """Qualified field -> size of each batch the stage splits over the devices
+        (docs/design.md §17)."""
+        return {}
+
     def __post_init__(self):
         for field in dataclasses.fields(self):
             field.metadata["check"](self._qualified(field.name), getattr(self, field.name))
@@ -194,6 +199,10 @@ class ILParams(Block):
             f"one batch) or divide il.trajectories={self.trajectories}",
         )
 
+    def split_batches(self):
+        group = "il.rollout_group" if self.rollout_group else "il.trajectories"
+        return {group: self.rollout_group or self.trajectories, "il.batch_size": self.batch_size}
+
     @classmethod
     def _migrate(cls, values):
         # Before learning_rate_final existed the rate was constant.
@@ -247,6 +256,9 @@ class TD3Params(Block):
             f"policy_delay critic updates, at least once an epoch)",
         )
 
+    def split_batches(self):
+        return {"rl.trajectories": self.trajectories, "rl.batch_size": self.batch_size}
+
 
 @dataclasses.dataclass(frozen=True)
 class APGParams(Block):
@@ -280,6 +292,9 @@ class APGParams(Block):
             f"last epoch's parameters) and apg.epochs={self.epochs}",
         )
 
+    def split_batches(self):
+        return {"apg.trajectories": self.trajectories}
+
 
 @dataclasses.dataclass(frozen=True)
 class RunParams(Block):
@@ -294,6 +309,16 @@ class RunParams(Block):
     # The expert re-solves states that the GNN visited: start each warm solve at ε = 0.01 m
     # (see umpjax.policies.lsap_solve); the result is still ε_final-optimal.
     expert_warm_eps_start: float = _field(0.01, _number(0.0, low_open=True))
+    # Independent seeds seed, seed + 1, ... trained side by side in one compiled program
+    # (vmap over a seed axis), each in its own `seed_<seed>` workdir (docs/design.md §17).
+    num_seeds: int = _field(1, _COUNT)
+
+    def _check_fields(self):
+        _require(
+            self.seed + self.num_seeds <= SEED_LIMIT,
+            f"num_seeds={self.num_seeds!r}: seeds {self.seed}..{self.seed + self.num_seeds - 1} "
+            f"pass {SEED_LIMIT - 1}, the largest seed",
+        )
 
 
 # Stage name (its key in the config and in checkpoints.STAGES) -> its block.

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import buffer, gnn, policies
+from umpjax import buffer, devices, gnn, policies
 from umpjax.hparams import ILParams, NetworkParams
 from umpjax.rollout import evaluate_actor, unroll
 from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense
@@ -132,7 +132,8 @@ def collect(
 
     keys = jax.random.split(key, trajectories)
     group = group or trajectories
-    samples = jax.lax.map(jax.vmap(one), keys.reshape(-1, group, *keys.shape[1:]))
+    keys = devices.split(keys.reshape(-1, group, *keys.shape[1:]), axis=1)
+    samples = jax.lax.map(jax.vmap(one), keys)
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[3:]), samples)
 
 
@@ -169,7 +170,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         train_state, replay = carry
         if il.velocity_dropout > 0.0:
             key, dropout_key = jax.random.split(key)
-        batch = buffer.sample(replay, key, il.batch_size)
+        batch = devices.split(buffer.sample(replay, key, il.batch_size))
         if il.velocity_dropout > 0.0:
             batch = drop_velocity(batch, dropout_key, il.velocity_dropout)
         loss, grads = jax.value_and_grad(imitation_loss, argnums=1)(
@@ -203,7 +204,8 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         return ILState(train_state, policy_params, replay, key, state.epoch + 1), metrics
 
     def train_chunk(state: ILState, epochs: int):
-        return jax.lax.scan(epoch, state, None, length=epochs)
+        # State and metrics whole on every device (and process): each can read them.
+        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
 
     return ImitationLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)

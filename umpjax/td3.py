@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import buffer, gnn, metrics, policies
+from umpjax import buffer, devices, gnn, metrics, policies
 from umpjax.hparams import NetworkParams, TD3Params
 from umpjax.rollout import evaluate_actor, unroll
 from umpjax.world import State, WorldParams, clip_speed, observe, reset, step
@@ -159,7 +159,7 @@ def collect(
             driver, state, noise_key, world, world.horizon, record, policies.lsap_solve(state, None)
         )[1]
 
-    transitions = jax.vmap(one)(jax.random.split(key, rl.trajectories))
+    transitions = jax.vmap(one)(devices.split(jax.random.split(key, rl.trajectories)))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
 
 
@@ -216,7 +216,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
 
     def update(state: TD3State, key):
         sample_key, noise_key = jax.random.split(key)
-        batch = buffer.sample(state.buffer, sample_key, rl.batch_size)
+        batch = devices.split(buffer.sample(state.buffer, sample_key, rl.batch_size))
         graph = observe(batch.positions, batch.goals, batch.velocity, world)
         action = batch.action.reshape(-1, 2)
         before = State(
@@ -318,6 +318,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         return state._replace(epoch=state.epoch + 1), scores
 
     def train_chunk(state: TD3State, epochs: int):
-        return jax.lax.scan(epoch, state, None, length=epochs)
+        # State and metrics whole on every device (and process): each can read them.
+        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
 
     return TD3Learner(actor, critic, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))

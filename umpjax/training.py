@@ -15,10 +15,11 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from umpjax import checkpoints, finite, hparams, memory, plots, stages, trained, workdirs
+from umpjax import checkpoints, devices, finite, hparams, memory, plots, stages, trained, workdirs
 from umpjax.tensorboard import SummaryWriter
 from umpjax.world import WorldParams
 
@@ -31,6 +32,12 @@ def stage_key(seed: int, stage: str) -> jax.Array:
     """The PRNG key a stage starts from: the seed folded with the stage's index in
     `checkpoints.STAGES`, so every stage draws its own numbers."""
     return jax.random.fold_in(jax.random.PRNGKey(seed), checkpoints.STAGES.index(stage))
+
+
+def _print(*args, **kwargs) -> None:
+    """`print` on process 0 only: every process of a multi-process run runs this loop."""
+    if devices.is_writer():
+        print(*args, **kwargs)
 
 
 def _format_duration(seconds: float) -> str:
@@ -67,7 +74,7 @@ def _progress(stage, epoch, total, row, rate, eta):
         )
         if name in row
     )
-    print(
+    _print(
         f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
         f"{_format_duration(eta)}",
         flush=True,
@@ -100,6 +107,35 @@ def _check_upstream(stage: str, workdir: str, recorded, upstream) -> None:
         )
 
 
+def _stack(trees: list):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _seed_slice(tree, index: int | None):
+    return tree if index is None else jax.tree.map(lambda x: x[index], tree)
+
+
+def _restore(mngrs: list, likes: list, stage: str, workdir: str, upstream):
+    """(states, histories) of every seed at the newest epoch all of them reached (a run
+    killed between two seeds' saves left one seed a chunk ahead); (None, None) when some
+    seed has no checkpoint yet (the others' first steps are deleted and written again)."""
+    if any(mngr.latest_step() is None for mngr in mngrs):
+        for mngr in mngrs:
+            checkpoints.discard_after(mngr, 0)
+        return None, None
+    restored = [checkpoints.restore(mngr, like) for mngr, like in zip(mngrs, likes)]
+    epoch = min(record["epoch"] for _, record in restored)
+    restored = [
+        (state, record) if record["epoch"] == epoch else checkpoints.restore(mngr, like, epoch)
+        for (state, record), mngr, like in zip(restored, mngrs, likes)
+    ]
+    for mngr, (_, record) in zip(mngrs, restored):
+        checkpoints.discard_after(mngr, epoch)
+        _check_upstream(stage, workdir, record.get("upstream"), upstream)
+    _print(f"[{stage}] resumed from epoch {epoch} in {workdir}", flush=True)
+    return [state for state, _ in restored], [record["history"] for _, record in restored]
+
+
 def run_stage(
     config,
     stage: str,
@@ -111,6 +147,11 @@ def run_stage(
     """Trains one stage to its last epoch, resuming from its newest intact checkpoint.
     Returns the params of the policy it exports.
 
+    With `config.num_seeds` = S > 1, the S seeds train side by side: their learner states
+    are stacked on a leading seed axis and every chunk is one compiled `vmap` of the
+    stage's chunk; each seed checkpoints and logs into its own `seed_<seed>` workdir
+    (`checkpoints.seed_workdirs`), `init_actor_params` and the result are stacked too.
+
     upstream: {'stage', 'epoch'} of the checkpoint `init_actor_params` come from; recorded
     with every checkpoint, and a resumed stage refuses another upstream. Stops with a
     one-line ValueError at the first chunk whose metrics or parameters are not finite,
@@ -118,62 +159,101 @@ def run_stage(
     """
     learner = stages.make_stage(config, stage, world)
     total = learner.epochs
-    state = learner.init(stage_key(config.seed, stage), init_actor_params)
-    mngr = checkpoints.manager(workdir, stage)
-    history: list[dict] = []
-    if mngr.latest_step() is not None:
-        state, record = checkpoints.restore(mngr, state)
-        checkpoints.discard_after(mngr, record["epoch"])
-        _check_upstream(stage, workdir, record.get("upstream"), upstream)
-        history = record["history"]
-        print(f"[{stage}] resumed from epoch {record['epoch']} in {workdir}", flush=True)
-    logdir = os.path.join(workdir, "logs")
-    os.makedirs(logdir, exist_ok=True)
-    csv_path = os.path.join(logdir, f"{stage}.csv")
-    if history:  # a run killed between a checkpoint and its CSV row loses no row
-        _write_csv(csv_path, history)
-    epoch = int(state.epoch)
+    dirs = checkpoints.seed_workdirs(workdir, config)
+    seeds = len(dirs)
+    index = [None] if seeds == 1 else list(range(seeds))  # each seed's slice of the state
+    states = [
+        learner.init(stage_key(config.seed + i, stage), _seed_slice(init_actor_params, s))
+        for i, s in enumerate(index)
+    ]
+    mngrs = [checkpoints.manager(d, stage) for d in dirs]
+    restored, histories = _restore(mngrs, states, stage, workdir, upstream)
+    states, histories = restored or states, histories or [[] for _ in dirs]
+    # Replicated on every device; each chunk splits its batches (docs/design.md §17).
+    state = devices.replicated(states[0] if seeds == 1 else _stack(states))
+    train_chunk = learner.train_chunk
+    if seeds > 1:
+
+        def seeds_chunk(state, epochs: int):  # one compiled program for all seeds
+            return jax.vmap(lambda s: learner.train_chunk(s, epochs))(state)
+
+        train_chunk = jax.jit(seeds_chunk, static_argnums=1, donate_argnums=0)
+    write = devices.is_writer()  # logs and curves: process 0 only
+    csv_paths = [os.path.join(d, "logs", f"{stage}.csv") for d in dirs]
+    for path, history in zip(csv_paths, histories):
+        if write:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+        if write and history:  # a run killed between a checkpoint and its CSV row loses no row
+            _write_csv(path, history)
+    epoch = int(np.min(state.epoch))
     if epoch >= total:
-        print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
+        _print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
         return state.policy_params
 
-    writer = SummaryWriter(os.path.join(logdir, stage))
+    writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
     while epoch < total:
         epochs = min(chunk, total - epoch)
-        state, metrics = learner.train_chunk(state, epochs)
+        state, metrics = train_chunk(state, epochs)
         metrics = jax.device_get(metrics)
-        diverged = _divergence(stage, epoch + epochs, metrics, state)
-        if diverged:
-            writer.close()
-            raise ValueError(
-                f"{diverged}: training diverged; stopped, and the last finite "
-                f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                f"the learning rates or change the config"
+        for i, s in enumerate(index):
+            name = stage if s is None else f"{stage} seed {config.seed + i}"
+            diverged = _divergence(
+                name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
             )
-        for i in range(epochs):
-            row = {"epoch": epoch + i + 1}
-            row.update({name: float(np.asarray(v)[i]) for name, v in sorted(metrics.items())})
-            history.append(row)
-            writer.scalars(
-                row["epoch"], {f"{stage}/{k}": v for k, v in row.items() if k != "epoch"}
-            )
+            if diverged:
+                for writer in writers:
+                    writer.close()
+                raise ValueError(
+                    f"{diverged}: training diverged; stopped, and the last finite "
+                    f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                    f"the learning rates or change the config"
+                )
+        for s, history in zip(index, histories):
+            seed_metrics = _seed_slice(metrics, s)
+            for i in range(epochs):
+                row = {"epoch": epoch + i + 1}
+                row.update(
+                    {name: float(np.asarray(v)[i]) for name, v in sorted(seed_metrics.items())}
+                )
+                history.append(row)
+        for history, writer in zip(histories, writers):
+            for row in history[-epochs:]:
+                writer.scalars(
+                    row["epoch"], {f"{stage}/{k}": v for k, v in row.items() if k != "epoch"}
+                )
         epoch += epochs
         done_here += epochs
-        checkpoints.save(
-            mngr, epoch, state, {"epoch": epoch, "history": history, "upstream": upstream}
-        )
-        _write_csv(csv_path, history)
+        for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
+            checkpoints.save(
+                mngr,
+                epoch,
+                _seed_slice(state, s),
+                {"epoch": epoch, "history": history, "upstream": upstream},
+            )
+            if write:
+                _write_csv(csv_path, history)
         rate = done_here / (time.time() - started)
-        _progress(stage, epoch, total, history[-1], rate, (total - epoch) / rate)
-    writer.close()
-    print(
+        shown = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
+        label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
+        _progress(label, epoch, total, shown, rate, (total - epoch) / rate)
+    for writer in writers:
+        writer.close()
+    _print(
         f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
         flush=True,
     )
-    plots.plot_training_curves(csv_path, os.path.join(workdir, f"training_{stage}.png"))
+    for d, csv_path in zip(dirs, csv_paths) if write else ():
+        plots.plot_training_curves(csv_path, os.path.join(d, f"training_{stage}.png"))
     return state.policy_params
+
+
+def _seed_config(config, seed: int) -> ml_collections.ConfigDict:
+    """The one-seed config of seed `seed` of a config with several."""
+    config = config.copy_and_resolve_references()
+    config.update(seed=seed, num_seeds=1)
+    return config
 
 
 def _check_owned_config(
@@ -186,10 +266,17 @@ def _check_owned_config(
     if not os.path.exists(path):
         return
     try:
-        old = hparams.TrainingParams.from_config(checkpoints.read_config(workdir))
+        old_config = checkpoints.read_config(workdir)
+        old = hparams.TrainingParams.from_config(old_config)
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
-    trained = checkpoints.trained_stages(workdir)
+    trained = [
+        stage
+        for stage in checkpoints.STAGES
+        if any(
+            checkpoints.has_policy(d, stage) for d in checkpoints.seed_workdirs(workdir, old_config)
+        )
+    ]
     if not trained:  # killed before its first checkpoint: nothing to keep consistent
         return
     changed = hparams.differences(old, params, trained)
@@ -218,28 +305,40 @@ def train_and_evaluate(
     and trained so far with this config). Raises ValueError with one line.
     """
     params = hparams.TrainingParams.from_config(config)
-    world, stages = params.world, params.stages
+    world, names, seeds = params.world, params.stages, params.run.num_seeds
+    for stage in names:  # the batches split over the devices (ValueError in one line)
+        for name, size in params.blocks[stage].split_batches().items():
+            devices.check_split(name, size)
     memory.check(
-        max(
-            memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims)
-            for stage in stages
+        seeds
+        * max(
+            memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims) for stage in names
         ),
         f"world.n_agents={world.n_agents}",
-        f"world.n_agents or the trajectories, buffer_size, batch_size of {', '.join(stages)}",
+        f"world.n_agents, num_seeds or the trajectories, buffer_size, batch_size of "
+        f"{', '.join(names)}",
     )
-    with workdirs.lock(workdir):
+    with workdirs.lock(workdir, hold=devices.is_writer()):
         _check_owned_config(workdir, params, allow_config_change)
-        checkpoints.write_config(workdir, config)
-        print(
-            f"training {', '.join(stages)} in {workdir}: N={world.n_agents} "
+        dirs = checkpoints.seed_workdirs(workdir, config)
+        if devices.is_writer():
+            checkpoints.write_config(workdir, config)
+        if devices.is_writer() and seeds > 1:  # each seed's workdir: a one-seed workdir
+            for i, d in enumerate(dirs):
+                checkpoints.write_config(d, _seed_config(config, config.seed + i))
+        _print(
+            f"training {', '.join(names)} in {workdir}: N={world.n_agents} "
             f"density={world.density} w={world.width:.2f} T={world.horizon} "
-            f"on {jax.devices()[0].platform}",
+            f"on {devices.count()} {jax.devices()[0].platform} device(s)"
+            + (f", seeds {config.seed}..{config.seed + seeds - 1}" if seeds > 1 else ""),
             flush=True,
         )
-        for stage in stages:
+        for stage in names:
             upstream, actor_params = params.blocks[stage].starts_from, None
             if upstream is not None:
-                _, actor_params, record = trained.load_actor_params(workdir, upstream)
-                upstream = {"stage": upstream, "epoch": record["epoch"]}
+                loaded = [trained.load_actor_params(d, upstream) for d in dirs]
+                actor_params = [p for _, p, _ in loaded]
+                actor_params = actor_params[0] if seeds == 1 else _stack(actor_params)
+                upstream = {"stage": upstream, "epoch": loaded[0][2]["epoch"]}
             run_stage(config, stage, workdir, world, actor_params, upstream)
     sys.stdout.flush()

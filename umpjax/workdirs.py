@@ -48,10 +48,15 @@ def _running(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def lock(workdir: str):
-    """Creates `workdir` if needed and holds its lock while the block runs."""
+def lock(workdir: str, hold: bool = True):
+    """Creates `workdir` if needed and holds its lock while the block runs (`hold` False:
+    only creates it; the other processes of a multi-process run leave the lock to
+    process 0's)."""
     check_writable(workdir)
     os.makedirs(workdir, exist_ok=True)
+    if not hold:
+        yield
+        return
     path = os.path.join(workdir, LOCK)
     mine = f"{path}.{os.getpid()}"
     with open(mine, "w") as f:

@@ -1,0 +1,91 @@
+"""A tiny training (IL then TD3) and evaluation, run as a subprocess by tests/test_devices.py
+with as many forced host devices as it is given (`XLA_FLAGS`), so that the runs on one
+device and on several can be compared.
+
+    python tests/scale_run.py OUT [CROSS]
+    python tests/scale_run.py seeds OUT
+    python tests/scale_run.py distributed OUT    (with JAX_COORDINATOR_ADDRESS, ...)
+
+writes OUT/train (the training workdir), OUT/eval (lsap and gnn_rl of OUT/train on 7
+simulations: not a multiple of 4, so the simulations are padded to 8) and, with CROSS (the
+OUT of another run), OUT/cross: gnn_rl of CROSS/train, a checkpoint written on another
+number of devices, evaluated here (and OUT/eval then holds lsap alone).
+
+`seeds` trains IL with num_seeds=3 into OUT/seeds, each of its seeds alone into
+OUT/single_<seed> (one compile serves the three: the persistent compilation cache), and
+evaluates gnn_il of OUT/seeds into OUT/eval; it logs every compile (`jax_log_compiles`).
+
+`distributed` is one process of a multi-process run (`jax.distributed`, the process given
+by JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID): every process trains IL
+into OUT/train and evaluates lsap into OUT/eval; process 0 writes the files.
+"""
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax  # noqa: E402
+
+from tiny_configs import tiny_config  # noqa: E402
+from umpjax import devices, evaluation  # noqa: E402
+from umpjax.training import train_and_evaluate  # noqa: E402
+
+
+def training_config():
+    config = tiny_config()
+    config.il.update(trajectories=4, rollout_group=4, batch_size=8)
+    config.rl.update(trajectories=4, batch_size=8)
+    return config
+
+
+def evaluate(checkpoint: str, policies: str, workdir: str):
+    config = evaluation.default_config()
+    config.update(policies=policies, n_agents="6", density="1.0", num_sims=7, horizon=8, gif=False)
+    config.checkpoint = checkpoint
+    evaluation.evaluate(config, workdir, log=lambda *a: None)
+
+
+def main(out: str, cross: str | None = None):
+    train = os.path.join(out, "train")
+    train_and_evaluate(training_config(), train)
+    # With CROSS, gnn_rl of this run is left out: the test compares CROSS's own.
+    evaluate(train, "lsap" if cross else "lsap,gnn_rl", os.path.join(out, "eval"))
+    if cross:
+        evaluate(os.path.join(cross, "train"), "gnn_rl", os.path.join(out, "cross"))
+
+
+def seeds(out: str):
+    jax.config.update("jax_compilation_cache_dir", os.path.join(out, "cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    jax.config.update("jax_log_compiles", True)
+    config = training_config()
+    config.update(stages="il", num_seeds=3)
+    train_and_evaluate(config, os.path.join(out, "seeds"))
+    for seed in range(3):
+        config.update(seed=seed, num_seeds=1)
+        train_and_evaluate(config, os.path.join(out, f"single_{seed}"))
+    evaluate(os.path.join(out, "seeds"), "gnn_il", os.path.join(out, "eval"))
+
+
+def distributed(out: str):
+    env = os.environ
+    devices.initialize(
+        env["JAX_COORDINATOR_ADDRESS"],
+        int(env["JAX_NUM_PROCESSES"]),
+        int(env["JAX_PROCESS_ID"]),
+        60,
+    )
+    config = training_config()
+    config.stages = "il"
+    train_and_evaluate(config, os.path.join(out, "train"))
+    evaluate("", "lsap", os.path.join(out, "eval"))
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "seeds":
+        seeds(sys.argv[2])
+    elif sys.argv[1] == "distributed":
+        distributed(sys.argv[2])
+    else:
+        main(*sys.argv[1:])

@@ -1,0 +1,227 @@
+"""The same runs on one device and on four (forced host devices, each run a subprocess):
+evaluation gives the same results.json numbers, bit for bit; a tiny IL and TD3 training
+matches epoch by epoch within float tolerance (the update's gradient is reduced over four
+shards of the batch: another order of float sums); checkpoints cross device counts."""
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from umpjax import checkpoints, devices, stages
+from umpjax.training import train_and_evaluate, world_from_config
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from scale_run import training_config  # noqa: E402
+
+
+def run(out, device_count: int, *args):
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}",
+        PYTHONPATH=os.path.dirname(HERE),
+    )
+    subprocess.run(
+        [sys.executable, os.path.join(HERE, "scale_run.py"), str(out), *map(str, args)],
+        env=env,
+        check=True,
+        timeout=600,
+    )
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    one, four = tmp_path_factory.mktemp("one_device"), tmp_path_factory.mktemp("four_devices")
+    run(one, 1)
+    run(four, 4, one)  # evaluates, besides its own, the checkpoint written on one device
+    return one, four
+
+
+def rows(path):
+    with open(os.path.join(path, "results.json")) as f:
+        return {row["policy"]: row for row in json.load(f)["rows"]}
+
+
+def history(out, stage, train="train"):
+    with open(os.path.join(out, train, "logs", f"{stage}.csv")) as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+NUMBERS = ("discounted_coverage", "collisions", "near_collisions", "final_coverage")
+
+
+@pytest.mark.slow
+def test_evaluation_on_four_devices_equals_one_device(runs):
+    one, four = runs
+    a, b = rows(one / "eval"), rows(four / "eval")
+    # lsap, and one device's checkpoint of gnn_rl evaluated on four devices: bit for bit.
+    b["gnn_rl"] = rows(four / "cross")["gnn_rl"]
+    for policy in ("lsap", "gnn_rl"):
+        for metric in NUMBERS + tuple(f"{m}_std" for m in NUMBERS[:3]):
+            assert a[policy][metric] == b[policy][metric], (policy, metric)
+
+
+@pytest.mark.slow
+def test_training_on_four_devices_matches_one_device_epoch_by_epoch(runs):
+    one, four = runs
+    for stage in ("il", "rl"):
+        a, b = history(one, stage), history(four, stage)
+        assert len(a) == len(b) == 2
+        for row_a, row_b in zip(a, b):
+            for name in row_a:
+                np.testing.assert_allclose(
+                    row_a[name], row_b[name], rtol=1e-4, atol=1e-5, err_msg=f"{stage} {name}"
+                )
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_four_devices_restores_on_one(runs):
+    one, four = runs
+    assert devices.count() == 1
+    config = training_config()
+    world = world_from_config(config)
+    like = stages.abstract_state(stages.make_stage(config, "il", world), world)
+    restored = [
+        checkpoints.restore(checkpoints.manager(str(out / "train"), "il"), like)
+        for out in (one, four)
+    ]
+    (state_one, record_one), (state_four, record_four) = restored
+    assert record_one["epoch"] == record_four["epoch"] == 2
+    jax.tree.map(
+        lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5),
+        state_one.policy_params,
+        state_four.policy_params,
+    )
+
+
+def test_a_batch_that_does_not_split_is_one_line_naming_both_numbers(monkeypatch, tmp_path):
+    monkeypatch.setattr(devices, "count", lambda: 4)
+    config = training_config()
+    config.il.batch_size = 6
+    with pytest.raises(ValueError, match=r"^il.batch_size=6: does not split over 4 devices"):
+        train_and_evaluate(config, str(tmp_path / "run"))
+    assert not os.path.exists(tmp_path / "run"), "refused before anything is written"
+    assert devices.round_up(7) == 8
+
+
+def test_num_seeds_0_is_one_line(tmp_path):
+    config = training_config()
+    config.num_seeds = 0
+    with pytest.raises(ValueError, match=r"^num_seeds=0: must be an integer >= 1$"):
+        train_and_evaluate(config, str(tmp_path))
+
+
+@pytest.fixture(scope="module")
+def seeds_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("seeds")
+    result = subprocess.run(
+        [sys.executable, os.path.join(HERE, "scale_run.py"), "seeds", str(out)],
+        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=os.path.dirname(HERE)),
+        check=True,
+        timeout=600,
+        capture_output=True,
+        text=True,
+    )
+    return out, result.stderr
+
+
+@pytest.mark.slow
+def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(seeds_run):
+    out, log = seeds_run
+    assert log.count("Compiling jit(seeds_chunk)") == 1  # one program, both chunks, 3 seeds
+    runs = []
+    for seed in range(3):
+        together = history(out / "seeds" / f"seed_{seed}", "il", train="")
+        alone = history(out / f"single_{seed}", "il", train="")
+        # A vmapped program may round differently from an unbatched one.
+        for row_together, row_alone in zip(together, alone, strict=True):
+            for name in row_alone:
+                np.testing.assert_allclose(
+                    row_together[name], row_alone[name], rtol=1e-4, atol=1e-5, err_msg=name
+                )
+        runs.append(together[-1]["loss"])
+    assert len(set(runs)) == 3, "the seeds trained alike"
+
+
+@pytest.mark.slow
+def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
+    out, _ = seeds_run
+    row = rows(out / "eval")["gnn_il"]
+    assert row["num_seeds"] == 3 and row["num_sims"] == 7
+    means = row["discounted_coverage_seeds"]
+    assert len(means) == 3
+    assert row["discounted_coverage"] == pytest.approx(np.mean(means))
+    low, high = row["discounted_coverage_seed_ci95"]
+    assert low <= np.mean(means) <= high
+    assert row["discounted_coverage_std"] >= 0  # the per-simulation spread, beside it
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_of_two_devices_give_the_single_process_numbers(runs, tmp_path):
+    one, _ = runs
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        PYTHONPATH=os.path.dirname(HERE),
+        JAX_COORDINATOR_ADDRESS=f"localhost:{free_port()}",
+        JAX_NUM_PROCESSES="2",
+    )
+    command = [sys.executable, os.path.join(HERE, "scale_run.py"), "distributed", str(tmp_path)]
+    processes = [
+        subprocess.Popen(command, env=dict(env, JAX_PROCESS_ID=str(i)), stderr=subprocess.PIPE)
+        for i in range(2)
+    ]
+    try:
+        for process in processes:
+            _, err = process.communicate(timeout=240)
+            assert process.returncode == 0, err.decode()[-2000:]
+    finally:
+        for process in processes:  # a failed or hung run leaves no process (nor its port)
+            process.kill()
+            process.wait()
+    for metric in NUMBERS:  # the evaluation: bit for bit
+        assert rows(tmp_path / "eval")["lsap"][metric] == rows(one / "eval")["lsap"][metric]
+    for row_a, row_b in zip(history(one, "il"), history(tmp_path, "il"), strict=True):
+        for name in row_a:
+            np.testing.assert_allclose(row_a[name], row_b[name], rtol=1e-4, atol=1e-5)
+    # Process 0 alone wrote the logs; both wrote the checkpoint, which restores on one device.
+    assert sorted(os.listdir(tmp_path / "train" / "checkpoints" / "il")) == ["1", "2"]
+
+
+def test_a_coordinator_that_never_answers_is_one_line(tmp_path):
+    result = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(os.path.dirname(HERE), "train.py"),
+            "--config=" + os.path.join(HERE, "tiny_configs.py"),
+            f"--workdir={tmp_path}",
+            f"--coordinator_address=localhost:{free_port()}",
+            "--num_processes=2",
+            "--process_id=1",
+            "--distributed_timeout=2",
+        ],
+        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=os.path.dirname(HERE)),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 1
+    assert (
+        result.stderr.strip().splitlines()[-1].startswith("error: coordinator_address=localhost:")
+    ), result.stderr[-2000:]
+    assert "no coordinator answered process 1 of 2 within 2 s" in result.stderr
