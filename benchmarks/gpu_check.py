@@ -29,7 +29,7 @@ from bench_training import timed
 
 from bench_rollout import lsap_trajectories
 from configs import il_rl
-from umpjax import imitation, td3
+from umpjax import devices, imitation, td3
 from umpjax.training import world_from_config
 from umpjax.world import WorldParams
 
@@ -41,7 +41,7 @@ FULL = {
 QUICK = {"solver": [(4, 8)], "rollout": [(8, 2)], "horizon": 8}
 
 
-def devices() -> list[dict]:
+def device_list() -> list[dict]:
     out = []
     for d in jax.devices():
         stats = d.memory_stats() or {}
@@ -87,7 +87,9 @@ def rollouts(sizes, horizon: int) -> list[dict]:
 
 
 def training_config(quick: bool):
-    """The paper's IL → RL config; with `quick`, the same code paths at toy sizes."""
+    """The paper's IL → RL config; with `quick`, the same code paths at toy sizes. The
+    batches split over the devices are rounded up to multiples of their count (100
+    trajectories do not split over 8 GPUs; the JSON records the numbers run)."""
     config = il_rl.get_config()
     if quick:
         config.world.update(n_agents=6, horizon=8)
@@ -95,6 +97,11 @@ def training_config(quick: bool):
         for block in (config.il, config.rl):
             block.update(trajectories=2, buffer_size=64, batch_size=4, updates_per_epoch=2)
         config.eval_sims = 2
+    for block in (config.il, config.rl):  # rollout_group is 0: the trajectories split
+        block.update(
+            trajectories=devices.round_up(block.trajectories),
+            batch_size=devices.round_up(block.batch_size),
+        )
     return config
 
 
@@ -109,6 +116,7 @@ def training(config) -> dict:
             "seconds": il_s,
             "compile_seconds": il_compile,
             "trajectories": config.il.trajectories,
+            "batch_size": config.il.batch_size,
             "updates": config.il.updates_per_epoch,
             "peak_device_bytes": peak_memory(),
         }
@@ -124,6 +132,7 @@ def training(config) -> dict:
         "compile_seconds": rl_compile,
         "epochs": epochs,
         "trajectories": config.rl.trajectories,
+        "batch_size": config.rl.batch_size,
         "updates_per_epoch": config.rl.updates_per_epoch,
         "peak_device_bytes": peak_memory(),
     }
@@ -145,7 +154,7 @@ def main(argv=None) -> dict:
             "platform": platform.platform(),
             "quick": args.quick,
         },
-        "devices": devices(),
+        "devices": device_list(),
     }
     print(json.dumps(report["devices"], indent=1), flush=True)
     parts = {

@@ -82,24 +82,28 @@ def test_training_on_four_devices_matches_one_device_epoch_by_epoch(runs):
                 )
 
 
-@pytest.mark.slow
-def test_a_checkpoint_of_four_devices_restores_on_one(runs):
-    one, four = runs
+def assert_same_il_checkpoint(a, b):
+    """The IL learner checkpoints of the runs `a` and `b`, restored here on one device,
+    hold the same policy within float tolerance."""
     assert devices.count() == 1
     config = training_config()
     world = world_from_config(config)
     like = stages.abstract_state(stages.make_stage(config, "il", world), world)
-    restored = [
-        checkpoints.restore(checkpoints.manager(str(out / "train"), "il"), like)
-        for out in (one, four)
+    (state_a, record_a), (state_b, record_b) = [
+        checkpoints.restore(checkpoints.manager(str(out / "train"), "il"), like) for out in (a, b)
     ]
-    (state_one, record_one), (state_four, record_four) = restored
-    assert record_one["epoch"] == record_four["epoch"] == 2
+    assert record_a["epoch"] == record_b["epoch"] == 2
     jax.tree.map(
         lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5),
-        state_one.policy_params,
-        state_four.policy_params,
+        state_a.policy_params,
+        state_b.policy_params,
     )
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_four_devices_restores_on_one(runs):
+    one, four = runs
+    assert_same_il_checkpoint(one, four)
 
 
 def test_a_batch_that_does_not_split_is_one_line_naming_both_numbers(monkeypatch, tmp_path):
@@ -199,8 +203,8 @@ def test_two_processes_of_two_devices_give_the_single_process_numbers(runs, tmp_
     for row_a, row_b in zip(history(one, "il"), history(tmp_path, "il"), strict=True):
         for name in row_a:
             np.testing.assert_allclose(row_a[name], row_b[name], rtol=1e-4, atol=1e-5)
-    # Process 0 alone wrote the logs; both wrote the checkpoint, which restores on one device.
-    assert sorted(os.listdir(tmp_path / "train" / "checkpoints" / "il")) == ["1", "2"]
+    # The checkpoint of 2 processes x 2 devices restores on one device.
+    assert_same_il_checkpoint(one, tmp_path)
 
 
 def test_a_coordinator_that_never_answers_is_one_line(tmp_path):

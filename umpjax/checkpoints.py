@@ -149,7 +149,10 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, wa
     fit = [(step, error) for step, error in failures if _does_not_fit(error)]
     if fit:  # orbax lists every key of both trees: keep the first line
         step, error = fit[0]
-        reason = str(error).split(". Expected", 1)[0].split("\n", 1)[0]
+        lines = str(error).split(". Expected", 1)[0].splitlines()
+        reason = lines[0]
+        if reason.endswith(":") and len(lines) > 1:  # "trees do not match:", then a path
+            reason += " " + lines[1].strip().rstrip(":")
         raise ValueError(
             f"checkpoint {mngr.directory}/{step}: its state does not fit this "
             f"version's learner ({reason}); it was written by another version "
