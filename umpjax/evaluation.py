@@ -27,7 +27,18 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from umpjax import devices, hparams, memory, policies, policy_names, reporting, rollout, workdirs
+from umpjax import (
+    devices,
+    hparams,
+    memory,
+    policies,
+    policy_names,
+    progress,
+    reporting,
+    rollout,
+    stats,
+    workdirs,
+)
 from umpjax.world import WorldParams
 
 _WORLD_FIELDS = tuple(
@@ -214,7 +225,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
 
 def seed_workdirs(checkpoint: str) -> list[str]:
     """The one-seed workdirs of a training workdir: itself, or its `seed_<seed>` ones when
-    it was trained with `num_seeds` > 1 (docs/design.md §17)."""
+    it was trained with `num_seeds` > 1 (docs/design.md §19)."""
     from umpjax import checkpoints
 
     return checkpoints.seed_workdirs(checkpoint, checkpoints.read_config(checkpoint))
@@ -334,9 +345,9 @@ def pool_seeds(results: Sequence[CellResult]) -> CellResult:
 
 def seed_interval(means: np.ndarray) -> list[float]:
     """The 95 % t-interval of the mean over seeds of their means (S >= 2)."""
-    from scipy import stats  # a dependency of jax
+    from scipy import stats as scipy_stats  # a dependency of jax
 
-    half = stats.t.ppf(0.975, len(means) - 1) * np.std(means, ddof=1) / np.sqrt(len(means))
+    half = scipy_stats.t.ppf(0.975, len(means) - 1) * np.std(means, ddof=1) / np.sqrt(len(means))
     return [float(np.mean(means) - half), float(np.mean(means) + half)]
 
 
@@ -433,12 +444,13 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
         "density": params.density,
         "num_sims": plan.num_sims,
     }
-    for metric in METRICS:
-        row[metric] = float(np.mean(result.summary[metric]))
-        row[f"{metric}_std"] = float(np.std(result.summary[metric]))  # over simulations
-    per_100 = result.summary["collisions"] / (params.n_agents / 100)
-    row["collisions_per_100"] = float(np.mean(per_100))
-    row["collisions_per_100_std"] = float(np.std(per_100))
+    per_simulation = dict(result.summary)
+    per_simulation["collisions_per_100"] = result.summary["collisions"] / (params.n_agents / 100)
+    for metric, values in per_simulation.items():
+        row[metric] = float(np.mean(values))
+        row[f"{metric}_std"] = float(np.std(values))  # over simulations
+    for metric, values in per_simulation.items():  # after the means: the core stays first
+        row[f"{metric}_ci95"] = stats.bootstrap_ci95(values, plan.seed).tolist()
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))
     if result.seed_means is not None:  # several seeds: means pooled over their simulations
@@ -539,54 +551,65 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     rows = []
     learned_cells = {}  # compiled learned cells, for this call only (see _COMPILED)
     total = len(plan.cells) * len(plan.policies)
-    for cell, (n, density) in enumerate(plan.cells):
-        params = plan.params(n, density)
-        for name in plan.policies:
-            record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
-            learned = policy_names.is_learned(name)
-            seeds = learned_policies[name] if learned else [policies.baseline(name, params)]
-            result = pool_seeds(
-                [
-                    run_cell(
-                        policy,
-                        params,
-                        plan.seed,
-                        plan.num_sims,
-                        plan.chunk,
-                        record_first=record and i == 0,
-                        cache_key=(name, plan.checkpoint, i) if learned else name,
-                        cache=learned_cells if learned else None,
-                    )
-                    for i, policy in enumerate(seeds)
-                ]
-            )
-            row = make_row(name, params, plan, result)
-            rows.append(row)
-            curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
-            log(
-                f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
-                f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
-                f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
-                + (
-                    f" · {row['num_seeds']} seeds, C 95% interval {{:.3f}}–{{:.3f}}".format(
-                        *row["discounted_coverage_seed_ci95"]
-                    )
-                    if "num_seeds" in row
-                    else ""
+    # The bar on process 0 only: every process of a multi-process run evaluates.
+    with progress.Bar("evaluation", total, 0, "cells", enabled=devices.is_writer()) as bar:
+        for cell, (n, density) in enumerate(plan.cells):
+            params = plan.params(n, density)
+            for name in plan.policies:
+                record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
+                learned = policy_names.is_learned(name)
+                seeds = learned_policies[name] if learned else [policies.baseline(name, params)]
+                result = pool_seeds(
+                    [
+                        run_cell(
+                            policy,
+                            params,
+                            plan.seed,
+                            plan.num_sims,
+                            plan.chunk,
+                            record_first=record and i == 0,
+                            cache_key=(name, plan.checkpoint, i) if learned else name,
+                            cache=learned_cells if learned else None,
+                        )
+                        for i, policy in enumerate(seeds)
+                    ]
                 )
-            )
-            if row["solver_converged"] < 1:
-                failed = round((1 - row["solver_converged"]) * len(result.policy_ok))
+                row = make_row(name, params, plan, result)
+                rows.append(row)
+                curves[name, n, density] = (
+                    result.coverage.mean(0),
+                    result.coverage.std(0),
+                    stats.bootstrap_ci95(result.coverage, plan.seed),
+                )
                 log(
-                    f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
-                    f"converge in {failed} of {len(result.policy_ok)} simulations"
+                    f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
+                    f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
+                    f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
+                    + (
+                        f" · {row['num_seeds']} seeds, C 95% interval {{:.3f}}–{{:.3f}}".format(
+                            *row["discounted_coverage_seed_ci95"]
+                        )
+                        if "num_seeds" in row
+                        else ""
+                    )
                 )
-            if record:
-                start = time.perf_counter()
-                path = reporting.write_gif(name, params, result.positions, result.goals, workdir)
-                log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
-            merged = merge_rows(earlier, rows)
-            table = reporting.write_results(merged, curves, results_config(plan, merged), workdir)
+                if row["solver_converged"] < 1:
+                    failed = round((1 - row["solver_converged"]) * len(result.policy_ok))
+                    log(
+                        f"WARNING: {name} N={n} ρ={density:g}: the assignment solver did not "
+                        f"converge in {failed} of {len(result.policy_ok)} simulations"
+                    )
+                if record:
+                    start = time.perf_counter()
+                    path = reporting.write_gif(
+                        name, params, result.positions, result.goals, workdir
+                    )
+                    log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
+                merged = merge_rows(earlier, rows)
+                table = reporting.write_results(
+                    merged, curves, results_config(plan, merged), workdir
+                )
+                bar.update(len(rows))
 
     reporting.write_tables_and_figures(rows, curves, plan.grid, plan.world.dt, workdir)
     log("")

@@ -95,7 +95,7 @@ class Block:
 
     def split_batches(self) -> dict[str, int]:
         """Qualified field -> size of each batch the stage splits over the devices
-        (docs/design.md §17)."""
+        (docs/design.md §19)."""
         return {}
 
     def __post_init__(self):
@@ -310,7 +310,7 @@ class RunParams(Block):
     # (see umpjax.policies.lsap_solve); the result is still ε_final-optimal.
     expert_warm_eps_start: float = _field(0.01, _number(0.0, low_open=True))
     # Independent seeds seed, seed + 1, ... trained side by side in one compiled program
-    # (vmap over a seed axis), each in its own `seed_<seed>` workdir (docs/design.md §17).
+    # (vmap over a seed axis), each in its own `seed_<seed>` workdir (docs/design.md §19).
     num_seeds: int = _field(1, _COUNT)
 
     def _check_fields(self):

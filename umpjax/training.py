@@ -1,5 +1,5 @@
 """The training loop that owns a workdir: stages (IL, then RL), compiled chunks of epochs,
-checkpoints, resume, progress, CSV and TensorBoard logs, the Fig. 2 curves.
+checkpoints, resume, progress, CSV and TensorBoard logs (tensorboardX), the Fig. 2 curves.
 
 Python only runs between chunks: each chunk of `epochs_per_chunk` epochs is one compiled
 call; after it the metrics are logged and the stage's whole state is checkpointed, so a
@@ -10,6 +10,7 @@ with the same numbers as an uninterrupted run.
 from __future__ import annotations
 
 import csv
+import io
 import os
 import sys
 import time
@@ -18,10 +19,29 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from PIL import Image
+from tensorboardX import SummaryWriter
+from tensorboardX.proto.summary_pb2 import Summary
 
-from umpjax import checkpoints, devices, finite, hparams, memory, plots, stages, trained, workdirs
-from umpjax.tensorboard import SummaryWriter
+from umpjax import (
+    checkpoints,
+    devices,
+    finite,
+    hparams,
+    memory,
+    plots,
+    policies,
+    progress,
+    reporting,
+    rollout,
+    stages,
+    trained,
+    workdirs,
+)
 from umpjax.world import WorldParams
+
+# The held-out numbers a stage's hparams entry reports (TensorBoard's HPARAMS tab).
+HPARAM_METRICS = ("discounted_coverage", "collisions")
 
 
 def world_from_config(config) -> WorldParams:
@@ -58,8 +78,9 @@ def _write_csv(path: str, history: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def _progress(stage, epoch, total, row, rate, eta):
-    shown = "  ".join(
+def _metrics_line(row) -> str:
+    """The metrics of an epoch that the progress shows."""
+    return "  ".join(
         f"{name} {row[name]:.4g}"
         for name in (
             "loss",
@@ -74,10 +95,67 @@ def _progress(stage, epoch, total, row, rate, eta):
         )
         if name in row
     )
-    _print(
-        f"[{stage}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
-        f"{_format_duration(eta)}",
-        flush=True,
+
+
+def _stage_hparams(config, stage: str) -> dict:
+    """The config as TensorBoard hparams: the world, the network, the run fields and this
+    stage's block (not the other stages'), flattened to `block.field`, each value a
+    bool, int, float or str."""
+    flat = {}
+
+    def visit(prefix, tree):
+        for name, value in tree.items():
+            if isinstance(value, dict):
+                if prefix or name not in checkpoints.STAGES or name == stage:
+                    visit(f"{prefix}{name}.", value)
+            else:
+                flat[prefix + name] = (
+                    value if isinstance(value, (bool, int, float, str)) else str(value)
+                )
+
+    visit("", config.to_dict())
+    return flat
+
+
+def _stage_rollout(learner, world: WorldParams):
+    """jit of one recorded rollout of `learner`'s actor with given params: the GIF of
+    `_log_stage_end`, compiled once for every seed of a stage."""
+    return jax.jit(
+        lambda params, key: rollout.rollout(
+            policies.learned(learner.actor.apply, params), key, world, record_positions=True
+        )
+    )
+
+
+def _log_stage_end(
+    writer, config, stage, simulate, policy_params, world, csv_path, workdir, history
+):
+    """What a finished stage adds to TensorBoard: the Fig. 2 curves (also written as
+    `training_<stage>.png`), a GIF of one rollout of the exported policy (also written
+    beside the events), and the stage's hparams with its final held-out numbers.
+
+    `simulate` is `_stage_rollout`'s; `policy_params` are on the host (one seed's): the
+    rollout runs on this process's default device alone, so process 0 logs without the
+    other processes."""
+    epoch = history[-1]["epoch"]
+    figure = plots.training_curves_figure(csv_path)
+    plots.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
+    writer.add_figure("training_curves", figure, epoch, close=False)
+    trajectory = jax.device_get(simulate(policy_params, jax.random.PRNGKey(config.eval_seed)))
+    path = reporting.write_gif(stage, world, trajectory.positions, trajectory.goals, writer.logdir)
+    with open(path, "rb") as f:
+        gif = f.read()
+    width, height = Image.open(io.BytesIO(gif)).size
+    # add_video would encode the frames again through moviepy: the GIF is already drawn.
+    image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif)
+    writer.file_writer.add_summary(
+        Summary(value=[Summary.Value(tag="rollout", image=image)]), epoch
+    )
+    writer.add_hparams(
+        _stage_hparams(config, stage),
+        {f"hparams/{name}": history[-1][name] for name in HPARAM_METRICS if name in history[-1]},
+        name="hparams",
+        global_step=epoch,
     )
 
 
@@ -169,7 +247,7 @@ def run_stage(
     mngrs = [checkpoints.manager(d, stage) for d in dirs]
     restored, histories = _restore(mngrs, states, stage, workdir, upstream)
     states, histories = restored or states, histories or [[] for _ in dirs]
-    # Replicated on every device; each chunk splits its batches (docs/design.md §17).
+    # Replicated on every device; each chunk splits its batches (docs/design.md §19).
     state = devices.replicated(states[0] if seeds == 1 else _stack(states))
     train_chunk = learner.train_chunk
     if seeds > 1:
@@ -190,62 +268,94 @@ def run_stage(
         _print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
         return state.policy_params
 
+    # Each seed's stream gets its own writer: scalars, the config it trained with (that
+    # seed's config.json), and at the end its curves, GIF and hparams. Process 0 only.
+    seed_configs = (
+        [config] if seeds == 1 else [_seed_config(config, config.seed + i) for i in index]
+    )
     writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
+    for writer, seed_config in zip(writers, seed_configs):
+        writer.add_text(
+            "config", "```\n" + seed_config.to_json_best_effort(indent=2) + "\n```", epoch
+        )
     chunk = config.epochs_per_chunk
     started, done_here = time.time(), 0
-    while epoch < total:
-        epochs = min(chunk, total - epoch)
-        state, metrics = train_chunk(state, epochs)
-        metrics = jax.device_get(metrics)
-        for i, s in enumerate(index):
-            name = stage if s is None else f"{stage} seed {config.seed + i}"
-            diverged = _divergence(
-                name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
-            )
-            if diverged:
-                for writer in writers:
-                    writer.close()
-                raise ValueError(
-                    f"{diverged}: training diverged; stopped, and the last finite "
-                    f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                    f"the learning rates or change the config"
+    label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
+    with progress.Bar(f"[{label}]", total, epoch, "epochs", enabled=write) as bar:
+        while epoch < total:
+            epochs = min(chunk, total - epoch)
+            state, metrics = train_chunk(state, epochs)
+            metrics = jax.device_get(metrics)
+            for i, s in enumerate(index):
+                name = stage if s is None else f"{stage} seed {config.seed + i}"
+                diverged = _divergence(
+                    name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
                 )
-        for s, history in zip(index, histories):
-            seed_metrics = _seed_slice(metrics, s)
-            for i in range(epochs):
-                row = {"epoch": epoch + i + 1}
-                row.update(
-                    {name: float(np.asarray(v)[i]) for name, v in sorted(seed_metrics.items())}
+                if diverged:
+                    for writer in writers:
+                        writer.close()
+                    raise ValueError(
+                        f"{diverged}: training diverged; stopped, and the last finite "
+                        f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                        f"the learning rates or change the config"
+                    )
+            for s, history in zip(index, histories):
+                seed_metrics = _seed_slice(metrics, s)
+                for i in range(epochs):
+                    row = {"epoch": epoch + i + 1}
+                    row.update(
+                        {name: float(np.asarray(v)[i]) for name, v in sorted(seed_metrics.items())}
+                    )
+                    history.append(row)
+            for history, writer in zip(histories, writers):
+                for row in history[-epochs:]:
+                    for name, value in row.items():
+                        if name != "epoch":
+                            writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
+            epoch += epochs
+            done_here += epochs
+            for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
+                checkpoints.save(
+                    mngr,
+                    epoch,
+                    _seed_slice(state, s),
+                    {"epoch": epoch, "history": history, "upstream": upstream},
                 )
-                history.append(row)
-        for history, writer in zip(histories, writers):
-            for row in history[-epochs:]:
-                writer.scalars(
-                    row["epoch"], {f"{stage}/{k}": v for k, v in row.items() if k != "epoch"}
-                )
-        epoch += epochs
-        done_here += epochs
-        for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
-            checkpoints.save(
-                mngr,
+                if write:
+                    _write_csv(csv_path, history)
+            for writer in writers:
+                writer.flush()
+            rate = done_here / (time.time() - started)
+            mean = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
+            shown = _metrics_line(mean)
+            bar.update(
                 epoch,
-                _seed_slice(state, s),
-                {"epoch": epoch, "history": history, "upstream": upstream},
+                f"[{label}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
+                f"{_format_duration((total - epoch) / rate)}",
+                status=shown,
             )
-            if write:
-                _write_csv(csv_path, history)
-        rate = done_here / (time.time() - started)
-        shown = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
-        label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
-        _progress(label, epoch, total, shown, rate, (total - epoch) / rate)
-    for writer in writers:
-        writer.close()
     _print(
         f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
         flush=True,
     )
-    for d, csv_path in zip(dirs, csv_paths) if write else ():
-        plots.plot_training_curves(csv_path, os.path.join(d, f"training_{stage}.png"))
+    # The exported policies, to the host on process 0: each seed's GIF rollout runs there alone.
+    policy_params = jax.device_get(state.policy_params) if write else None
+    simulate = _stage_rollout(learner, world) if write else None
+    for i, (s, d, csv_path, history, writer) in enumerate(
+        zip(index, dirs, csv_paths, histories, writers)
+    ):
+        _log_stage_end(
+            writer,
+            seed_configs[i],
+            stage,
+            simulate,
+            _seed_slice(policy_params, s),
+            world,
+            csv_path,
+            d,
+            history,
+        )
+        writer.close()
     return state.policy_params
 
 
