@@ -156,6 +156,32 @@ def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(seeds_run):
 
 
 @pytest.mark.slow
+def test_each_seed_logs_its_own_tensorboard_stream(seeds_run):
+    """Every seed's workdir holds its own events: its scalars (its CSV's numbers), its
+    one-seed config as text, and the stage-end curves, GIF and hparams."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out, _ = seeds_run
+    assert not os.path.exists(out / "seeds" / "logs"), "the seeds' parent logs nothing itself"
+    losses = []
+    for seed in range(3):
+        logs = out / "seeds" / f"seed_{seed}" / "logs"
+        rows = history(out / "seeds" / f"seed_{seed}", "il", train="")
+        run = EventAccumulator(str(logs / "il"), size_guidance={"images": 0, "tensors": 0})
+        run.Reload()
+        loss = run.Scalars("il/loss")
+        assert [e.step for e in loss] == [int(r["epoch"]) for r in rows]
+        np.testing.assert_allclose([e.value for e in loss], [r["loss"] for r in rows], rtol=1e-6)
+        losses.append(loss[-1].value)
+        text = run.Tensors("config/text_summary")[0].tensor_proto.string_val[0].decode()
+        logged = json.loads(text.strip("`\n"))
+        assert (logged["seed"], logged["num_seeds"]) == (seed, 1)
+        assert set(run.Tags()["images"]) == {"training_curves", "rollout"}
+        assert os.listdir(logs / "il" / "hparams"), "no hparams entry"
+    assert len(set(losses)) == 3, "the seeds' streams hold the same numbers"
+
+
+@pytest.mark.slow
 def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
     out, _ = seeds_run
     row = rows(out / "eval")["gnn_il"]
