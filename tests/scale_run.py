@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 
 from tiny_configs import tiny_config  # noqa: E402
-from umpjax import devices, evaluation  # noqa: E402
+from umpjax import cli, devices, evaluation  # noqa: E402
 from umpjax.training import train_and_evaluate  # noqa: E402
 
 
@@ -47,6 +47,9 @@ def evaluate(checkpoint: str, policies: str, workdir: str):
 
 
 def main(out: str, cross: str | None = None):
+    # The tests' persistent compile cache (tests/conftest.py): a second `make test` loads
+    # these runs' programs instead of compiling them; the numbers are the same to the bit.
+    cli.enable_compile_cache(cli.default_compile_cache())
     train = os.path.join(out, "train")
     train_and_evaluate(training_config(), train)
     # With CROSS, gnn_rl of this run is left out: the test compares CROSS's own.
