@@ -38,12 +38,21 @@ class Bar:
     """`with Bar("[il]", total, completed, "epochs") as bar: bar.update(done, line, status)`.
 
     On a terminal, a bar of `completed` out of `total` with the rate and ETA, and `status`
-    beside it; elsewhere, `update` prints `line` (if any) and nothing else.
+    beside it; elsewhere, `update` prints `line` (if any) and nothing else. With
+    `enabled=False` (the processes but 0 of a multi-process run), nothing at all.
     """
 
-    def __init__(self, description: str, total: int, completed: int = 0, unit: str = "epochs"):
+    def __init__(
+        self,
+        description: str,
+        total: int,
+        completed: int = 0,
+        unit: str = "epochs",
+        enabled: bool = True,
+    ):
+        self._enabled = enabled
         self._progress = None
-        if sys.stdout.isatty():
+        if enabled and sys.stdout.isatty():
             self._progress = Progress(
                 TextColumn("{task.description}", markup=False),
                 BarColumn(),
@@ -76,5 +85,5 @@ class Bar:
     def update(self, completed: int, line: str | None = None, status: str = "") -> None:
         if self.live:
             self._progress.update(self._task, completed=completed, status=status)
-        elif line is not None:
+        elif self._enabled and line is not None:
             print(line, flush=True)
