@@ -22,8 +22,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from umpjax import assignment, policies
+from umpjax.neighbors import pairwise_distances
 from umpjax.rollout import rollout_batch, summarize
-from umpjax.world import WorldParams, pairwise_distances, reset
+from umpjax.world import WorldParams, reset
 
 
 def numpy_rollout(positions, goals, params: WorldParams):

@@ -184,11 +184,12 @@ def test_reset_different_keys_give_different_worlds(reset_batch):
 
 def test_sampling_fails_loudly_when_separation_is_impossible():
     """10 points 1 m apart do not fit in a 1 m square: `ok` must say so."""
-    sample = jax.jit(world.sample_separated, static_argnums=(1,))
-    points, ok = sample(jax.random.PRNGKey(0), 10, 1.0, 1.0)
+    unit = jax.random.uniform(jax.random.PRNGKey(0), (10, 128, 2))
+    sample = jax.jit(world.place_separated)
+    points, ok = sample(unit * 1.0, 1.0)
     assert points.shape == (10, 2)
     assert not bool(ok)
-    _, ok = sample(jax.random.PRNGKey(0), 10, 10.0, 0.2)
+    _, ok = sample(unit * 10.0, 0.2)
     assert bool(ok)
 
 

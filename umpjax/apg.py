@@ -35,8 +35,9 @@ from flax.training.train_state import TrainState
 from umpjax import gnn
 from umpjax.hparams import APGParams, NetworkParams
 from umpjax.imitation import cosine_schedule, tail_average
+from umpjax.neighbors import squared_distances
 from umpjax.rollout import evaluate_actor
-from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, squared_distances, step
+from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, step
 
 # Smooths the distance at 0 (m): sqrt(d² + ε²) keeps its gradient finite on a goal.
 _DISTANCE_EPS = 1e-3

@@ -110,7 +110,11 @@ class GraphFilter(nn.Module):
     one Dense over the concatenated taps ``[Z, SZ, …, S^{K-1}Z]`` (``(N, K·F)``), which is
     exactly ``Σ_k S^k Z H_k + b``.
 
-    Call: ``(z (total_nodes, F), senders, receivers) -> (total_nodes, features)``.
+    Call: ``(z (total_nodes, F), senders, receivers, received=None) -> (total_nodes,
+    features)``. ``received``: ``(K-1, total_nodes, F)`` taps ``S^1 Z .. S^{K-1} Z`` to use
+    instead of shifting ``z`` now: what the delayed policy has received
+    (``umpjax.policies.delayed``). The taps used are sown as ``intermediates/taps``
+    ``(K, total_nodes, F)``.
     """
 
     features: int
@@ -119,10 +123,16 @@ class GraphFilter(nn.Module):
     apply_activation: bool = True
 
     @nn.compact
-    def __call__(self, z: Array, senders: Array, receivers: Array) -> Array:
+    def __call__(
+        self, z: Array, senders: Array, receivers: Array, received: Array | None = None
+    ) -> Array:
         if self.filter_taps < 1:
             raise ValueError(f"filter_taps must be >= 1, got {self.filter_taps}")
-        taps = graph_filter_taps(z, senders, receivers, self.filter_taps)
+        if received is None:
+            taps = graph_filter_taps(z, senders, receivers, self.filter_taps)
+        else:
+            taps = [z, *received]
+        self.sow("intermediates", "taps", jnp.stack(taps))
         # eq. 14: Σ_k S^k Z H_k (+ one bias), stacked H = [H_0; H_1; ...; H_{K-1}].
         out = nn.Dense(self.features, name="H")(jnp.concatenate(taps, axis=-1))
         return self.activation(out) if self.apply_activation else out
@@ -163,7 +173,8 @@ class MLP(nn.Module):
 class GNNLayer(nn.Module):
     """One GNN layer: eq. 14 followed by the residual local MLP of eq. 15.
 
-    Call: ``(z (total_nodes, F), senders, receivers) -> (total_nodes, F)``.
+    Call: ``(z (total_nodes, F), senders, receivers, received=None) -> (total_nodes, F)``
+    (``received``: see ``GraphFilter``).
     """
 
     features: int
@@ -174,10 +185,12 @@ class GNNLayer(nn.Module):
     residual_init_scale: float = 1.0
 
     @nn.compact
-    def __call__(self, z: Array, senders: Array, receivers: Array) -> Array:
+    def __call__(
+        self, z: Array, senders: Array, receivers: Array, received: Array | None = None
+    ) -> Array:
         # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
         z_hat = GraphFilter(self.features, self.filter_taps, self.activation, name="filter")(
-            z, senders, receivers
+            z, senders, receivers, received
         )
         # eq. 15: Z ← Z + σ(σ(Ẑ W_1) … W_{L_MLP})
         update = MLP(
@@ -201,7 +214,9 @@ class GNN(nn.Module):
     Paper defaults: L=5, K=3, F=128, L_MLP=3, G=256. Receptive field: ``L·(K−1)`` hops in
     the receive direction (read-in/out are pointwise).
 
-    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in)) -> (total_nodes, out_features)``.
+    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), received=None) ->
+    (total_nodes, out_features)``; ``received``: ``(L, K-1, total_nodes, F)``, each
+    layer's received taps (``GraphFilter``).
     """
 
     features: int = 128
@@ -214,7 +229,7 @@ class GNN(nn.Module):
     readout_init_scale: float = 1e-2
 
     @nn.compact
-    def __call__(self, graph: jraph.GraphsTuple) -> Array:
+    def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
         senders, receivers = graph.senders, graph.receivers
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
             graph.nodes
@@ -228,7 +243,7 @@ class GNN(nn.Module):
                 self.activation,
                 residual_init_scale=1.0 / max(self.num_layers, 1),
                 name=f"layer_{layer}",
-            )(z, senders, receivers)
+            )(z, senders, receivers, None if received is None else received[layer])
         return MLP(
             self.mlp_features,
             self.out_features,
@@ -259,7 +274,8 @@ def radial_squash(v: Array, max_speed: float) -> Array:
 class Actor(nn.Module):
     """Decentralized policy U = Φ(O, S): a ``GNN`` (out 2) followed by ``radial_squash``.
 
-    Call: ``(graph) -> (total_nodes, 2)`` velocities with norm < ``max_speed``.
+    Call: ``(graph, received=None) -> (total_nodes, 2)`` velocities with norm <
+    ``max_speed`` (``received``: see ``GNN``).
     """
 
     features: int = 128
@@ -271,7 +287,7 @@ class Actor(nn.Module):
     activation: Activation = default_activation
 
     @nn.compact
-    def __call__(self, graph: jraph.GraphsTuple) -> Array:
+    def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
         v = GNN(
             self.features,
             self.filter_taps,
@@ -281,7 +297,7 @@ class Actor(nn.Module):
             out_features=2,
             activation=self.activation,
             name="gnn",
-        )(graph)
+        )(graph, received)
         return radial_squash(v, self.max_speed)
 
 

@@ -4,7 +4,7 @@ and the per-robot reward of eq. 17 that TD3 learns from."""
 import jax
 import jax.numpy as jnp
 
-from umpjax.world import pairwise_distances
+from umpjax.neighbors import count_within
 
 
 def coverage(positions: jax.Array, goals: jax.Array, coverage_radius: float) -> jax.Array:
@@ -12,8 +12,7 @@ def coverage(positions: jax.Array, goals: jax.Array, coverage_radius: float) -> 
 
     positions, goals: (N, 2) -> ().
     """
-    nearest = jnp.min(pairwise_distances(goals, positions), axis=1)
-    return jnp.mean(nearest < coverage_radius)
+    return jnp.mean(count_within(positions, goals, coverage_radius, exclude_self=False) > 0)
 
 
 def robot_collisions(positions: jax.Array, threshold: float) -> jax.Array:
@@ -21,9 +20,7 @@ def robot_collisions(positions: jax.Array, threshold: float) -> jax.Array:
 
     positions: (N, 2) -> (N,) int32.
     """
-    n = positions.shape[0]
-    close = (pairwise_distances(positions, positions) < threshold) & ~jnp.eye(n, dtype=bool)
-    return jnp.sum(close, axis=1, dtype=jnp.int32)
+    return count_within(positions, positions, threshold, exclude_self=True)
 
 
 def pair_collisions(positions: jax.Array, threshold: float) -> jax.Array:

@@ -16,8 +16,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax import assignment, policy_names
-from umpjax.world import Sensing, State, WorldParams, clip_speed, graphs_tuple, pairwise_distances
+from umpjax import assignment, gnn, policy_names
+from umpjax.neighbors import pairwise_distances
+from umpjax.world import Sensing, State, WorldParams, clip_speed, graphs_tuple
 
 BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
 
@@ -189,6 +190,40 @@ def learned(apply_fn: Callable, actor_params) -> Policy:
         return carry, apply_fn(actor_params, graph), {}
 
     return Policy(lambda state, sensing: (), act)
+
+
+def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
+    """The GNN actor when messages cross one graph edge per communication round and rounds
+    happen every `comm_steps` steps (docs/design.md §8); 0: every tap is exchanged within
+    the step, which is `learned`.
+
+    Each layer's filter (eq. 14) keeps its taps [Z, S Z, ..., S^(K-1) Z] of the last step
+    in the carry. At a round (t a multiple of comm_steps) robot i receives, for k >= 1,
+    the sum over its in-neighbours of their tap k-1 of the last step: S^k Z becomes
+    S(t) · (S^(k-1) Z)(t-1). Between rounds it holds what it received. Z, its own tap, is
+    always fresh, so information from h hops away is h rounds old. Nothing is received
+    before the first round (the carry starts at zero).
+    """
+    if comm_steps == 0:
+        return learned(actor.apply, actor_params)
+    layers, taps_k, features = actor.num_layers, actor.filter_taps, actor.features
+
+    def init(state, sensing):
+        return jnp.zeros((layers, taps_k, state.positions.shape[0], features), jnp.float32)
+
+    def act(taps, state, sensing, key):
+        graph = graphs_tuple(sensing.observation, sensing.neighbors)
+        n = taps.shape[2]
+        sent = jnp.moveaxis(taps[:, :-1], 2, 0).reshape(n, -1)  # (N, L·(K-1)·F)
+        arrived = gnn.graph_shift(sent, graph.senders, graph.receivers)
+        arrived = jnp.moveaxis(arrived.reshape(n, layers, taps_k - 1, features), 0, 2)
+        received = jnp.where(state.t % comm_steps == 0, arrived, taps[:, 1:])
+        action, variables = actor.apply(actor_params, graph, received, mutable=["intermediates"])
+        used = variables["intermediates"]["gnn"]
+        taps = jnp.stack([used[f"layer_{i}"]["filter"]["taps"][0] for i in range(layers)])
+        return taps, action, {}
+
+    return Policy(init, act)
 
 
 def dagger(expert: Policy, student: Policy, use_expert: jax.Array) -> Policy:

@@ -13,7 +13,7 @@ import shutil
 
 from umpjax import checkpoints, gnn, hparams, stages
 from umpjax.finite import nonfinite_leaves
-from umpjax.policies import Policy, learned
+from umpjax.policies import Policy, delayed
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
@@ -51,11 +51,13 @@ def load_actor_params(workdir: str, stage: str | None = None):
     return actor, params, record
 
 
-def load_policy(workdir: str, stage: str | None = None) -> Policy:
+def load_policy(workdir: str, stage: str | None = None, comm_steps: int = 0) -> Policy:
     """A trained GNN of `workdir` as a `umpjax.policies.Policy`, for a world of any N and ρ
-    with the sensing it was trained with (`stage` None: the latest trained stage)."""
+    with the sensing it was trained with (`stage` None: the latest trained stage);
+    comm_steps > 0: messages cross one edge per round, a round every comm_steps steps
+    (`policies.delayed`)."""
     actor, actor_params, _ = load_actor_params(workdir, stage)
-    return learned(actor.apply, actor_params)
+    return delayed(actor, actor_params, comm_steps)
 
 
 def export_policies(workdir: str, out: str) -> list[str]:

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import jraph
 
+from umpjax.neighbors import nearest, squared_distances
+
 # Random sequential adsorption: each new point draws this many uniform candidates at once
 # and keeps the first one that respects the separation.
 _SAMPLING_CANDIDATES = 128
@@ -24,6 +26,16 @@ MAX_HORIZON = 100_000
 # Area fraction (of disks of diameter `min_separation`) above which sequential sampling
 # with that many candidates can run out of room; denser requests are refused up front.
 _MAX_PACKING_FRACTION = 0.2
+# Start layouts (docs/design.md §3): where robots and goals are sampled. `clusters_C`
+# takes its cluster size C after the underscore.
+SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines", "clusters_C")
+# Fraction of the square's area the robots' (and the goals') region covers, per scenario:
+# a region's packing fraction is the square's divided by it.
+_REGION_FRACTION = {
+    "uniform": (1.0, 1.0),
+    "circle": (math.pi * (5**2 - 3**2) / 16**2, 1.0),  # annulus 3w/16 .. 5w/16
+    "two_lines": (0.25, 0.25),  # strips of width w/4
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +52,8 @@ class WorldParams:
     k: int = 3
     coverage_radius: float = 0.2
     gamma: float = 0.99
+    scenario: str = "uniform"
+    comm_interval: float = 0.0
 
     def __post_init__(self):
         _require(
@@ -62,15 +76,56 @@ class WorldParams:
             )
         _require(self.min_separation >= 0, f"min_separation={self.min_separation!r}: must be >= 0")
         _require(0 < self.gamma <= 1, f"gamma={self.gamma!r}: must be in (0, 1]")
+        steps = self.comm_interval / self.dt if isinstance(self.comm_interval, (int, float)) else -1
+        _require(
+            steps >= 0 and math.isfinite(steps) and abs(steps - round(steps)) < 1e-6,
+            f"comm_interval={self.comm_interval!r}: must be 0 (every step) or a positive "
+            f"multiple of dt={self.dt}",
+        )
+        self._check_scenario()
         fraction = self.n_agents * math.pi * (self.min_separation / 2) ** 2 / self.width**2
-        if fraction > _MAX_PACKING_FRACTION:
-            max_density = _MAX_PACKING_FRACTION / (math.pi * (self.min_separation / 2) ** 2)
+        region = _REGION_FRACTION.get(self.scenario, (1.0, 1.0))
+        if fraction / min(region) > _MAX_PACKING_FRACTION:
+            max_density = (
+                _MAX_PACKING_FRACTION * min(region) / (math.pi * (self.min_separation / 2) ** 2)
+            )
+            where = (
+                "at this density"
+                if self.scenario == "uniform"
+                else (f"at this density in the scenario {self.scenario!r}")
+            )
             raise ValueError(
                 f"density={self.density!r}: robots {self.min_separation} m apart cannot be "
-                f"sampled at this density (packing fraction {fraction:.2f} > "
+                f"sampled {where} (packing fraction {fraction / min(region):.2f} > "
                 f"{_MAX_PACKING_FRACTION}); use density <= {max_density:.2f} or a smaller "
                 f"min_separation"
             )
+
+    def _check_scenario(self):
+        name = self.scenario
+        if isinstance(name, str) and name.startswith("clusters_"):
+            size = name[len("clusters_") :]
+            _require(
+                size.isdigit() and int(size) >= 1 and self.n_agents % int(size) == 0,
+                f"scenario={name!r}: the cluster size after 'clusters_' must be an integer "
+                f">= 1 that divides n_agents={self.n_agents}",
+            )
+            return
+        _require(
+            name in SCENARIOS[:-1],
+            f"scenario={name!r}: unknown; allowed: {', '.join(SCENARIOS)} (C the cluster "
+            f"size, dividing n_agents)",
+        )
+
+    @property
+    def cluster_size(self) -> int | None:
+        """C of the scenario `clusters_C`, else None."""
+        return int(self.scenario[9:]) if self.scenario.startswith("clusters_") else None
+
+    @property
+    def comm_steps(self) -> int:
+        """Steps between communication rounds (0: messages cross the graph every step)."""
+        return round(self.comm_interval / self.dt)
 
     @property
     def width(self) -> float:
@@ -125,15 +180,12 @@ class Sensing(NamedTuple):
     nearest_goals: jax.Array
 
 
-def sample_separated(key: jax.Array, n: int, width: float, min_separation: float):
-    """n points uniform in [0, width]², pairwise at least `min_separation` apart.
-
-    Random sequential adsorption without a Python loop: a `fori_loop` over points, each
-    drawing a block of candidates and keeping the first that clears all earlier points.
-    Returns (points (n, 2), ok ()), ok False if some point found no room.
-    """
-    # All candidates drawn up front: no PRNG work inside the loop, which compiles faster.
-    candidates = jax.random.uniform(key, (n, _SAMPLING_CANDIDATES, 2), maxval=width)
+def place_separated(candidates: jax.Array, min_separation: float):
+    """Random sequential adsorption over given candidates (n, C, 2): point i is the first of
+    its C candidates that clears all points placed before it, a `fori_loop` over points
+    without a Python loop or PRNG work inside. Returns (points (n, 2), ok ()), ok False
+    if some point found no clear candidate."""
+    n = candidates.shape[0]
 
     def place(i, carry):
         points, ok = carry
@@ -147,18 +199,67 @@ def sample_separated(key: jax.Array, n: int, width: float, min_separation: float
     return jax.lax.fori_loop(0, n, place, init)
 
 
+def _in_disk(key: jax.Array, shape: tuple, r0, r1) -> jax.Array:
+    """Points area-uniform in the annulus r0 <= r <= r1 about the origin: shape + (2,)."""
+    radius_key, angle_key = jax.random.split(key)
+    r = jnp.sqrt(jax.random.uniform(radius_key, shape, minval=r0**2, maxval=r1**2))
+    angle = jax.random.uniform(angle_key, shape, maxval=2 * jnp.pi)
+    return jnp.stack([r * jnp.cos(angle), r * jnp.sin(angle)], axis=-1)
+
+
+def _in_strip(key: jax.Array, shape: tuple, width, x0: float, x1: float) -> jax.Array:
+    """Points uniform in [x0·w, x1·w] × [0, w]: shape + (2,)."""
+    unit = jax.random.uniform(key, shape + (2,))
+    return width * jnp.stack([x0 + (x1 - x0) * unit[..., 0], unit[..., 1]], axis=-1)
+
+
+def _cluster_radius(size: int, min_separation: float) -> float:
+    """Radius of a cluster of `size` points: 2·s·sqrt(C), a packing fraction of 1/16."""
+    return 2.0 * min_separation * math.sqrt(size)
+
+
+def scenario_candidates(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    """The sampling candidates (N, C, 2) of the robots (goals=False) or the goals of
+    `params.scenario` in the square [0, width]² (docs/design.md §3)."""
+    n, s = params.n_agents, params.min_separation
+    shape = (n, _SAMPLING_CANDIDATES)
+    center = jnp.full((2,), 0.5) * width
+    scenario = params.scenario
+    if params.cluster_size is not None:
+        center_key, offset_key = jax.random.split(key)
+        size = params.cluster_size
+        centers = jax.random.uniform(center_key, (n // size, 2), maxval=width)
+        offsets = _in_disk(offset_key, shape, 0.0, _cluster_radius(size, s))
+        return jnp.repeat(centers, size, axis=0)[:, None, :] + offsets
+    if scenario == "two_lines":
+        return (
+            _in_strip(key, shape, width, 0.75, 1.0)
+            if goals
+            else (_in_strip(key, shape, width, 0.0, 0.25))
+        )
+    if goals or scenario == "uniform":
+        return jax.random.uniform(key, shape + (2,), maxval=width)
+    if scenario == "gaussian_uniform":
+        return center + s * math.sqrt(n) * jax.random.normal(key, shape + (2,))
+    assert scenario == "circle", scenario
+    return center + _in_disk(key, shape, 3 * width / 16, 5 * width / 16)
+
+
 def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -> State:
-    """Samples robots and goals (each set separated; robot-goal pairs unconstrained).
+    """Samples robots and goals of the scenario (each set separated; robot-goal pairs
+    unconstrained).
 
     width: the square's side as a traced value, overriding params.width, so that one
     compiled rollout serves every density of a team size (nothing else uses ρ).
     """
     width = params.width if width is None else width
     robot_key, goal_key = jax.random.split(key)
-    positions, ok_robots = sample_separated(
-        robot_key, params.n_agents, width, params.min_separation
+    positions, ok_robots = place_separated(
+        scenario_candidates(robot_key, params, width, goals=False), params.min_separation
     )
-    goals, ok_goals = sample_separated(goal_key, params.n_agents, width, params.min_separation)
+    goals, ok_goals = place_separated(
+        scenario_candidates(goal_key, params, width, goals=True), params.min_separation
+    )
     return State(
         positions=positions,
         goals=goals,
@@ -180,46 +281,12 @@ def step(state: State, action: jax.Array, params: WorldParams) -> State:
     return state._replace(positions=state.positions + params.dt * u, velocity=u, t=state.t + 1)
 
 
-def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
-    """(..., n, 2), (..., m, 2) -> (..., n, m) squared Euclidean distances.
-
-    Written per coordinate: XLA on CPU fuses this into one loop, while a reduction over a
-    trailing axis of size 2 runs about ten times slower.
-    """
-    dx = a[..., :, None, 0] - b[..., None, :, 0]
-    dy = a[..., :, None, 1] - b[..., None, :, 1]
-    return dx * dx + dy * dy
-
-
-def pairwise_distances(a: jax.Array, b: jax.Array) -> jax.Array:
-    """(n, 2), (m, 2) -> (n, m) Euclidean distances."""
-    return jnp.sqrt(squared_distances(a, b))
-
-
-def k_nearest(distances: jax.Array, k: int) -> jax.Array:
-    """(n, m) -> (n, k) column indices of the k smallest entries of each row, nearest first
-    (ties to the lower index).
-
-    k rounds of a row minimum, then the first column holding it: on XLA's CPU backend two
-    plain reductions beat `argmin` (a variadic reduction) and `lax.top_k` severalfold.
-    """
-    columns = jnp.arange(distances.shape[1])
-    picked = []
-    for _ in range(k):
-        nearest = jnp.min(distances, axis=1, keepdims=True)
-        j = jnp.min(jnp.where(distances == nearest, columns, distances.shape[1]), axis=1)
-        picked.append(j)
-        distances = jnp.where(columns == j[:, None], jnp.inf, distances)
-    return jnp.stack(picked, axis=1).astype(jnp.int32)
-
-
 def sense(state: State, params: WorldParams) -> Sensing:
     """Observations and kNN graph of §II-B: o_i = [v_i, g_(1..k) - x_i, x_(1..k) - x_i]."""
     x = state.positions
     n = params.n_agents
-    robot_d = pairwise_distances(x, x) + jnp.where(jnp.eye(n, dtype=bool), jnp.inf, 0.0)
-    neighbors = k_nearest(robot_d, params.k)
-    nearest_goals = k_nearest(pairwise_distances(x, state.goals), params.k)
+    neighbors = nearest(x, x, params.k, exclude_self=True)
+    nearest_goals = nearest(state.goals, x, params.k, exclude_self=False)
     goal_offsets = state.goals[nearest_goals] - x[:, None, :]
     robot_offsets = x[neighbors] - x[:, None, :]
     observation = jnp.concatenate(

@@ -1,0 +1,99 @@
+"""The cell list (docs/design.md §17) answers exactly what all-pairs answers: the k nearest
+(nearest first, ties to the lower index) and counts within a radius, on random layouts and
+adversarial ones (points on cell boundaries, ties, many points in one cell, queries far
+from every point)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from umpjax import neighbors as nb
+
+K, RADII = 3, (0.1, 0.2, 0.5)
+
+
+def _all_pairs(points, queries, exclude_self):
+    d = nb.pairwise_distances(queries, points)
+    if exclude_self:
+        d = d + jnp.where(jnp.eye(points.shape[0], dtype=bool), jnp.inf, 0.0)
+    return nb.k_nearest(d, K), [jnp.sum(d < r, axis=1, dtype=jnp.int32) for r in RADII]
+
+
+def _cell_list(points, queries, exclude_self):
+    cover = points if exclude_self else jnp.concatenate([points, queries])
+    nearest = nb.grid_k_nearest(points, queries, K, exclude_self, nb.build_grid(points, cover))
+    counts = [
+        nb.grid_count_within(points, queries, r, exclude_self, nb.build_grid(points, cover, r))
+        for r in RADII
+    ]
+    return nearest, counts
+
+
+_ALL_PAIRS = jax.jit(_all_pairs, static_argnums=2)
+_CELL_LIST = jax.jit(_cell_list, static_argnums=2)
+
+
+def _on_cell_boundaries(rng):
+    """Points on the lattice of the grid's own cell corners (and a ulp either side)."""
+    points = rng.uniform(0, 12, (300, 2)).astype(np.float32)
+    grid = nb.build_grid(jnp.asarray(points), jnp.asarray(points))
+    lo, cell = np.asarray(grid.lo), np.float32(grid.cell)
+    lattice = lo + cell * rng.integers(0, grid.size + 1, (300, 2)).astype(np.float32)
+    wiggle = rng.choice([-1, 0, 0, 1], (300, 2))
+    lattice = np.nextafter(lattice, lattice + wiggle).astype(np.float32)
+    return np.concatenate([points[:2], lattice])  # keep the bounding box, then the lattice
+
+
+def _layouts():
+    rng = np.random.default_rng(0)
+    uniform = rng.uniform(0, 20, (400, 2)).astype(np.float32)
+    one_cell = np.concatenate(  # 300 points within 0.3 m, two far away stretch the grid
+        [rng.uniform(5, 5.3, (300, 2)), [[0.0, 0.0], [40.0, 40.0]]]
+    ).astype(np.float32)
+    duplicates = np.repeat(rng.uniform(0, 5, (60, 2)), 5, axis=0).astype(np.float32)
+    integer_lattice = np.stack(np.meshgrid(np.arange(20), np.arange(15)), -1).reshape(-1, 2)
+    return {
+        "uniform": (uniform, rng.uniform(0, 20, (350, 2)).astype(np.float32)),
+        "cell_boundaries": (_on_cell_boundaries(rng), _on_cell_boundaries(rng)),
+        "one_cell": (one_cell, rng.uniform(4.9, 5.4, (302, 2)).astype(np.float32)),
+        "duplicates": (duplicates, duplicates[::-1].copy()),
+        "integer_lattice": (integer_lattice.astype(np.float32) * 0.1,) * 2,
+        # far from every point: most rows need the all-points fallback (more than one pass)
+        "far_queries": (uniform, rng.uniform(60, 80, (200, 2)).astype(np.float32)),
+    }
+
+
+@pytest.mark.parametrize("layout", list(_layouts()))
+@pytest.mark.parametrize("exclude_self", [True, False])
+def test_cell_list_equals_all_pairs_exactly(layout, exclude_self):
+    points, queries = _layouts()[layout]
+    if exclude_self:
+        queries = points
+    expected = _ALL_PAIRS(jnp.asarray(points), jnp.asarray(queries), exclude_self)
+    got = _CELL_LIST(jnp.asarray(points), jnp.asarray(queries), exclude_self)
+    np.testing.assert_array_equal(got[0], expected[0])
+    for g, e in zip(got[1], expected[1]):
+        np.testing.assert_array_equal(g, e)
+
+
+def test_the_dispatch_uses_the_cell_list_from_the_threshold_and_agrees_with_all_pairs():
+    n = nb.CELL_LIST_MIN_N
+    assert nb.uses_grid(n) and not nb.uses_grid(n - 1)
+    rng = np.random.default_rng(1)
+    robots = jnp.asarray(rng.uniform(0, np.sqrt(n), (n, 2)).astype(np.float32))
+    goals = jnp.asarray(rng.uniform(0, np.sqrt(n), (n, 2)).astype(np.float32))
+    got = jax.jit(
+        lambda x, g: (
+            nb.nearest(x, x, K, True),
+            nb.nearest(g, x, K, False),
+            nb.count_within(x, x, 0.2, True),
+            nb.count_within(x, g, 0.2, False),
+        )
+    )(robots, goals)
+    d_rr = nb.pairwise_distances(robots, robots) + jnp.where(jnp.eye(n, dtype=bool), jnp.inf, 0)
+    d_rg = nb.pairwise_distances(goals, robots)
+    np.testing.assert_array_equal(got[0], nb.k_nearest(d_rr, K))
+    np.testing.assert_array_equal(got[1], nb.k_nearest(nb.pairwise_distances(robots, goals), K))
+    np.testing.assert_array_equal(got[2], jnp.sum(d_rr < 0.2, axis=1))
+    np.testing.assert_array_equal(got[3], jnp.sum(d_rg < 0.2, axis=1))

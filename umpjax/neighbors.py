@@ -1,0 +1,233 @@
+"""Neighbour search: all-pairs for small teams, an exact cell list for large ones
+(docs/design.md §17).
+
+The world asks two questions of point sets, every step: the k nearest points of each
+query (sensing, §4) and how many points lie closer than a radius (collisions and
+coverage, §5). All-pairs answers cost N² time and memory; at N = 10,000 one N × N float32
+matrix is 400 MB per simulation. Above `CELL_LIST_MIN_N` robots the world answers them
+on a uniform grid instead: the points are sorted by cell (one `argsort`), and each query
+looks at the 3 × 3 cells around its own, one slot of each cell per iteration of a loop
+that runs as many times as the fullest cell holds points. The answers equal the
+all-pairs ones exactly, ties included (nearest first, ties to the lower index):
+
+- a count within r uses cells of side >= r, so every point closer than r is in the block;
+- a k-nearest answer is accepted where its k-th distance is below the cell side (every
+  point outside the block is at least that far); the rows where it is not (a sparse
+  corner, a far-away set) are recomputed against all points, a few rows at a time, in
+  a loop that does not run at all when no row needs it.
+
+Nothing has a capacity: a grid with all points in one cell is slow, never wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+# Teams of at least this many robots use the cell list; smaller ones all-pairs, which is
+# faster there (measured on the 2-core CPU: docs/design.md §17).
+CELL_LIST_MIN_N = 1000
+# Mean points per cell of the grid (its side is chosen from the point count).
+_OCCUPANCY = 3.0
+# Relative slack on the cell side against rounding of the cell assignment.
+_SLACK = 1e-3
+# Rows of a k-nearest answer recomputed against all points per iteration of the fallback.
+_FALLBACK_ROWS = 64
+_NO_INDEX = jnp.iinfo(jnp.int32).max
+
+
+def squared_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(..., n, 2), (..., m, 2) -> (..., n, m) squared Euclidean distances.
+
+    Written per coordinate: XLA on CPU fuses this into one loop, while a reduction over a
+    trailing axis of size 2 runs about ten times slower.
+    """
+    dx = a[..., :, None, 0] - b[..., None, :, 0]
+    dy = a[..., :, None, 1] - b[..., None, :, 1]
+    return dx * dx + dy * dy
+
+
+def pairwise_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(n, 2), (m, 2) -> (n, m) Euclidean distances."""
+    return jnp.sqrt(squared_distances(a, b))
+
+
+def k_nearest(distances: jax.Array, k: int) -> jax.Array:
+    """(n, m) -> (n, k) column indices of the k smallest entries of each row, nearest first
+    (ties to the lower index).
+
+    k rounds of a row minimum, then the first column holding it: on XLA's CPU backend two
+    plain reductions beat `argmin` (a variadic reduction) and `lax.top_k` severalfold.
+    """
+    columns = jnp.arange(distances.shape[1])
+    picked = []
+    for _ in range(k):
+        nearest = jnp.min(distances, axis=1, keepdims=True)
+        j = jnp.min(jnp.where(distances == nearest, columns, distances.shape[1]), axis=1)
+        picked.append(j)
+        distances = jnp.where(columns == j[:, None], jnp.inf, distances)
+    return jnp.stack(picked, axis=1).astype(jnp.int32)
+
+
+def _self_mask(n: int) -> jax.Array:
+    return jnp.where(jnp.eye(n, dtype=bool), jnp.inf, 0.0)
+
+
+# --------------------------------------------------------------------------- the cell list
+
+
+class Grid(NamedTuple):
+    """Points sorted into a size × size grid of square cells of side `cell` from `lo`."""
+
+    lo: jax.Array  # (2,)
+    cell: jax.Array  # ()
+    order: jax.Array  # (N,) point indices sorted by cell
+    starts: jax.Array  # (size², ) position in `order` of each cell's first point
+    counts: jax.Array  # (size², ) points per cell
+    size: int  # static
+
+
+def grid_size(n_points: int) -> int:
+    """Cells per side for n points: about `_OCCUPANCY` points per cell on average."""
+    return max(1, int(math.sqrt(n_points / _OCCUPANCY)))
+
+
+def _cell_of(x: jax.Array, grid: Grid) -> jax.Array:
+    """(..., 2) -> (..., 2) int32 cell coordinates, clipped to the grid."""
+    ij = jnp.floor((x - grid.lo) / grid.cell).astype(jnp.int32)
+    return jnp.clip(ij, 0, grid.size - 1)
+
+
+def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Grid:
+    """The grid of `points` (N, 2) over the bounding square of `cover` (M, 2): every point
+    and query that will use it. Cells have side >= min_cell (a count radius)."""
+    size = grid_size(points.shape[0])
+    lo = jnp.min(cover, axis=0)
+    extent = jnp.max(jnp.max(cover, axis=0) - lo)
+    cell = jnp.maximum(extent / size * (1 + 1e-6), max(min_cell * (1 + _SLACK), 1e-6))
+    empty = Grid(lo, cell, None, None, None, size)
+    ij = _cell_of(points, empty)
+    ids = ij[:, 0] * size + ij[:, 1]
+    order = jnp.argsort(ids, stable=True).astype(jnp.int32)
+    counts = jnp.zeros(size * size, jnp.int32).at[ids].add(1)
+    return empty._replace(order=order, starts=jnp.cumsum(counts) - counts, counts=counts)
+
+
+_OFFSETS = jnp.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], jnp.int32)
+
+
+def _scan_block(grid: Grid, points: jax.Array, queries: jax.Array, visit, init):
+    """Folds `visit(acc, index (M, 9), valid (M, 9), distance (M, 9))` over the points in
+    the 3 × 3 cells around each query, one slot of each cell at a time."""
+    n = points.shape[0]
+    around = _cell_of(queries, grid)[:, None, :] + _OFFSETS[None]  # (M, 9, 2)
+    inside = jnp.all((around >= 0) & (around < grid.size), axis=-1)
+    cells = jnp.clip(around[..., 0], 0, grid.size - 1) * grid.size + jnp.clip(
+        around[..., 1], 0, grid.size - 1
+    )
+    start = grid.starts[cells]
+    count = jnp.where(inside, grid.counts[cells], 0)
+
+    def body(slot, acc):
+        index = grid.order[jnp.minimum(start + slot, n - 1)]
+        p = points[index]  # (M, 9, 2)
+        dx = queries[:, None, 0] - p[..., 0]
+        dy = queries[:, None, 1] - p[..., 1]
+        return visit(acc, index, slot < count, jnp.sqrt(dx * dx + dy * dy))
+
+    return jax.lax.fori_loop(0, jnp.max(grid.counts), body, init)
+
+
+def _smallest(distance: jax.Array, index: jax.Array, k: int):
+    """The k smallest (distance, index) pairs of each row in lexicographic order."""
+    out_d, out_i = [], []
+    for _ in range(k):
+        d = jnp.min(distance, axis=1, keepdims=True)
+        i = jnp.min(jnp.where(distance == d, index, _NO_INDEX), axis=1, keepdims=True)
+        out_d.append(d)
+        out_i.append(i)
+        taken = index == i
+        distance = jnp.where(taken, jnp.inf, distance)
+        index = jnp.where(taken, _NO_INDEX, index)
+    return jnp.concatenate(out_d, axis=1), jnp.concatenate(out_i, axis=1)
+
+
+def grid_k_nearest(
+    points: jax.Array, queries: jax.Array, k: int, exclude_self: bool, grid: Grid
+) -> jax.Array:
+    """(M, k) indices of the k nearest points of each query, nearest first, ties to the
+    lower index: `k_nearest` of the all-pairs distances, exactly. exclude_self: queries
+    are the points themselves, and a point is not its own neighbour."""
+    m, n = queries.shape[0], points.shape[0]
+    rows = jnp.arange(m)[:, None]
+
+    def visit(acc, index, valid, distance):
+        valid = valid & (index != rows) if exclude_self else valid
+        d = jnp.concatenate([acc[0], jnp.where(valid, distance, jnp.inf)], axis=1)
+        i = jnp.concatenate([acc[1], jnp.where(valid, index, _NO_INDEX)], axis=1)
+        return _smallest(d, i, k)
+
+    init = (jnp.full((m, k), jnp.inf), jnp.full((m, k), _NO_INDEX, jnp.int32))
+    distance, index = _scan_block(grid, points, queries, visit, init)
+    exact = distance[:, k - 1] < grid.cell * (1 - _SLACK)
+
+    def recompute(state):
+        index, exact = state
+        todo = jnp.nonzero(~exact, size=_FALLBACK_ROWS, fill_value=m)[0]
+        d = pairwise_distances(queries[jnp.minimum(todo, m - 1)], points)
+        if exclude_self:
+            d = d + jnp.where(jnp.arange(n)[None, :] == todo[:, None], jnp.inf, 0.0)
+        index = index.at[todo].set(k_nearest(d, k), mode="drop")
+        return index, exact.at[todo].set(True, mode="drop")
+
+    index, _ = jax.lax.while_loop(lambda s: ~jnp.all(s[1]), recompute, (index, exact))
+    return index
+
+
+def grid_count_within(
+    points: jax.Array, queries: jax.Array, radius: float, exclude_self: bool, grid: Grid
+) -> jax.Array:
+    """(M,) int32: points strictly closer than `radius` to each query (the grid's cells
+    must have side >= radius, `build_grid(min_cell=radius)`)."""
+    rows = jnp.arange(queries.shape[0])[:, None]
+
+    def visit(count, index, valid, distance):
+        close = valid & (distance < radius) & ((index != rows) if exclude_self else True)
+        return count + jnp.sum(close, axis=1, dtype=jnp.int32)
+
+    return _scan_block(grid, points, queries, visit, jnp.zeros(queries.shape[0], jnp.int32))
+
+
+# --------------------------------------------------------------------------- the dispatch
+
+
+def uses_grid(n_points: int) -> bool:
+    return n_points >= CELL_LIST_MIN_N
+
+
+def nearest(points: jax.Array, queries: jax.Array, k: int, exclude_self: bool) -> jax.Array:
+    """(M, k) k nearest points of each query, nearest first, ties to the lower index;
+    exclude_self: queries are the points, none its own neighbour."""
+    if not uses_grid(points.shape[0]):
+        d = pairwise_distances(queries, points)
+        return k_nearest(d + _self_mask(points.shape[0]) if exclude_self else d, k)
+    cover = jnp.concatenate([points, queries]) if not exclude_self else points
+    return grid_k_nearest(points, queries, k, exclude_self, build_grid(points, cover))
+
+
+def count_within(
+    points: jax.Array, queries: jax.Array, radius: float, exclude_self: bool
+) -> jax.Array:
+    """(M,) int32: points strictly closer than `radius` to each query; exclude_self as in
+    `nearest`."""
+    if not uses_grid(points.shape[0]):
+        close = pairwise_distances(queries, points) < radius
+        if exclude_self:
+            close = close & ~jnp.eye(points.shape[0], dtype=bool)
+        return jnp.sum(close, axis=1, dtype=jnp.int32)
+    cover = jnp.concatenate([points, queries]) if not exclude_self else points
+    grid = build_grid(points, cover, radius)
+    return grid_count_within(points, queries, radius, exclude_self, grid)
