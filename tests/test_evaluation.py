@@ -180,9 +180,18 @@ BAD_EVALUATION_FIELDS = [
     (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
     (dict(horizon=100_000_000), "horizon=100000000: must be an integer between 1 and 100000"),
     (
-        dict(n_agents="100000"),
+        dict(n_agents="1000000"),
+        "n_agents=1000000, horizon=10: a compiled call of 2 simulations: needs about",
+    ),
+    (
+        dict(policies="lsap", n_agents="100000"),
         "n_agents=100000, horizon=10: a compiled call of 2 simulations: needs about",
     ),
+    (dict(scenario="uniform,square"), "scenario='square': unknown; allowed: uniform"),
+    (dict(scenario="clusters_4"), "scenario='clusters_4'"),
+    (dict(comm_interval="0,-0.1"), "'-0.1' is not a non-negative number"),
+    (dict(comm_interval="0.25"), "comm_interval=0.25: must be 0 (every step) or a positive"),
+    (dict(policies="hop0,lsap,hop1", comm_interval="0,0.5"), "lsap, hop1 do not model a"),
     (dict(seed=99999999999999999999), "seed=99999999999999999999: must be an integer between"),
     (dict(nagents=5), "nagents: no such config field"),
 ]
@@ -197,7 +206,8 @@ def test_bad_configs_are_refused_naming_the_value(overrides, named):
 
 
 def test_config_variants():
-    assert evaluation.parse_config(evaluate_config.get_config()).cells == [(100, 1.0)]
+    plan = evaluation.parse_config(evaluate_config.get_config())
+    assert plan.cells == [(100, 1.0, "uniform", 0.0)]
     plan = evaluation.parse_config(evaluate_config.get_config("grid"))
     assert plan.n_agents == (20, 50, 100, 200, 500)
     assert plan.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(plan.cells) == 25
@@ -340,3 +350,31 @@ def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, text="garbage")
     with pytest.raises(ValueError, match=str(tmp_path / "config.json")):
         evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+
+
+@pytest.fixture(scope="module")
+def axes(tmp_path_factory):
+    """hop0 over two scenarios × two communication intervals (N = 6, ρ = 1)."""
+    workdir = str(tmp_path_factory.mktemp("axes"))
+    config = tiny_config(scenario="uniform,two_lines", comm_interval="0,0.2")
+    return workdir, evaluation.evaluate(config, workdir, log=lambda *a: None)
+
+
+def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid):
+    workdir, results = axes
+    cells = [(r["scenario"], r["comm_interval"]) for r in results["rows"]]
+    assert cells == [("uniform", 0.0), ("uniform", 0.2), ("two_lines", 0.0), ("two_lines", 0.2)]
+    assert results["config"]["world"]["scenario"] == ["two_lines", "uniform"]
+    assert results["config"]["world"]["comm_interval"] == [0.0, 0.2]
+    # the default cell is the evaluation of before, to the bit
+    default = next(r for r in grid[1]["rows"] if (r["n_agents"], r["density"]) == (6, 1.0))
+    for metric in evaluation.METRICS:
+        assert results["rows"][0][metric] == default[metric]
+    # hop0 exchanges no messages: a delay changes nothing
+    assert results["rows"][1]["discounted_coverage"] == default["discounted_coverage"]
+    with open(os.path.join(workdir, "scenarios.md")) as f:
+        table = f.read()
+    assert "| hop0 | " in table and "`two_lines`" in table
+    assert os.path.exists(os.path.join(workdir, "delay.png"))
+    assert len(reporting.load_curves(workdir)) == 4
+    assert "delay.png" in " ".join(reporting.redraw_figures(workdir))

@@ -29,9 +29,12 @@ import numpy as np
 from umpjax import hparams, memory, policies, policy_names, reporting, rollout, workdirs
 from umpjax.world import WorldParams
 
-_WORLD_FIELDS = tuple(
-    f.name for f in dataclasses.fields(WorldParams) if f.name not in ("n_agents", "density")
-)
+# The grid's axes: every combination is one cell. The world's other fields are one value.
+AXES = ("n_agents", "density", "scenario", "comm_interval")
+_WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
+# Policies that exchange no messages, so that a communication delay leaves them unchanged
+# (the learned ones model it: `policies.delayed`).
+_DELAY_FREE = ("hop0",)
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
@@ -52,6 +55,8 @@ def default_config(variant: str | None = None) -> ml_collections.ConfigDict:
     # Every combination of these is one cell, one row of results.json.
     config.n_agents = "100"
     config.density = "1.0"
+    config.scenario = "uniform"  # start layouts (`world.SCENARIOS`), e.g. uniform,circle
+    config.comm_interval = "0"  # s between communication rounds; 0: every step
     config.num_sims = 50  # paper: 50 simulations per cell
     config.seed = 0  # initial conditions depend on (seed, N, ρ) only: paired across policies
     config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
@@ -82,19 +87,34 @@ class Plan:
     chunk: int
     gif: bool
     checkpoint: str
-    world: WorldParams  # n_agents and density are replaced per cell
+    world: WorldParams  # the axes' fields are replaced per cell
     stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'rl', ...)
+    scenarios: tuple[str, ...] = ("uniform",)
+    comm_intervals: tuple[float, ...] = (0.0,)
 
     @property
-    def cells(self) -> list[tuple[int, float]]:
-        return [(n, d) for n in self.n_agents for d in self.densities]
+    def cells(self) -> list[tuple[int, float, str, float]]:
+        """(N, ρ, scenario, comm_interval) of every cell."""
+        return [
+            (n, d, s, c)
+            for s in self.scenarios
+            for c in self.comm_intervals
+            for n in self.n_agents
+            for d in self.densities
+        ]
 
     @property
     def grid(self) -> reporting.Grid:
-        return reporting.Grid(self.policies, self.n_agents, self.densities)
+        return reporting.Grid(
+            self.policies, self.n_agents, self.densities, self.scenarios, self.comm_intervals
+        )
 
-    def params(self, n_agents: int, density: float) -> WorldParams:
-        return self.world.replace(n_agents=n_agents, density=density)
+    def params(
+        self, n_agents: int, density: float, scenario: str = "uniform", comm_interval=0.0
+    ) -> WorldParams:
+        return self.world.replace(
+            n_agents=n_agents, density=density, scenario=scenario, comm_interval=comm_interval
+        )
 
 
 def _split(name: str, value) -> list[str]:
@@ -139,14 +159,15 @@ def parse_ints(name: str, value) -> tuple[int, ...]:
     )
 
 
-def parse_floats(name: str, value) -> tuple[float, ...]:
+def parse_floats(name: str, value, allow_zero: bool = False) -> tuple[float, ...]:
     """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
     return tuple(
         _parse_numbers(
             name,
             value,
-            lambda x: x > 0,
-            "a positive number; expected comma-separated numbers, e.g. 0.5,1,2",
+            (lambda x: x >= 0) if allow_zero else (lambda x: x > 0),
+            f"a {'non-negative' if allow_zero else 'positive'} number; expected "
+            f"comma-separated numbers, e.g. {'0,0.5,1' if allow_zero else '0.5,1,2'}",
         )
     )
 
@@ -223,6 +244,16 @@ def parse_config(config) -> Plan:
     names = parse_policies(config["policies"])
     ns = parse_ints("n_agents", config["n_agents"])
     densities = parse_floats("density", config["density"])
+    scenarios = tuple(_split("scenario", config["scenario"]))
+    comm_intervals = parse_floats("comm_interval", config["comm_interval"], allow_zero=True)
+    delayed = [c for c in comm_intervals if c > 0]
+    talking = [n for n in names if not (policy_names.is_learned(n) or n in _DELAY_FREE)]
+    if delayed and talking:
+        raise ValueError(
+            f"comm_interval={config['comm_interval']!r}: {', '.join(talking)} do not model "
+            f"a communication delay; evaluate them at comm_interval=0 (the gnn policies "
+            f"and {', '.join(_DELAY_FREE)} take any)"
+        )
     num_sims = _positive_int("num_sims", config["num_sims"])
     chunk = _positive_int("chunk", config["chunk"])
     seed = config["seed"]
@@ -233,10 +264,18 @@ def parse_config(config) -> Plan:
     )
     for n in ns:
         for density in densities:
-            world.replace(n_agents=n, density=density)  # validates (raises ValueError)
+            for scenario in scenarios:
+                for comm_interval in comm_intervals:  # validates (raises ValueError)
+                    world.replace(
+                        n_agents=n,
+                        density=density,
+                        scenario=scenario,
+                        comm_interval=comm_interval,
+                    )
     sims_per_call = _chunks(num_sims, chunk)[1]
+    all_pairs = any(n in ("lsap", "capt") for n in names)
     memory.check(
-        memory.rollout_bytes(max(ns), sims_per_call, world.horizon),
+        memory.rollout_bytes(max(ns), sims_per_call, world.horizon, all_pairs),
         f"n_agents={max(ns)}, horizon={world.horizon}: a compiled call of "
         f"{sims_per_call} simulations",
         "n_agents, horizon or chunk",
@@ -253,6 +292,8 @@ def parse_config(config) -> Plan:
         checkpoint=checkpoint,
         world=world,
         stages=_learned_stages(names, checkpoint, world),
+        scenarios=scenarios,
+        comm_intervals=comm_intervals,
     )
 
 
@@ -260,13 +301,15 @@ def parse_config(config) -> Plan:
 
 
 def load_learned(plan: Plan) -> dict:
-    """Learned policy name -> its `Policy`, loaded before any cell runs (a checkpoint that
-    cannot be read, or holds non-finite parameters, is refused before any work)."""
+    """Learned policy name -> (actor, its parameters), loaded before any cell runs (a
+    checkpoint that cannot be read, or holds non-finite parameters, is refused before any
+    work); `policies.delayed` makes the policy of a cell's comm_interval."""
     from umpjax import trained
 
     try:
         return {
-            name: trained.load_policy(plan.checkpoint, stage) for name, stage in plan.stages.items()
+            name: trained.load_actor_params(plan.checkpoint, stage)[:2]
+            for name, stage in plan.stages.items()
         }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
@@ -388,6 +431,8 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
         "policy": name,
         "n_agents": params.n_agents,
         "density": params.density,
+        "scenario": params.scenario,
+        "comm_interval": params.comm_interval,
         "num_sims": plan.num_sims,
     }
     for metric in METRICS:
@@ -415,10 +460,9 @@ def merge_rows(old: Sequence[dict], new: Sequence[dict]) -> list[dict]:
 
 def results_config(plan: Plan, rows: Sequence[dict]) -> dict:
     """The `config` block of results.json (docs/design.md §14) for `rows` run by `plan`:
-    the world's N and ρ are the sorted lists of the rows'."""
+    the world's axes (N, ρ, scenario, comm_interval) are the sorted lists of the rows'."""
     world = dataclasses.asdict(plan.world) | {
-        "n_agents": sorted({r["n_agents"] for r in rows}),
-        "density": sorted({r["density"] for r in rows}),
+        axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in AXES
     }
     return {"seed": plan.seed, "world": world, "checkpoint": plan.checkpoint, "stages": plan.stages}
 
@@ -434,11 +478,7 @@ def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
         curves = reporting.load_curves(workdir)
         before = {
             "seed": results["config"]["seed"],
-            "world": {
-                k: v
-                for k, v in results["config"]["world"].items()
-                if k not in ("n_agents", "density")
-            },
+            "world": {k: v for k, v in results["config"]["world"].items() if k not in AXES},
         }
         rows = list(results["rows"])
     except (OSError, ValueError, KeyError, TypeError) as error:
@@ -485,12 +525,16 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     rows = []
     learned_cells = {}  # compiled learned cells, for this call only (see _COMPILED)
     total = len(plan.cells) * len(plan.policies)
-    for cell, (n, density) in enumerate(plan.cells):
-        params = plan.params(n, density)
+    for cell, axes in enumerate(plan.cells):
+        params = plan.params(*axes)
+        n, density = params.n_agents, params.density
         for name in plan.policies:
             record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
             learned = policy_names.is_learned(name)
-            policy = learned_policies[name] if learned else policies.baseline(name, params)
+            if learned:
+                policy = policies.delayed(*learned_policies[name], params.comm_steps)
+            else:
+                policy = policies.baseline(name, params)
             result = run_cell(
                 policy,
                 params,
@@ -503,9 +547,12 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
             )
             row = make_row(name, params, plan, result)
             rows.append(row)
-            curves[name, n, density] = (result.coverage.mean(0), result.coverage.std(0))
+            curves[reporting.row_key(row)] = (result.coverage.mean(0), result.coverage.std(0))
+            where = (f" {params.scenario}" if len(plan.scenarios) > 1 else "") + (
+                f" Δ={params.comm_interval:g} s" if len(plan.comm_intervals) > 1 else ""
+            )
             log(
-                f"[{len(rows)}/{total}] {name} N={n} ρ={density:g} · {plan.num_sims} sims · "
+                f"[{len(rows)}/{total}] {name} N={n} ρ={density:g}{where} · {plan.num_sims} sims · "
                 f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
                 f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
             )

@@ -15,11 +15,25 @@ import os
 PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation
 STATE_BYTES = 48  # per robot of a stored state: positions, goals, velocity, actions, reward
 STEP_BYTES = 16  # per simulation and time step kept: coverage, collisions, ...
+# per robot of a rollout without N × N arrays: the GNN's activations (hidden widths up to
+# 256, a few layers alive at once), its delayed taps, the sampling candidates
+ROBOT_BYTES = 64 * 1024
 
 
-def rollout_bytes(n_agents: int, simulations: int, horizon: int) -> int:
-    """`simulations` rollouts of N robots over `horizon` steps vmapped in one call."""
-    return simulations * (PAIR_BYTES * n_agents**2 + STEP_BYTES * (horizon + 1))
+def rollout_bytes(n_agents: int, simulations: int, horizon: int, all_pairs: bool = True) -> int:
+    """`simulations` rollouts of N robots over `horizon` steps vmapped in one call.
+
+    all_pairs False: the world's neighbour search is the cell list (N >=
+    `neighbors.CELL_LIST_MIN_N`) and the policy needs no N × N matrix (not LSAP or CAPT):
+    about `ROBOT_BYTES` per robot instead of `PAIR_BYTES` per pair."""
+    from umpjax import neighbors
+
+    per_sim = (
+        PAIR_BYTES * n_agents**2
+        if all_pairs or not neighbors.uses_grid(n_agents)
+        else ROBOT_BYTES * n_agents
+    )
+    return simulations * (per_sim + STEP_BYTES * (horizon + 1))
 
 
 def stage_bytes(world, block, eval_sims: int) -> int:

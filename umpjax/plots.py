@@ -174,6 +174,51 @@ def plot_heatmap(
     return _save(fig, path)
 
 
+def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None = None) -> str:
+    """Discounted coverage and collisions against the communication interval Δ.
+
+    rows: {policy: results.json rows of its cells, one per Δ}; mean ± std over simulations.
+    """
+    fig = _figure(9, 3.6)
+    axes = fig.subplots(1, 2)
+    for color, (name, cells) in zip(_COLORS * 10, rows.items()):
+        delay = [r["comm_interval"] for r in cells]
+        for ax, metric in zip(axes, ("discounted_coverage", "collisions")):
+            mean = np.array([r[metric] for r in cells])
+            std = np.array([r[metric + "_std"] for r in cells])
+            ax.errorbar(delay, mean, yerr=std, color=color, label=name, marker="o", capsize=3)
+    for ax, label in zip(axes, ("discounted coverage", "collisions per simulation")):
+        ax.set_xlabel("communication interval Δ (s)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="small")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_scenarios(samples: Mapping[str, tuple], path: str, title: str | None = None) -> str:
+    """One sample of each start layout: {scenario: (robots (N, 2), goals (N, 2), w)}, the
+    square [0, w]² outlined."""
+    rows, cols = _grid_shape(len(samples))
+    fig = _figure(3.4 * cols, 3.4 * rows)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax, (name, (robots, goals, width)) in zip(axes.flat, samples.items()):
+        ax.plot([0, width, width, 0, 0], [0, 0, width, width, 0], color="0.6", lw=0.8)
+        ax.scatter(*np.asarray(goals).T, s=6, marker="x", color="tab:red", label="goals")
+        ax.scatter(*np.asarray(robots).T, s=6, color="tab:blue", label="robots")
+        ax.set_title(name)
+        ax.set_aspect("equal")
+    for ax in list(axes.flat)[len(samples) :]:
+        ax.set_visible(False)
+    axes.flat[0].legend(loc="upper right", fontsize="small")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def read_columns(csv_path: str) -> dict[str, np.ndarray]:
     """A CSV with a header row -> {column: float array}; non-numeric columns are dropped
     and empty cells read as NaN."""

@@ -74,20 +74,55 @@ def paper_values(label: str | None, params: WorldParams) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
-    """The policies, team sizes N and densities ρ that the tables and figures lay out."""
+    """The policies, team sizes N, densities ρ, scenarios and communication intervals that
+    the tables and figures lay out. The (N, ρ) tables and figures are of the first
+    scenario and interval; the scenario table and the delay plot are at the (N, ρ) of
+    Fig. 3 (N = 100, ρ = 1 or the closest)."""
 
     policies: tuple[str, ...]
     n_agents: tuple[int, ...]
     densities: tuple[float, ...]
+    scenarios: tuple[str, ...] = ("uniform",)
+    comm_intervals: tuple[float, ...] = (0.0,)
 
     @property
     def is_grid(self) -> bool:
         return len(self.n_agents) > 1 or len(self.densities) > 1
 
+    def key(self, name: str, n: int, density: float, scenario=None, comm_interval=None):
+        """The row_key of a cell; scenario and interval default to the first of the grid."""
+        return (
+            name,
+            n,
+            density,
+            self.scenarios[0] if scenario is None else scenario,
+            self.comm_intervals[0] if comm_interval is None else comm_interval,
+        )
+
+    @property
+    def center(self) -> tuple[int, float]:
+        """(N, ρ) of Fig. 3: N = 100, ρ = 1, or the closest the grid has."""
+        return _closest(self.n_agents, 100), _closest(self.densities, 1.0)
+
+
+# A row's axes besides N and ρ, and their values in rows written before they existed.
+AXIS_DEFAULTS = {"scenario": "uniform", "comm_interval": 0.0}
+
+
+def row_value(row: dict, axis: str):
+    """The row's value of a grid axis (`AXIS_DEFAULTS` for rows that predate it)."""
+    return row.get(axis, AXIS_DEFAULTS.get(axis))
+
 
 def row_key(row: dict) -> tuple:
-    """(policy, N, ρ): the cell of a results.json row."""
-    return row["policy"], row["n_agents"], row["density"]
+    """(policy, N, ρ, scenario, comm_interval): the cell of a results.json row."""
+    return (
+        row["policy"],
+        row["n_agents"],
+        row["density"],
+        row_value(row, "scenario"),
+        row_value(row, "comm_interval"),
+    )
 
 
 # --------------------------------------------------------------------------- tables
@@ -108,13 +143,16 @@ _TABLE_METRICS = (  # (column, metric, paper key, digits)
 def format_table(rows: Sequence[dict]) -> str:
     """Markdown table of all rows, mean ± std over simulations; a paper column beside each
     metric for which some row has the paper's number."""
-    head = ["policy", "N", "ρ", "sims"]
+    axes = [a for a in AXIS_DEFAULTS if any(row_value(r, a) != AXIS_DEFAULTS[a] for r in rows)]
+    head = ["policy", "N", "ρ", *[{"comm_interval": "Δ (s)"}.get(a, a) for a in axes], "sims"]
     for column, _, paper, _ in _TABLE_METRICS:
         head += [column] + (["paper"] if any(paper in row for row in rows) else [])
     head += ["solver converged", "seconds (run + compile)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
-        cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}", str(row["num_sims"])]
+        cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}"]
+        cells += [f"{row_value(row, a):g}" if a == "comm_interval" else row[a] for a in axes]
+        cells.append(str(row["num_sims"]))
         for _, metric, paper, digits in _TABLE_METRICS:
             cells.append(_pm(row, metric, digits))
             if any(paper in r for r in rows):
@@ -127,18 +165,21 @@ def format_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _lookup(rows, name, n, density):
+def _lookup(rows, key):
     for row in rows:
-        if row_key(row) == (name, n, density):
+        if row_key(row) == key:
             return row
-    raise KeyError((name, n, density))
+    raise KeyError(key)
 
 
 def grid_values(rows: Sequence[dict], grid: Grid, name: str, metric: str) -> np.ndarray:
     """`metric` of policy `name` over the grid: `(len(densities), len(n_agents))`, rows ρ,
     columns N."""
     return np.array(
-        [[_lookup(rows, name, n, d)[metric] for n in grid.n_agents] for d in grid.densities]
+        [
+            [_lookup(rows, grid.key(name, n, d))[metric] for n in grid.n_agents]
+            for d in grid.densities
+        ]
     )
 
 
@@ -161,7 +202,7 @@ def write_grid_tables(
             for d in grid.densities:
                 cells, values = [], []
                 for n in grid.n_agents:
-                    row = _lookup(rows, name, n, d)
+                    row = _lookup(rows, grid.key(name, n, d))
                     cell = _pm(row, metric, digits)
                     if metric == "collisions_per_100" and "paper_collisions_per_100" in row:
                         cell += f" (paper {row['paper_collisions_per_100']:.2f})"
@@ -187,10 +228,10 @@ def write_figures(
 
     curves: (policy, N, ρ) -> (mean, std) of c(t) over simulations, each `(T+1,)`.
     """
-    n0, d0 = _closest(grid.n_agents, 100), _closest(grid.densities, 1.0)
+    n0, d0 = grid.center
     written = [
         plots.plot_coverage(
-            {name: curves[name, n0, d0] for name in grid.policies},
+            {name: curves[grid.key(name, n0, d0)] for name in grid.policies},
             dt,
             os.path.join(workdir, "coverage.png"),
             title=f"coverage, N={n0}, ρ={d0:g} ({rows[0]['num_sims']} simulations)",
@@ -200,7 +241,7 @@ def write_figures(
         written.append(
             plots.plot_coverage_by(
                 {
-                    name: {f"N={n}": curves[name, n, d0] for n in grid.n_agents}
+                    name: {f"N={n}": curves[grid.key(name, n, d0)] for n in grid.n_agents}
                     for name in grid.policies
                 },
                 dt,
@@ -212,7 +253,7 @@ def write_figures(
         written.append(
             plots.plot_coverage_by(
                 {
-                    name: {f"ρ={d:g}": curves[name, n0, d] for d in grid.densities}
+                    name: {f"ρ={d:g}": curves[grid.key(name, n0, d)] for d in grid.densities}
                     for name in grid.policies
                 },
                 dt,
@@ -233,13 +274,56 @@ def write_figures(
                 title="discounted coverage",
             )
         )
+    if len(grid.comm_intervals) > 1:
+        delayed = [n for n in grid.policies if n.startswith("gnn") or n == "hop0"]
+        written.append(
+            plots.plot_delay(
+                {
+                    name: [
+                        _lookup(rows, grid.key(name, n0, d0, comm_interval=c))
+                        for c in grid.comm_intervals
+                    ]
+                    for name in delayed
+                },
+                os.path.join(workdir, "delay.png"),
+                title=f"communication delay, N={n0}, ρ={d0:g}",
+            )
+        )
     return written
+
+
+def format_scenarios(rows: Sequence[dict], grid: Grid) -> str:
+    """Markdown table of every policy × scenario at the grid's center (N, ρ) and first
+    interval: discounted coverage, then collisions, mean over simulations ("—": the cell
+    was not run, e.g. a density the scenario refuses)."""
+    n0, d0 = grid.center
+    head = ["policy"] + [f"`{s}`" for s in grid.scenarios]
+    lines = [
+        f"Discounted coverage / collisions, N = {n0}, ρ = {d0:g}.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for name in grid.policies:
+        cells = []
+        for scenario in grid.scenarios:
+            try:
+                row = _lookup(rows, grid.key(name, n0, d0, scenario))
+                cells.append(f"{row['discounted_coverage']:.3f} / {row['collisions']:.1f}")
+            except KeyError:
+                cells.append("—")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def write_tables_and_figures(
     rows: Sequence[dict], curves: dict, grid: Grid, dt: float, workdir: str
 ) -> None:
-    """The figures of `write_figures` and, for grids, table2 and coverage_grid."""
+    """The figures of `write_figures`, for grids table2 and coverage_grid, and with several
+    scenarios scenarios.md."""
+    if len(grid.scenarios) > 1:
+        with open(os.path.join(workdir, "scenarios.md"), "w") as f:
+            f.write(format_scenarios(rows, grid))
     if grid.is_grid:
         write_grid_tables(
             rows,
@@ -303,6 +387,8 @@ def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str
             policy=np.array([r["policy"] for r in rows]),
             n_agents=np.array([r["n_agents"] for r in rows]),
             density=np.array([r["density"] for r in rows]),
+            scenario=np.array([row_value(r, "scenario") for r in rows]),
+            comm_interval=np.array([row_value(r, "comm_interval") for r in rows]),
             mean=np.stack([mean for mean, _ in cells]),
             std=np.stack([std for _, std in cells]),
             time=world["dt"] * np.arange(world["horizon"] + 1),
@@ -321,12 +407,26 @@ def load_results(workdir: str) -> dict:
 
 
 def load_curves(workdir: str) -> dict:
-    """(policy, N, ρ) -> (mean, std) of c(t), from `workdir`/coverage.npz."""
+    """row_key -> (mean, std) of c(t), from `workdir`/coverage.npz (files written before
+    the scenario and comm_interval axes: their defaults)."""
     data = np.load(os.path.join(workdir, "coverage.npz"))
+    count = len(data["policy"])
+    scenarios = data["scenario"] if "scenario" in data else [AXIS_DEFAULTS["scenario"]] * count
+    intervals = (
+        data["comm_interval"]
+        if "comm_interval" in data
+        else [AXIS_DEFAULTS["comm_interval"]] * count
+    )
     return {
-        (str(p), int(n), float(d)): (m, s)
-        for p, n, d, m, s in zip(
-            data["policy"], data["n_agents"], data["density"], data["mean"], data["std"]
+        (str(p), int(n), float(d), str(s), float(c)): (m, sd)
+        for p, n, d, s, c, m, sd in zip(
+            data["policy"],
+            data["n_agents"],
+            data["density"],
+            scenarios,
+            intervals,
+            data["mean"],
+            data["std"],
         )
     }
 
@@ -339,5 +439,7 @@ def redraw_figures(workdir: str) -> list[str]:
         policies=tuple(dict.fromkeys(r["policy"] for r in rows)),
         n_agents=tuple(world["n_agents"]),
         densities=tuple(world["density"]),
+        scenarios=tuple(world.get("scenario", [AXIS_DEFAULTS["scenario"]])),
+        comm_intervals=tuple(world.get("comm_interval", [AXIS_DEFAULTS["comm_interval"]])),
     )
     return write_figures(rows, load_curves(workdir), grid, world["dt"], workdir)
