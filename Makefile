@@ -34,11 +34,13 @@ test: lint
 test-fast: lint
 	$(PY) -m pytest -q -m "not slow"
 
-# Solver and rollout benchmarks: tables on stdout, JSON under benchmarks/results/.
+# Solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
+# benchmarks/results/.
 bench: $(STAMP)
 	$(PY) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
 	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
 	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
+	$(PY) benchmarks/bench_scaling.py --out benchmarks/results/scaling.json
 
 # Every table and figure of the paper from the checkpoints of WORKDIR, and a report, in
 # runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified).

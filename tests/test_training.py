@@ -300,7 +300,14 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
     paper = os.path.dirname(path)
     with open(path) as f:
         text = f.read()
-    for section in ("Table I", "Table II", "Discounted coverage", "Training"):
+    for section in (
+        "Table I",
+        "Table II",
+        "Discounted coverage",
+        "Start layouts",
+        "Communication delay",
+        "Training",
+    ):
         assert section in text, section
     for policy in ("lsap", "capt", "gnn_il", "gnn_rl", "hop0", "hop1"):
         assert f"| {policy} |" in text, policy
@@ -309,6 +316,7 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         "grid/coverage_heatmap.png",
         "grid/coverage_by_n.png",
         "grid/coverage_by_density.png",
+        "delay/delay.png",
         "training_il.png",
         "training_rl.png",
     ):

@@ -4,9 +4,10 @@
 
 Writes under `--out` (default `<workdir>/paper/`; `make paper` uses `runs/paper/<name>`,
 so a shipped workdir such as `pretrained/cpu` stays unmodified): `table1/` (Table I, Fig. 3,
-animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), the training
-curves (Fig. 2) and `report.md` linking them all. Each evaluation is
-`umpjax.evaluation.evaluate`, the same code as evaluate.py.
+animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), `scenarios/`
+(every Table I policy in every start layout), `delay/` (the latest stage against the
+communication interval), the training curves (Fig. 2) and `report.md` linking them all.
+Each evaluation is `umpjax.evaluation.evaluate`, the same code as evaluate.py.
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
 flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
 flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
+
+# The start layouts of the scenarios table (clusters of C where C divides N), and the
+# communication intervals (s) of the delay plot.
+SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines")
+CLUSTER_SIZES = (1, 5, 10, 20, 25)
+COMM_INTERVALS = "0,0.1,0.2,0.5,1"
 
 
 def _image(path: str, out_dir: str, caption: str) -> str:
@@ -64,7 +71,18 @@ def write_report(
         num_sims=num_sims,
         **(grid_overrides or {}),
     )
-    for config in (table1, grid):  # both refused before either runs
+    n_agents = int(table1.n_agents)
+    scenarios = table1.copy_and_resolve_references()
+    scenarios.update(
+        scenario=",".join(
+            [*SCENARIOS, *(f"clusters_{c}" for c in CLUSTER_SIZES if n_agents % c == 0)]
+        ),
+        gif=False,
+    )
+    delay = table1.copy_and_resolve_references()
+    delay.update(policies=f"{grid.policies.split(',')[0]},hop0", comm_interval=COMM_INTERVALS)
+    delay.update(gif=False)
+    for config in (table1, grid, scenarios, delay):  # all refused before any runs
         evaluation.parse_config(config)
 
     log(
@@ -74,6 +92,10 @@ def write_report(
     evaluation.evaluate(table1, os.path.join(out, "table1"), log=log)
     log(f"grid: {grid.policies} over N={grid.n_agents} × ρ={grid.density}")
     evaluation.evaluate(grid, os.path.join(out, "grid"), log=log)
+    log(f"scenarios: {scenarios.policies} in {scenarios.scenario}")
+    evaluation.evaluate(scenarios, os.path.join(out, "scenarios"), log=log)
+    log(f"delay: {delay.policies} at comm_interval={delay.comm_interval} s")
+    evaluation.evaluate(delay, os.path.join(out, "delay"), log=log)
 
     curves = []
     for stage in stages:
@@ -114,6 +136,15 @@ def write_report(
             os.path.join(out, "grid", "coverage_by_density.png"),
             out,
             "Fig. 5: coverage by density at N = 100",
+        ),
+        "## Start layouts (docs/design.md §3)\n",
+        read("scenarios", "scenarios.md"),
+        "## Communication delay (docs/design.md §8)\n",
+        read("delay", "table.md"),
+        _image(
+            os.path.join(out, "delay", "delay.png"),
+            out,
+            "discounted coverage and collisions against the communication interval",
         ),
         "## Training (Fig. 2)\n",
         *[

@@ -37,7 +37,8 @@ class Trajectory(NamedTuple):
     policy_ok: jax.Array
 
 
-def _scores(state: State, params: WorldParams):
+def scores(state: State, params: WorldParams):
+    """(c(t), collisions, near collisions) of a state: what a rollout scores each step."""
     return (
         metrics.coverage(state.positions, state.goals, params.coverage_radius),
         metrics.pair_collisions(state.positions, 2 * params.radius),
@@ -100,14 +101,14 @@ def rollout(
 
     def record(memory, state, action, extras, next_state):
         return memory, (
-            _scores(next_state, params),
+            scores(next_state, params),
             next_state.positions if record_positions else None,
         )
 
     (_, carry, _), (scores, positions) = unroll(
         policy, state, act_key, params, params.horizon, record
     )
-    first = _scores(state, params)
+    first = scores(state, params)
     coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, scores))
     if record_positions:
         positions = jnp.concatenate([state.positions[None], positions])

@@ -1,0 +1,190 @@
+"""Scaling with the team size N: time per simulated step and peak memory of one simulation
+for the shipped GNN policy, hop1, LSAP and CAPT, N = 100 … 10,000 at ρ = 1, with the
+fitted exponent k of time ∝ N^k; and the world's neighbour search (sensing and scores of
+one step) on all-pairs against the cell list, which decides `CELL_LIST_MIN_N`.
+
+    python benchmarks/bench_scaling.py [--max_n 10000] [--steps 20] [--budget 150]
+        [--out FILE.json]
+
+A step is what `rollout.rollout` does per step: sense (kNN), act, move, score (coverage
+and collision counts); its time is that of a `steps`-step rollout started from the
+policy's carry, over steps, compile excluded, median of `--repeats`. The policy's `init`
+(LSAP's and CAPT's cold solve at t = 0) is timed apart. `--max_n 2000` keeps the run to a
+few minutes. Peak memory is XLA's buffer assignment of the compiled
+rollout (arguments + outputs + temporaries). A policy stops growing N when the predicted
+time of its next size exceeds `--budget` seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import numpy as np
+
+from umpjax import neighbors, policies, rollout, trained
+from umpjax.world import WorldParams, reset, sense
+
+SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
+SIZES = (100, 200, 500, 1000, 2000, 5000, 10000)
+# How a policy's time grows with N (for skipping sizes over the budget): the auction of
+# LSAP and CAPT is about cubic, the others about linear above the cell list's threshold.
+GROWTH = {"gnn": 1.3, "hop1": 1.3, "lsap": 3.0, "capt": 3.0}
+
+
+def _timed(fn, *args, repeats: int = 1) -> tuple[float, object]:
+    """(median seconds of `repeats` calls, last output)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), out
+
+
+def _policy(name: str, world: WorldParams):
+    return trained.load_policy(SHIPPED) if name == "gnn" else policies.baseline(name, world)
+
+
+def bench_policy(name: str, n: int, steps: int, repeats: int) -> dict:
+    world = WorldParams(n_agents=n, horizon=steps)
+    policy = _policy(name, world)
+    state = jax.jit(lambda k: reset(k, world))(jax.random.PRNGKey(0))
+    init = jax.jit(lambda s: policy.init(s, sense(s, world))).lower(state).compile()
+    init_s, carry = _timed(init, state, repeats=repeats)
+    run = jax.jit(lambda k, s, c: _rollout_from(policy, c, k, s, world))
+    start = time.perf_counter()
+    compiled = run.lower(jax.random.PRNGKey(1), state, carry).compile()
+    compile_s = time.perf_counter() - start
+    run_s, coverage = _timed(compiled, jax.random.PRNGKey(1), state, carry, repeats=repeats)
+    memory = compiled.memory_analysis()
+    peak = memory.argument_size_in_bytes + memory.output_size_in_bytes + memory.temp_size_in_bytes
+    return {
+        "policy": name,
+        "n_agents": n,
+        "step_ms": 1e3 * run_s / steps,
+        "init_ms": 1e3 * init_s,
+        "peak_mb": peak / 1e6,
+        "compile_s": compile_s,
+        "final_coverage": float(coverage[-1]),
+        "seconds": compile_s + repeats * (run_s + init_s),
+    }
+
+
+def _rollout_from(policy, carry, key, state, world):
+    """`world.horizon` steps of the policy from `state` and its `carry` (its init done),
+    scored every step as evaluation does; c(t) of the steps."""
+
+    def record(memory, state, action, extras, next_state):
+        return memory, rollout.scores(next_state, world)[0]
+
+    started = policies.Policy(lambda state, sensing: carry, policy.act)
+    _, coverage = rollout.unroll(started, state, key, world, world.horizon, record)
+    return coverage
+
+
+def bench_neighbors(n: int, repeats: int) -> dict:
+    """Sensing and scores of one step (the world's part of a step) on both searches."""
+    world = WorldParams(n_agents=n)
+    states = jax.jit(jax.vmap(lambda k: reset(k, world)))(
+        jax.random.split(jax.random.PRNGKey(0), 4)
+    )
+    out = {"n_agents": n}
+    threshold = neighbors.CELL_LIST_MIN_N
+    for label, minimum in (("all_pairs_ms", 10**9), ("cell_list_ms", 0)):
+        neighbors.CELL_LIST_MIN_N = minimum  # read when tracing: one compile each
+        try:
+            fn = jax.jit(jax.vmap(lambda s: (sense(s, world), rollout.scores(s, world))))
+            fn = fn.lower(states).compile()
+        finally:
+            neighbors.CELL_LIST_MIN_N = threshold
+        seconds, _ = _timed(fn, states, repeats=repeats)
+        out[label] = 1e3 * seconds / 4
+    return out
+
+
+def fit_exponent(rows: list[dict], key: str, low: int, high: int) -> float | None:
+    """Least-squares k of value ∝ N^k over the rows with low <= N <= high (None: < 2)."""
+    points = [(r["n_agents"], r[key]) for r in rows if low <= r["n_agents"] <= high and r[key] > 0]
+    if len(points) < 2:
+        return None
+    x, y = np.log([p[0] for p in points]), np.log([p[1] for p in points])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--max_n", type=int, default=10000)
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--budget", type=float, default=150.0)
+    parser.add_argument("--policies", default="gnn,hop1,lsap,capt")
+    parser.add_argument("--out", default="benchmarks/results/scaling.json")
+    args = parser.parse_args()
+    sizes = [n for n in SIZES if n <= args.max_n]
+    started = time.perf_counter()
+
+    search = []
+    print("| N | all-pairs (ms / step) | cell list (ms / step) |\n|---|---|---|", flush=True)
+    for n in [n for n in sizes if n <= 2000]:
+        search.append(bench_neighbors(n, 2 * args.repeats + 1))
+        print(f"| {n} | {search[-1]['all_pairs_ms']:.2f} | {search[-1]['cell_list_ms']:.2f} |")
+
+    rows = []
+    print(
+        "\n| policy | N | ms / step | init (ms) | peak MB | compile (s) | c(T) |\n"
+        "|---|---|---|---|---|---|---|",
+        flush=True,
+    )
+    for name in args.policies.split(","):
+        last = None
+        for n in sizes:
+            if last and last["seconds"] * (n / last["n_agents"]) ** GROWTH[name] > args.budget:
+                print(f"| {name} | {n} | skipped (predicted over the {args.budget:g} s budget) |")
+                break
+            last = bench_policy(name, n, args.steps, args.repeats)
+            rows.append(last)
+            print(
+                f"| {name} | {n} | {last['step_ms']:.2f} | {last['init_ms']:.1f} | "
+                f"{last['peak_mb']:.1f} | {last['compile_s']:.1f} | "
+                f"{last['final_coverage']:.3f} |",
+                flush=True,
+            )
+
+    exponents = {}
+    print("\n| policy | k (N = 100 … max) | k (N = 1000 … 10000) |\n|---|---|---|")
+    for name in args.policies.split(","):
+        mine = [r for r in rows if r["policy"] == name]
+        exponents[name] = {
+            "all": fit_exponent(mine, "step_ms", 100, 10**9),
+            "large": fit_exponent(mine, "step_ms", 1000, 10000),
+            "init_large": fit_exponent(mine, "init_ms", 1000, 10000),
+        }
+        fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
+        print(f"| {name} | {fmt(exponents[name]['all'])} | {fmt(exponents[name]['large'])} |")
+    results = {
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "jax": jax.__version__,
+            "device": str(jax.devices()[0]),
+        },
+        "settings": vars(args),
+        "cell_list_min_n": neighbors.CELL_LIST_MIN_N,
+        "neighbor_search": search,
+        "rows": rows,
+        "exponents": exponents,
+        "seconds": time.perf_counter() - started,
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(results, f, indent=2)
+    print(f"\nwrote {args.out} ({results['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
