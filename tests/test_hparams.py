@@ -69,6 +69,8 @@ BAD_TRAINING_FIELDS = [
     ("network.num_layers", -2, "network.num_layers=-2"),
     ("world.n_agents", 1, "world.n_agents=1: must be an integer >= 2"),
     ("world.k", 6, "world.k=6: must be an integer with 1 <= k < n_agents=6"),
+    ("world.comm_interval", 0.5, "world.comm_interval=0.5: training exchanges messages every"),
+    ("world.scenario", "ring", "world.scenario='ring': unknown; allowed: uniform"),
     (
         "world.horizon",
         100_000_000,

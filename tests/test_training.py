@@ -296,6 +296,8 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         log=lambda *a: None,
         table1_overrides=dict(small, n_agents="6", density="1"),
         grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+        scenarios_overrides=dict(scenario="uniform,two_lines"),
+        delay_overrides=dict(comm_interval="0,0.2"),
     )
     paper = os.path.dirname(path)
     with open(path) as f:
@@ -386,6 +388,8 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
         log=lambda *a: None,
         table1_overrides=dict(small, n_agents="6", density="1"),
         grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+        scenarios_overrides=dict(scenario="uniform"),
+        delay_overrides=dict(comm_interval="0"),
         out=paper,
     )
     assert os.path.exists(os.path.join(paper, "report.md"))

@@ -322,9 +322,15 @@ def world_from_config(config) -> WorldParams:
     known = {f.name for f in dataclasses.fields(WorldParams)}
     refuse_unknown("world", config, known)
     try:
-        return WorldParams.from_config(config)
+        world = WorldParams.from_config(config)
     except ValueError as error:
         raise ValueError(f"world.{error}") from None
+    if world.comm_interval:
+        raise ValueError(
+            f"world.comm_interval={world.comm_interval!r}: training exchanges messages every "
+            f"step; a communication delay is an evaluation axis (docs/design.md §8): use 0"
+        )
+    return world
 
 
 @dataclasses.dataclass(frozen=True)

@@ -44,11 +44,14 @@ def write_report(
     table1_overrides: dict | None = None,
     grid_overrides: dict | None = None,
     out: str = "",
+    scenarios_overrides: dict | None = None,
+    delay_overrides: dict | None = None,
 ) -> str:
     """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path.
 
     *_overrides: fields of the evaluation config (`evaluation.default_config`) to change
-    in each evaluation (the tests use them to shrink the world).
+    in each evaluation (the tests use them to shrink the world); the scenarios and delay
+    evaluations start from Table I's config, with their own overrides on top.
     """
     stages = checkpoints.trained_stages(workdir)
     if not stages:
@@ -78,10 +81,15 @@ def write_report(
             [*SCENARIOS, *(f"clusters_{c}" for c in CLUSTER_SIZES if n_agents % c == 0)]
         ),
         gif=False,
+        **(scenarios_overrides or {}),
     )
     delay = table1.copy_and_resolve_references()
-    delay.update(policies=f"{grid.policies.split(',')[0]},hop0", comm_interval=COMM_INTERVALS)
-    delay.update(gif=False)
+    delay.update(
+        policies=f"{grid.policies.split(',')[0]},hop0",
+        comm_interval=COMM_INTERVALS,
+        gif=False,
+        **(delay_overrides or {}),
+    )
     for config in (table1, grid, scenarios, delay):  # all refused before any runs
         evaluation.parse_config(config)
 
@@ -138,7 +146,7 @@ def write_report(
             "Fig. 5: coverage by density at N = 100",
         ),
         "## Start layouts (docs/design.md §3)\n",
-        read("scenarios", "scenarios.md"),
+        read("scenarios", "scenarios.md" if "," in scenarios.scenario else "table.md"),
         "## Communication delay (docs/design.md §8)\n",
         read("delay", "table.md"),
         _image(
