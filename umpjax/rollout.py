@@ -105,11 +105,11 @@ def rollout(
             next_state.positions if record_positions else None,
         )
 
-    (_, carry, _), (scores, positions) = unroll(
+    (_, carry, _), (per_step, positions) = unroll(
         policy, state, act_key, params, params.horizon, record
     )
     first = scores(state, params)
-    coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, scores))
+    coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, per_step))
     if record_positions:
         positions = jnp.concatenate([state.positions[None], positions])
     return Trajectory(
