@@ -275,7 +275,6 @@ def write_figures(
             )
         )
     if len(grid.comm_intervals) > 1:
-        delayed = [n for n in grid.policies if n.startswith("gnn") or n == "hop0"]
         written.append(
             plots.plot_delay(
                 {
@@ -283,7 +282,7 @@ def write_figures(
                         _lookup(rows, grid.key(name, n0, d0, comm_interval=c))
                         for c in grid.comm_intervals
                     ]
-                    for name in delayed
+                    for name in grid.policies  # evaluation runs Δ > 0 for these only
                 },
                 os.path.join(workdir, "delay.png"),
                 title=f"communication delay, N={n0}, ρ={d0:g}",
