@@ -123,14 +123,15 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--budget", type=float, default=150.0)
     parser.add_argument("--policies", default="gnn,hop1,lsap,capt")
+    parser.add_argument("--sizes", default=",".join(map(str, SIZES)), help="N of the policies")
     parser.add_argument("--out", default="benchmarks/results/scaling.json")
     args = parser.parse_args()
-    sizes = [n for n in SIZES if n <= args.max_n]
+    sizes = [n for n in map(int, args.sizes.split(",")) if n <= args.max_n]
     started = time.perf_counter()
 
     search = []
     print("| N | all-pairs (ms / step) | cell list (ms / step) |\n|---|---|---|", flush=True)
-    for n in [n for n in sizes if n <= 2000]:
+    for n in [n for n in SIZES if n <= min(2000, args.max_n)]:
         search.append(bench_neighbors(n, 2 * args.repeats + 1))
         print(f"| {n} | {search[-1]['all_pairs_ms']:.2f} | {search[-1]['cell_list_ms']:.2f} |")
 

@@ -76,19 +76,16 @@ def write_report(
     )
     n_agents = int(table1.n_agents)
     scenarios = table1.copy_and_resolve_references()
-    scenarios.update(
-        scenario=",".join(
-            [*SCENARIOS, *(f"clusters_{c}" for c in CLUSTER_SIZES if n_agents % c == 0)]
-        ),
-        gif=False,
-        **(scenarios_overrides or {}),
-    )
+    layouts = [*SCENARIOS, *(f"clusters_{c}" for c in CLUSTER_SIZES if n_agents % c == 0)]
+    scenarios.update({"scenario": ",".join(layouts), "gif": False, **(scenarios_overrides or {})})
     delay = table1.copy_and_resolve_references()
     delay.update(
-        policies=f"{grid.policies.split(',')[0]},hop0",
-        comm_interval=COMM_INTERVALS,
-        gif=False,
-        **(delay_overrides or {}),
+        {
+            "policies": f"{grid.policies.split(',')[0]},hop0",
+            "comm_interval": COMM_INTERVALS,
+            "gif": False,
+            **(delay_overrides or {}),
+        }
     )
     for config in (table1, grid, scenarios, delay):  # all refused before any runs
         evaluation.parse_config(config)
