@@ -12,7 +12,7 @@ policy's carry, over steps, compile excluded, median of `--repeats`. The policy'
 (LSAP's and CAPT's cold solve at t = 0) is timed apart. `--max_n 2000` keeps the run to a
 few minutes. Peak memory is XLA's buffer assignment of the compiled
 rollout (arguments + outputs + temporaries). A policy stops growing N when the predicted
-time of its next size exceeds `--budget` seconds.
+running time (compile excluded) of its next size exceeds `--budget` seconds.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def bench_policy(name: str, n: int, steps: int, repeats: int) -> dict:
         "peak_mb": peak / 1e6,
         "compile_s": compile_s,
         "final_coverage": float(coverage[-1]),
-        "seconds": compile_s + repeats * (run_s + init_s),
+        "run_seconds": repeats * (run_s + init_s),
     }
 
 
@@ -144,7 +144,8 @@ def main():
     for name in args.policies.split(","):
         last = None
         for n in sizes:
-            if last and last["seconds"] * (n / last["n_agents"]) ** GROWTH[name] > args.budget:
+            growth = (n / last["n_agents"]) ** GROWTH[name] if last else 0
+            if last and last["run_seconds"] * growth > args.budget:
                 print(f"| {name} | {n} | skipped (predicted over the {args.budget:g} s budget) |")
                 break
             last = bench_policy(name, n, args.steps, args.repeats)
