@@ -36,14 +36,17 @@ SIZES = (100, 200, 500, 1000, 2000, 5000, 10000)
 GROWTH = {"gnn": 1.3, "hop1": 1.3, "lsap": 3.0, "capt": 3.0}
 
 
-def _timed(fn, *args, repeats: int = 1) -> tuple[float, object]:
-    """(median seconds of `repeats` calls, last output)."""
-    times = []
+def _timed(fn, *args, repeats: int = 1) -> tuple[float, float, object]:
+    """(median wall seconds, median CPU seconds of this process, last output) of `repeats`
+    calls. On a shared machine the CPU time is the work done; the wall time also counts
+    the waiting for the cores."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), out
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return float(np.median(wall)), float(np.median(cpu)), out
 
 
 def _policy(name: str, world: WorldParams):
@@ -55,19 +58,23 @@ def bench_policy(name: str, n: int, steps: int, repeats: int) -> dict:
     policy = _policy(name, world)
     state = jax.jit(lambda k: reset(k, world))(jax.random.PRNGKey(0))
     init = jax.jit(lambda s: policy.init(s, sense(s, world))).lower(state).compile()
-    init_s, carry = _timed(init, state, repeats=repeats)
+    init_s, init_cpu, carry = _timed(init, state, repeats=repeats)
     run = jax.jit(lambda k, s, c: _rollout_from(policy, c, k, s, world))
     start = time.perf_counter()
     compiled = run.lower(jax.random.PRNGKey(1), state, carry).compile()
     compile_s = time.perf_counter() - start
-    run_s, coverage = _timed(compiled, jax.random.PRNGKey(1), state, carry, repeats=repeats)
+    run_s, run_cpu, coverage = _timed(
+        compiled, jax.random.PRNGKey(1), state, carry, repeats=repeats
+    )
     memory = compiled.memory_analysis()
     peak = memory.argument_size_in_bytes + memory.output_size_in_bytes + memory.temp_size_in_bytes
     return {
         "policy": name,
         "n_agents": n,
         "step_ms": 1e3 * run_s / steps,
+        "step_cpu_ms": 1e3 * run_cpu / steps,
         "init_ms": 1e3 * init_s,
+        "init_cpu_ms": 1e3 * init_cpu,
         "peak_mb": peak / 1e6,
         "compile_s": compile_s,
         "final_coverage": float(coverage[-1]),
@@ -102,8 +109,9 @@ def bench_neighbors(n: int, repeats: int) -> dict:
             fn = fn.lower(states).compile()
         finally:
             neighbors.CELL_LIST_MIN_N = threshold
-        seconds, _ = _timed(fn, states, repeats=repeats)
+        seconds, cpu, _ = _timed(fn, states, repeats=repeats)
         out[label] = 1e3 * seconds / 4
+        out[label.replace("_ms", "_cpu_ms")] = 1e3 * cpu / 4
     return out
 
 
@@ -130,15 +138,24 @@ def main():
     started = time.perf_counter()
 
     search = []
-    print("| N | all-pairs (ms / step) | cell list (ms / step) |\n|---|---|---|", flush=True)
+    print(
+        "| N | all-pairs (ms / step) | cell list (ms / step) | all-pairs (CPU ms) | "
+        "cell list (CPU ms) |\n|---|---|---|---|---|",
+        flush=True,
+    )
     for n in [n for n in SIZES if n <= min(2000, args.max_n)]:
         search.append(bench_neighbors(n, 2 * args.repeats + 1))
-        print(f"| {n} | {search[-1]['all_pairs_ms']:.2f} | {search[-1]['cell_list_ms']:.2f} |")
+        row = search[-1]
+        print(
+            f"| {n} | {row['all_pairs_ms']:.2f} | {row['cell_list_ms']:.2f} | "
+            f"{row['all_pairs_cpu_ms']:.2f} | {row['cell_list_cpu_ms']:.2f} |",
+            flush=True,
+        )
 
     rows = []
     print(
-        "\n| policy | N | ms / step | init (ms) | peak MB | compile (s) | c(T) |\n"
-        "|---|---|---|---|---|---|---|",
+        "\n| policy | N | ms / step | CPU ms / step | init (ms) | init (CPU ms) | peak MB | "
+        "compile (s) | c(T) |\n|---|---|---|---|---|---|---|---|---|",
         flush=True,
     )
     for name in args.policies.split(","):
@@ -151,23 +168,28 @@ def main():
             last = bench_policy(name, n, args.steps, args.repeats)
             rows.append(last)
             print(
-                f"| {name} | {n} | {last['step_ms']:.2f} | {last['init_ms']:.1f} | "
+                f"| {name} | {n} | {last['step_ms']:.2f} | {last['step_cpu_ms']:.2f} | "
+                f"{last['init_ms']:.1f} | {last['init_cpu_ms']:.1f} | "
                 f"{last['peak_mb']:.1f} | {last['compile_s']:.1f} | "
                 f"{last['final_coverage']:.3f} |",
                 flush=True,
             )
 
     exponents = {}
-    print("\n| policy | k (N = 100 … max) | k (N = 1000 … 10000) |\n|---|---|---|")
+    print(
+        "\n| policy | k, wall (N = 100 … max) | k, wall (1000 … 10000) | k, CPU (1000 … 10000) "
+        "| k of init, CPU (1000 … 10000) |\n|---|---|---|---|---|"
+    )
     for name in args.policies.split(","):
         mine = [r for r in rows if r["policy"] == name]
         exponents[name] = {
             "all": fit_exponent(mine, "step_ms", 100, 10**9),
             "large": fit_exponent(mine, "step_ms", 1000, 10000),
-            "init_large": fit_exponent(mine, "init_ms", 1000, 10000),
+            "large_cpu": fit_exponent(mine, "step_cpu_ms", 1000, 10000),
+            "init_large_cpu": fit_exponent(mine, "init_cpu_ms", 1000, 10000),
         }
         fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {fmt(exponents[name]['all'])} | {fmt(exponents[name]['large'])} |")
+        print(f"| {name} | " + " | ".join(fmt(v) for v in exponents[name].values()) + " |")
     results = {
         "machine": {
             "platform": platform.platform(),
