@@ -1,4 +1,5 @@
-"""Evaluation of policies over cells (N, ρ): the runs behind Tables I–II and Figs. 3–6.
+"""Evaluation of policies over cells (N, ρ, scenario, comm_interval): the runs behind
+Tables I–II, Figs. 3–6, the scenarios table and the delay plot.
 
 `default_config` holds the evaluation settings (configs/evaluate.py returns them),
 `parse_config` validates a config into a `Plan`, and `evaluate` runs every (policy, N, ρ)
