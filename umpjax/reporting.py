@@ -438,7 +438,9 @@ def redraw_figures(workdir: str) -> list[str]:
         policies=tuple(dict.fromkeys(r["policy"] for r in rows)),
         n_agents=tuple(world["n_agents"]),
         densities=tuple(world["density"]),
-        scenarios=tuple(world.get("scenario", [AXIS_DEFAULTS["scenario"]])),
+        scenarios=tuple(  # the default layout first, as evaluations list it
+            sorted(world.get("scenario", [AXIS_DEFAULTS["scenario"]]), key=lambda s: s != "uniform")
+        ),
         comm_intervals=tuple(world.get("comm_interval", [AXIS_DEFAULTS["comm_interval"]])),
     )
     return write_figures(rows, load_curves(workdir), grid, world["dt"], workdir)
