@@ -1,4 +1,4 @@
-"""The cell list (docs/design.md §17) answers exactly what all-pairs answers: the k nearest
+"""The cell list (docs/design.md §20) answers exactly what all-pairs answers: the k nearest
 (nearest first, ties to the lower index) and counts within a radius, on random layouts and
 adversarial ones (points on cell boundaries, ties, many points in one cell, queries far
 from every point)."""

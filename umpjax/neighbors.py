@@ -1,5 +1,5 @@
 """Neighbour search: all-pairs for small teams, an exact cell list for large ones
-(docs/design.md §17).
+(docs/design.md §20).
 
 The world asks two questions of point sets, every step: the k nearest points of each
 query (sensing, §4) and how many points lie closer than a radius (collisions and
@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 # Teams of at least this many robots use the cell list; smaller ones all-pairs, which is
-# faster there (measured on the 2-core CPU: docs/design.md §17).
+# faster there (measured on the 2-core CPU: docs/design.md §20).
 CELL_LIST_MIN_N = 1000
 # Mean points per cell of the grid (its side is chosen from the point count).
 _OCCUPANCY = 3.0

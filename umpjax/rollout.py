@@ -37,8 +37,8 @@ class Trajectory(NamedTuple):
     policy_ok: jax.Array
 
 
-def scores(state: State, params: WorldParams):
-    """(c(t), collisions, near collisions) of a state: what a rollout scores each step."""
+def scores(state: State, params: WorldParams) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """c(t) (eq. 7), the robot pairs closer than 2R and those closer than 4R (§5), each ()."""
     return (
         metrics.coverage(state.positions, state.goals, params.coverage_radius),
         metrics.pair_collisions(state.positions, 2 * params.radius),
