@@ -182,7 +182,8 @@ def plot_heatmap(
 def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None = None) -> str:
     """Discounted coverage and collisions against the communication interval Δ.
 
-    rows: {policy: results.json rows of its cells, one per Δ}; mean ± std over simulations.
+    rows: {policy: results.json rows of its cells, one per Δ}; mean ± std over simulations
+    (error bars) and, for rows that have it, the 95 % interval of the mean (a band).
     """
     fig = _figure(9, 3.6)
     axes = fig.subplots(1, 2)
@@ -192,6 +193,9 @@ def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None 
             mean = np.array([r[metric] for r in cells])
             std = np.array([r[metric + "_std"] for r in cells])
             ax.errorbar(delay, mean, yerr=std, color=color, label=name, marker="o", capsize=3)
+            if all(metric + "_ci95" in r for r in cells):
+                ci95 = np.array([r[metric + "_ci95"] for r in cells])
+                ax.fill_between(delay, ci95[:, 0], ci95[:, 1], color=color, alpha=0.3, lw=0)
     for ax, label in zip(axes, ("discounted coverage", "collisions per simulation")):
         ax.set_xlabel("communication interval Δ (s)")
         ax.set_ylabel(label)

@@ -301,14 +301,25 @@ def write_figures(
     return written
 
 
+def _mean_ci(row: dict, metric: str, digits: int) -> str:
+    """'mean [low, high]', or the mean alone for a row written before the intervals."""
+    text = f"{row[metric]:.{digits}f}"
+    if metric + "_ci95" in row:
+        low, high = row[metric + "_ci95"]
+        text += f" [{low:.{digits}f}, {high:.{digits}f}]"
+    return text
+
+
 def format_scenarios(rows: Sequence[dict], grid: Grid) -> str:
     """Markdown table of every policy × scenario at the grid's center (N, ρ) and first
-    interval: discounted coverage, then collisions, mean over simulations ("—": the cell
-    was not run, e.g. a density the scenario refuses)."""
+    interval: discounted coverage, then collisions, mean over simulations [95 % bootstrap
+    interval of the mean, for rows that have it] ("—": the cell was not run, e.g. a
+    density the scenario refuses)."""
     n0, d0 = grid.center
     head = ["policy"] + [f"`{s}`" for s in grid.scenarios]
     lines = [
-        f"Discounted coverage / collisions, N = {n0}, ρ = {d0:g}.",
+        f"Discounted coverage / collisions, N = {n0}, ρ = {d0:g}; mean over simulations "
+        "[95 % bootstrap interval of the mean].",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
@@ -318,7 +329,9 @@ def format_scenarios(rows: Sequence[dict], grid: Grid) -> str:
         for scenario in grid.scenarios:
             try:
                 row = _lookup(rows, grid.key(name, n0, d0, scenario))
-                cells.append(f"{row['discounted_coverage']:.3f} / {row['collisions']:.1f}")
+                cells.append(
+                    f"{_mean_ci(row, 'discounted_coverage', 3)} / {_mean_ci(row, 'collisions', 1)}"
+                )
             except KeyError:
                 cells.append("—")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
