@@ -336,11 +336,20 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         log=lambda *a: None,
         table1_overrides=dict(small, n_agents="6", density="1"),
         grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+        scenarios_overrides=dict(scenario="uniform,two_lines"),
+        delay_overrides=dict(comm_interval="0,0.2"),
     )
     paper = os.path.dirname(path)
     with open(path) as f:
         text = f.read()
-    for section in ("Table I", "Table II", "Discounted coverage", "Training"):
+    for section in (
+        "Table I",
+        "Table II",
+        "Discounted coverage",
+        "Start layouts",
+        "Communication delay",
+        "Training",
+    ):
         assert section in text, section
     for policy in ("lsap", "capt", "gnn_il", "gnn_rl", "hop0", "hop1"):
         assert f"| {policy} |" in text, policy
@@ -349,6 +358,7 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         "grid/coverage_heatmap.png",
         "grid/coverage_by_n.png",
         "grid/coverage_by_density.png",
+        "delay/delay.png",
         "training_il.png",
         "training_rl.png",
     ):
@@ -418,6 +428,8 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
         log=lambda *a: None,
         table1_overrides=dict(small, n_agents="6", density="1"),
         grid_overrides=dict(small, n_agents="6,8", density="0.5,1"),
+        scenarios_overrides=dict(scenario="uniform"),
+        delay_overrides=dict(comm_interval="0"),
         out=paper,
     )
     assert os.path.exists(os.path.join(paper, "report.md"))
