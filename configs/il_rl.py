@@ -53,9 +53,9 @@ def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     config.il.update(trajectories=32, batch_size=32)
     config.apg.update(
         epochs=200,
-        collision_weight=5.0,
+        collision_weight=8.0,
         collision_gamma=1.0,
-        safe_distance=0.25,
+        safe_distance=0.3,
         learning_rate_final=1e-5,
         average_epochs=20,
     )
