@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 # Teams of at least this many robots use the cell list; smaller ones all-pairs, which is
 # faster there (measured on the 2-core CPU: docs/design.md §20).
@@ -116,7 +117,9 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
     return empty._replace(order=order, starts=jnp.cumsum(counts) - counts, counts=counts)
 
 
-_OFFSETS = jnp.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], jnp.int32)
+# NumPy, not jnp: a jnp constant at import would start the XLA backend before
+# jax.distributed.initialize can run (umpjax.devices).
+_OFFSETS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)
 
 
 def _scan_block(grid: Grid, points: jax.Array, queries: jax.Array, visit, init):
