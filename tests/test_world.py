@@ -10,7 +10,7 @@ import jraph
 import numpy as np
 import pytest
 
-from umpjax import world
+from umpjax import neighbors, world
 from umpjax.world import State, WorldParams
 
 # ρ = 5 is Table II's densest column: the sampling tests run where separation is hardest.
@@ -191,6 +191,67 @@ def test_sampling_fails_loudly_when_separation_is_impossible():
     assert not bool(ok)
     _, ok = sample(unit * 10.0, 0.2)
     assert bool(ok)
+
+
+# From CELL_LIST_MIN_N points the sampler checks candidates on a hashed grid; it must
+# choose exactly what the all-pairs sampler chooses, on every layout and when it fails.
+LARGE = WorldParams(n_agents=neighbors.CELL_LIST_MIN_N, density=1.0)
+
+
+@pytest.fixture(scope="module")
+def both_samplers():
+    s = LARGE.min_separation
+    return (
+        jax.jit(lambda c: world._place_separated_all_pairs(c, s)),
+        jax.jit(lambda c: world.place_separated(c, s)),
+    )
+
+
+def _large_candidates(scenario, density, seed):
+    params = LARGE.replace(scenario=scenario, density=density)
+    key = jax.random.PRNGKey(seed)
+    return world.scenario_candidates(key, params, params.width, goals=False)
+
+
+@pytest.mark.parametrize(
+    "scenario, density",
+    [
+        ("uniform", 1.0),
+        ("uniform", 5.0),
+        ("uniform", 0.2),
+        ("gaussian_uniform", 1.0),
+        ("clusters_25", 1.0),
+        ("circle", 1.25),
+    ],
+)
+def test_the_hashed_grid_sampler_chooses_what_all_pairs_chooses(both_samplers, scenario, density):
+    all_pairs, hashed = both_samplers
+    for seed in (0, 1):
+        candidates = _large_candidates(scenario, density, seed)
+        (a, ok_a), (b, ok_b) = all_pairs(candidates), hashed(candidates)
+        np.testing.assert_array_equal(a, b)
+        assert bool(ok_a) and bool(ok_b)
+        d = pairwise_np(b, b)[~np.eye(len(b), dtype=bool)]
+        assert d.min() >= LARGE.min_separation
+
+
+def test_the_hashed_grid_sampler_fails_where_all_pairs_fails(both_samplers):
+    """1000 points 0.2 m apart do not fit in a 3 m square (nor on cell boundaries)."""
+    all_pairs, hashed = both_samplers
+    candidates = jnp.round(_large_candidates("uniform", 1.0, 0) * 0.09, 1)
+    (a, ok_a), (b, ok_b) = all_pairs(candidates), hashed(candidates)
+    np.testing.assert_array_equal(a, b)
+    assert not bool(ok_a) and not bool(ok_b)
+
+
+def test_an_overflowing_bucket_falls_back_to_all_pairs(both_samplers, monkeypatch):
+    monkeypatch.setattr(world, "_BUCKET_SLOTS", 1)  # read when tracing: a new compile
+    hashed = jax.jit(jax.vmap(lambda c: world.place_separated(c, LARGE.min_separation)))
+    candidates = jnp.stack([_large_candidates("clusters_25", 1.0, seed) for seed in (0, 1)])
+    points, ok = hashed(candidates)
+    for b in range(2):
+        np.testing.assert_array_equal(points[b], both_samplers[0](candidates[b])[0])
+    assert ok.all()
 
 
 # --------------------------------------------------------------------------------------

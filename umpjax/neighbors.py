@@ -117,16 +117,16 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
     return empty._replace(order=order, starts=jnp.cumsum(counts) - counts, counts=counts)
 
 
-# NumPy, not jnp: a jnp constant at import would start the XLA backend before
-# jax.distributed.initialize can run (umpjax.devices).
-_OFFSETS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)
+# The 3 × 3 cells around a cell. NumPy, not jnp: a jnp constant at import would start the
+# XLA backend before jax.distributed.initialize can run (umpjax.devices).
+NEIGHBOR_CELLS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)
 
 
 def _scan_block(grid: Grid, points: jax.Array, queries: jax.Array, visit, init):
     """Folds `visit(acc, index (M, 9), valid (M, 9), distance (M, 9))` over the points in
     the 3 × 3 cells around each query, one slot of each cell at a time."""
     n = points.shape[0]
-    around = _cell_of(queries, grid)[:, None, :] + _OFFSETS[None]  # (M, 9, 2)
+    around = _cell_of(queries, grid)[:, None, :] + NEIGHBOR_CELLS[None]  # (M, 9, 2)
     inside = jnp.all((around >= 0) & (around < grid.size), axis=-1)
     cells = jnp.clip(around[..., 0], 0, grid.size - 1) * grid.size + jnp.clip(
         around[..., 1], 0, grid.size - 1

@@ -15,11 +15,13 @@ import jax
 import jax.numpy as jnp
 import jraph
 
-from umpjax.neighbors import nearest, squared_distances
+from umpjax.neighbors import NEIGHBOR_CELLS, nearest, squared_distances, uses_grid
 
 # Random sequential adsorption: each new point draws this many uniform candidates at once
 # and keeps the first one that respects the separation.
 _SAMPLING_CANDIDATES = 128
+# Placed points one bucket of the sampler's hashed grid holds (`_place_separated_hashed`).
+_BUCKET_SLOTS = 8
 # Longest rollout accepted (500 times the paper's T = 200): per-step outputs of longer ones
 # fill memory without a word.
 MAX_HORIZON = 100_000
@@ -184,7 +186,18 @@ def place_separated(candidates: jax.Array, min_separation: float):
     """Random sequential adsorption over given candidates (n, C, 2): point i is the first of
     its C candidates that clears all points placed before it, a `fori_loop` over points
     without a Python loop or PRNG work inside. Returns (points (n, 2), ok ()), ok False
-    if some point found no clear candidate."""
+    if some point found no clear candidate.
+
+    From `CELL_LIST_MIN_N` points a candidate is checked against the points of the 3 × 3
+    cells around it on a hashed grid instead of all points placed before it, with the
+    same result (docs/design.md §3)."""
+    if uses_grid(candidates.shape[0]) and min_separation > 0:
+        return _place_separated_hashed(candidates, min_separation)
+    return _place_separated_all_pairs(candidates, min_separation)
+
+
+def _place_separated_all_pairs(candidates: jax.Array, min_separation: float, count=None):
+    """count: how many points to place (a traced bound allowed; None: all)."""
     n = candidates.shape[0]
 
     def place(i, carry):
@@ -196,7 +209,75 @@ def place_separated(candidates: jax.Array, min_separation: float):
         return points.at[i].set(candidates[i, choice]), ok & good[choice]
 
     init = (jnp.zeros((n, 2), jnp.float32), jnp.array(True))
-    return jax.lax.fori_loop(0, n, place, init)
+    return jax.lax.fori_loop(0, n if count is None else count, place, init)
+
+
+def hash_grid_size(n_points: int) -> int:
+    """Buckets per side of the sampler's hashed grid: about 4 buckets a point."""
+    return 2 * math.ceil(math.sqrt(n_points))
+
+
+def _place_separated_hashed(candidates: jax.Array, min_separation: float):
+    """`_place_separated_all_pairs` on a hashed grid. Cells have side s(1 + 10⁻³) >= s, so
+    every placed point closer than s to a candidate lies in the 3 × 3 cells around the
+    candidate's. Cell (i, j) of the unbounded plane is stored in bucket (i mod G, j mod G),
+    each bucket holding up to `_BUCKET_SLOTS` placed points (a cell holds at most 4
+    points s apart; the rest are points of the cells folded onto it); empty slots are at
+    infinity. The squared distances are the all-pairs ones, float for float, so the
+    choices are equal; if a bucket ever overflows, the simulation is sampled again on all
+    pairs (a `while_loop` that does not run when none overflows). The slots are two flat
+    coordinate arrays: under vmap XLA's CPU gathers and scatters of that shape run about
+    six times faster than on a (buckets, slots, 2) table."""
+    n, per_point = candidates.shape[:2]
+    size = hash_grid_size(n)
+    cell = min_separation * (1 + 1e-3)
+    slots = jnp.arange(_BUCKET_SLOTS)
+    empty = size * size * _BUCKET_SLOTS  # one past the last slot: a write there is dropped
+
+    def bucket(points):  # (..., 2) -> (...,) int32 bucket ids
+        ij = jnp.floor(points / cell).astype(jnp.int32)
+        return jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)
+
+    def place(i, carry):
+        slot_x, slot_y, counts, points, ok = carry
+        options = candidates[i]  # (C, 2)
+        ij = jnp.floor(options / cell).astype(jnp.int32)[:, None, :] + NEIGHBOR_CELLS[None]
+        around = jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)  # (C, 9)
+        near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(per_point, -1)
+        dx = options[:, 0:1] - slot_x[near]
+        dy = options[:, 1:2] - slot_y[near]
+        good = jnp.all(dx * dx + dy * dy >= min_separation**2, axis=1)
+        choice = jnp.argmax(good)
+        point = options[choice]
+        home = bucket(point)
+        taken = counts[home]
+        at = jnp.where(taken < _BUCKET_SLOTS, home * _BUCKET_SLOTS + taken, empty)
+        return (
+            slot_x.at[at].set(point[0], mode="drop"),
+            slot_y.at[at].set(point[1], mode="drop"),
+            counts.at[home].add(1),
+            points.at[i].set(point),
+            ok & good[choice],
+        )
+
+    init = (
+        jnp.full(empty, jnp.inf, jnp.float32),
+        jnp.full(empty, jnp.inf, jnp.float32),
+        jnp.zeros(size * size, jnp.int32),
+        jnp.zeros((n, 2), jnp.float32),
+        jnp.array(True),
+    )
+    _, _, counts, points, ok = jax.lax.fori_loop(0, n, place, init)
+
+    def again(state):
+        # Its trip count is in the carry: XLA would otherwise hoist the loop-invariant
+        # all-pairs sampler out of this loop and run it always (seen under vmap).
+        points, ok = _place_separated_all_pairs(candidates, min_separation, state[2])
+        return points, ok, jnp.zeros_like(state[2])
+
+    redo = jnp.where(jnp.max(counts) > _BUCKET_SLOTS, n, 0)
+    points, ok, _ = jax.lax.while_loop(lambda s: s[2] > 0, again, (points, ok, redo))
+    return points, ok
 
 
 def _in_disk(key: jax.Array, shape: tuple, r0, r1) -> jax.Array:
