@@ -9,7 +9,9 @@ one step) on all-pairs against the cell list, which decides `CELL_LIST_MIN_N`.
 A step is what `rollout.rollout` does per step: sense (kNN), act, move, score (coverage
 and collision counts); its time is that of a `steps`-step rollout started from the
 policy's carry, over steps, compile excluded, median of `--repeats`. The policy's `init`
-(LSAP's and CAPT's cold solve at t = 0) is timed apart. `--max_n 2000` keeps the run to a
+(LSAP's and CAPT's cold solve at t = 0) is timed apart, and so is the start sampler
+(`world.reset` of one simulation, all-pairs against the hashed grid it uses from
+`CELL_LIST_MIN_N`). `--max_n 2000` keeps the run to a
 few minutes. Peak memory is XLA's buffer assignment of the compiled
 rollout (arguments + outputs + temporaries). A policy stops growing N when the predicted
 running time (compile excluded) of its next size exceeds `--budget` seconds.
@@ -115,6 +117,26 @@ def bench_neighbors(n: int, repeats: int) -> dict:
     return out
 
 
+def bench_sampling(n: int, repeats: int, all_pairs_max_n: int = 2000) -> dict:
+    """`world.reset` of one simulation (robots and goals, separated) with the sampler the
+    world uses at n, and with the all-pairs one where n <= all_pairs_max_n."""
+    world = WorldParams(n_agents=n)
+    key = jax.random.PRNGKey(0)
+    out = {"n_agents": n}
+    threshold = neighbors.CELL_LIST_MIN_N
+    for label, minimum in (("all_pairs", 10**9), ("used", threshold)):
+        if label == "all_pairs" and n > all_pairs_max_n:
+            continue
+        neighbors.CELL_LIST_MIN_N = minimum  # read when tracing: one compile each
+        try:
+            fn = jax.jit(lambda k: reset(k, world)).lower(key).compile()
+        finally:
+            neighbors.CELL_LIST_MIN_N = threshold
+        seconds, cpu, _ = _timed(fn, key, repeats=repeats)
+        out[f"reset_{label}_ms"], out[f"reset_{label}_cpu_ms"] = 1e3 * seconds, 1e3 * cpu
+    return out
+
+
 def fit_exponent(rows: list[dict], key: str, low: int, high: int) -> float | None:
     """Least-squares k of value ∝ N^k over the rows with low <= N <= high (None: < 2)."""
     points = [(r["n_agents"], r[key]) for r in rows if low <= r["n_agents"] <= high and r[key] > 0]
@@ -152,6 +174,18 @@ def main():
             flush=True,
         )
 
+    sampling = []
+    print(
+        "\n| N | reset, all-pairs sampler (ms) | reset, sampler used (ms) | all-pairs (CPU ms) "
+        "| used (CPU ms) |\n|---|---|---|---|---|",
+        flush=True,
+    )
+    for n in sizes:
+        sampling.append(bench_sampling(n, args.repeats))
+        row = sampling[-1]
+        cells = [row.get(f"reset_{m}{u}_ms") for u in ("", "_cpu") for m in ("all_pairs", "used")]
+        print(f"| {n} | " + " | ".join("—" if c is None else f"{c:.1f}" for c in cells) + " |")
+
     rows = []
     print(
         "\n| policy | N | ms / step | CPU ms / step | init (ms) | init (CPU ms) | peak MB | "
@@ -176,6 +210,7 @@ def main():
             )
 
     exponents = {}
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     print(
         "\n| policy | k, wall (N = 100 … max) | k, wall (1000 … 10000) | k, CPU (1000 … 10000) "
         "| k of init, CPU (1000 … 10000) |\n|---|---|---|---|---|"
@@ -188,8 +223,9 @@ def main():
             "large_cpu": fit_exponent(mine, "step_cpu_ms", 1000, 10000),
             "init_large_cpu": fit_exponent(mine, "init_cpu_ms", 1000, 10000),
         }
-        fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
         print(f"| {name} | " + " | ".join(fmt(v) for v in exponents[name].values()) + " |")
+    sampler_k = fit_exponent(sampling, "reset_used_cpu_ms", 1000, 10000)
+    print(f"\nsampler (reset), k of CPU time (1000 … 10000): {fmt(sampler_k)}")
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -200,6 +236,8 @@ def main():
         "settings": vars(args),
         "cell_list_min_n": neighbors.CELL_LIST_MIN_N,
         "neighbor_search": search,
+        "sampling": sampling,
+        "sampling_exponent_cpu": sampler_k,
         "rows": rows,
         "exponents": exponents,
         "seconds": time.perf_counter() - started,
