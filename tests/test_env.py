@@ -94,3 +94,37 @@ def test_specs_describe_what_reset_and_step_return():
     assert rewards.shape == dones.shape == (WORLD.n_agents,) and int(after.world.t) == 1
     graph = graphs_tuple(observations.observation, observations.neighbors)
     assert int(jnp.sum(graph.n_edge)) == WORLD.n_agents * WORLD.k
+
+
+def test_auto_reset_starts_the_next_episode_in_the_step_that_ends_one():
+    """Two episodes through `Env(auto_reset=True)`: its first T steps are the plain env's;
+    the T-th returns `reset` of its key (t = 0) and keeps the ended state's observations;
+    the next step continues the new episode."""
+    env = Env(WORLD, auto_reset=True)
+    horizon = WORLD.horizon
+    actions = 0.3 * jax.random.normal(KEYS[0], (2 * horizon, WORLD.n_agents, 2))
+    keys = jax.random.split(KEYS[1], 2 * horizon)
+
+    def drive(env, steps):
+        def body(state, inputs):
+            key, action = inputs
+            observations, state, rewards, dones, info = env.step(key, state, action)
+            return state, (observations, state.world.t, rewards, dones, info)
+
+        return jax.lax.scan(body, env.reset(KEYS[2])[1], (keys[:steps], actions[:steps]))[1]
+
+    auto = jax.tree.map(np.asarray, jax.jit(lambda: drive(env, 2 * horizon))())
+    plain = jax.tree.map(np.asarray, jax.jit(lambda: drive(ENV, horizon))())
+    observations, t, rewards, dones, info = auto
+    np.testing.assert_array_equal(t[: horizon - 1], plain[1][:-1])  # 1 .. T-1, then t = 0
+    assert t[horizon - 1] == 0 and list(t[horizon:]) == list(range(1, horizon)) + [0]
+    np.testing.assert_array_equal(rewards[:horizon], plain[2])
+    assert dones[horizon - 1].all() and dones[2 * horizon - 1].all()
+    assert not dones[: horizon - 1].any() and not dones[horizon : 2 * horizon - 1].any()
+    ended = jax.tree.map(lambda a: a[horizon - 1], info["terminal_observation"])
+    np.testing.assert_array_equal(ended.observation, plain[0].observation[horizon - 1])
+    fresh, _ = jax.jit(ENV.reset)(keys[horizon - 1])
+    np.testing.assert_array_equal(observations.observation[horizon - 1], fresh.observation)
+    np.testing.assert_array_equal(
+        observations.observation[: horizon - 1], plain[0].observation[:-1]
+    )

@@ -50,13 +50,16 @@ class Env:
 
     alpha, beta: eq. 17, r_i = exp(−d_i²/β²) − α·p_i(t) with d_i the distance of robot i
     to its goal in the LSAP of the state after the step (the RL config's defaults);
-    warm_eps_start: the first ε of that LSAP's warm-started solve (§6).
+    warm_eps_start: the first ε of that LSAP's warm-started solve (§6); auto_reset: the
+    step that ends an episode returns a fresh one (`reset` with the step's key), as
+    gymnax does, and the observations it ended with in info["terminal_observation"].
     """
 
     params: WorldParams = WorldParams()
     alpha: float = _TD3.alpha
     beta: float = _TD3.beta
     warm_eps_start: float | None = hparams.RunParams().expert_warm_eps_start
+    auto_reset: bool = False
 
     @property
     def num_agents(self) -> int:
@@ -90,11 +93,11 @@ class Env:
         Returns (observations, state, rewards (N,) of eq. 17, dones (N,) True from
         t = T on, info). info: `coverage` c(t) (eq. 7), `collisions` and `near_collisions`
         (robot pairs closer than 2R and 4R, §5) of the new state, and `solver_converged`,
-        every LSAP solve of the episode so far converged. The key is the API's: the
-        dynamics are deterministic. There is no automatic reset: after T steps call
-        `reset`.
+        every LSAP solve of the episode so far converged; with `auto_reset`, also
+        `terminal_observation`, the observations of the state after the step. The
+        dynamics are deterministic: the key only seeds the episode an `auto_reset` starts.
+        Without `auto_reset`, call `reset` after T steps.
         """
-        del key
         params = self.params
         after = world.step(state.world, actions, params)
         lsap = policies.lsap_solve(after, state.lsap, self.warm_eps_start)
@@ -108,5 +111,12 @@ class Env:
             "near_collisions": near_collisions,
             "solver_converged": lsap.converged,
         }
-        dones = jnp.full((params.n_agents,), after.t >= params.horizon)
-        return world.sense(after, params), EnvState(after, lsap), rewards, dones, info
+        done = after.t >= params.horizon
+        observations, state = world.sense(after, params), EnvState(after, lsap)
+        if self.auto_reset:
+            info["terminal_observation"] = observations
+            # A cond: unbatched, only the branch taken runs (under vmap, both).
+            observations, state = jax.lax.cond(
+                done, self.reset, lambda _: (observations, state), key
+            )
+        return observations, state, rewards, jnp.full((params.n_agents,), done), info
