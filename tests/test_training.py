@@ -2,6 +2,7 @@
 
 import csv
 import glob
+import logging
 import os
 import shutil
 import signal
@@ -26,12 +27,46 @@ def _csv(path):
         return list(csv.DictReader(f))
 
 
+class _Lowerings(logging.Handler):
+    """The names of the programs jax lowers (`jax_log_compiles`: logged whether or not
+    the persistent cache then holds the compiled program)."""
+
+    logger = logging.getLogger("jax._src.interpreters.pxla")
+
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+    def emit(self, record):
+        if record.getMessage().startswith("Compiling "):
+            self.names.append(record.getMessage().split()[1])
+
+
 @pytest.fixture(scope="module")
-def il_rl_run(tmp_path_factory):
+def il_rl_lowerings():
+    return _Lowerings()
+
+
+@pytest.fixture(scope="module")
+def il_rl_run(tmp_path_factory, il_rl_lowerings):
     workdir = str(tmp_path_factory.mktemp("il_rl"))
     config = tiny_config()
-    train_and_evaluate(config, workdir)
+    _Lowerings.logger.addHandler(il_rl_lowerings)
+    try:
+        with jax.log_compiles():
+            train_and_evaluate(config, workdir)
+    finally:
+        _Lowerings.logger.removeHandler(il_rl_lowerings)
     return config, workdir
+
+
+@pytest.mark.slow
+def test_each_stage_compiles_its_chunk_once(il_rl_run, il_rl_lowerings):
+    """RL starts from IL's restored actor, placed on the device mesh: its first chunk is
+    given the same placement as the chunks after it, and is not compiled again."""
+    config, _ = il_rl_run
+    assert config.il.epochs == config.rl.epochs == 2 and config.epochs_per_chunk == 1
+    assert il_rl_lowerings.names.count("jit(train_chunk)") == 2, il_rl_lowerings.names
 
 
 @pytest.mark.slow

@@ -121,14 +121,16 @@ def replicate(tree):
 
 
 def replicated(tree):
-    """Outside jit: `tree` placed whole on every device (arrays; unchanged with one device),
-    or to be restored so (`jax.ShapeDtypeStruct`s: a checkpoint written on other devices
-    restores onto these)."""
+    """Outside jit: `tree` placed whole on every device (arrays), or to be restored so
+    (`jax.ShapeDtypeStruct`s: a checkpoint written on other devices restores onto these).
+    Arrays are placed on the mesh with one device too: a restored checkpoint comes back
+    placed so, and a jitted call given some leaves placed and some not would compile
+    again at its next call, when all come back placed."""
     sharding = NamedSharding(mesh(), PartitionSpec())
 
     def place(x):
         if isinstance(x, jax.ShapeDtypeStruct):
             return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
-        return x if count() == 1 else jax.device_put(x, sharding)
+        return jax.device_put(x, sharding)
 
     return jax.tree.map(place, tree)
