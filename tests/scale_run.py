@@ -12,8 +12,9 @@ OUT of another run), OUT/cross: gnn_rl of CROSS/train, a checkpoint written on a
 number of devices, evaluated here (and OUT/eval then holds lsap alone).
 
 `seeds` trains IL with num_seeds=3 into OUT/seeds, each of its seeds alone into
-OUT/single_<seed> (one compile serves the three: the persistent compilation cache), and
-evaluates gnn_il of OUT/seeds into OUT/eval; it logs every compile (`jax_log_compiles`).
+OUT/single_<seed> (one compile serves the three, and the IL of OUT/train's runs: the
+tests' persistent compile cache), and evaluates gnn_il of OUT/seeds into OUT/eval; it logs
+every program it lowers (`jax_log_compiles`), from the cache or not.
 
 `distributed` is one process of a multi-process run (`jax.distributed`, the process given
 by JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID): every process trains IL
@@ -59,8 +60,7 @@ def main(out: str, cross: str | None = None):
 
 
 def seeds(out: str):
-    jax.config.update("jax_compilation_cache_dir", os.path.join(out, "cache"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    cli.enable_compile_cache(cli.default_compile_cache())
     jax.config.update("jax_log_compiles", True)
     config = training_config()
     config.update(stages="il", num_seeds=3)
