@@ -7,8 +7,8 @@ update's batch — while parameters, optimizer states and replay buffers are rep
 programs stay those of one device: `split` only constrains where XLA keeps a batch
 (`jax.lax.with_sharding_constraint`), so every value means the same and gradients over a
 split batch are reduced by XLA; only the order of float sums may differ. With one device
-every helper is the identity and the compiled programs are unchanged (docs/design.md
-§19).
+`split` and `replicate` are the identity, `replicated` places arrays on the one-device
+mesh, and the compiled programs are unchanged (docs/design.md §19).
 """
 
 from __future__ import annotations
