@@ -7,8 +7,8 @@ update's batch — while parameters, optimizer states and replay buffers are rep
 programs stay those of one device: `split` only constrains where XLA keeps a batch
 (`jax.lax.with_sharding_constraint`), so every value means the same and gradients over a
 split batch are reduced by XLA; only the order of float sums may differ. With one device
-every helper is the identity and the compiled programs are unchanged (docs/design.md
-§19).
+`split` and `replicate` are the identity, `replicated` places arrays on the one-device
+mesh, and the compiled programs are unchanged (docs/design.md §19).
 """
 
 from __future__ import annotations
@@ -121,14 +121,16 @@ def replicate(tree):
 
 
 def replicated(tree):
-    """Outside jit: `tree` placed whole on every device (arrays; unchanged with one device),
-    or to be restored so (`jax.ShapeDtypeStruct`s: a checkpoint written on other devices
-    restores onto these)."""
+    """Outside jit: `tree` placed whole on every device (arrays), or to be restored so
+    (`jax.ShapeDtypeStruct`s: a checkpoint written on other devices restores onto these).
+    Arrays are placed on the mesh with one device too: a restored checkpoint comes back
+    placed so, and a jitted call given some leaves placed and some not would compile
+    again at its next call, when all come back placed."""
     sharding = NamedSharding(mesh(), PartitionSpec())
 
     def place(x):
         if isinstance(x, jax.ShapeDtypeStruct):
             return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
-        return x if count() == 1 else jax.device_put(x, sharding)
+        return jax.device_put(x, sharding)
 
     return jax.tree.map(place, tree)
