@@ -134,13 +134,14 @@ def seeds_run(tmp_path_factory):
         capture_output=True,
         text=True,
     )
-    return out, result.stderr
+    return out, result.stderr, result.stdout
 
 
 @pytest.mark.slow
 def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(seeds_run):
-    out, log = seeds_run
-    assert log.count("Compiling jit(seeds_chunk)") == 1  # one program, both chunks, 3 seeds
+    out, log, _ = seeds_run
+    # One program for both chunks and the 3 seeds; once more for the resumed run.
+    assert log.count("Compiling jit(seeds_chunk)") == 2
     runs = []
     for seed in range(3):
         together = history(out / "seeds" / f"seed_{seed}", "il", train="")
@@ -161,7 +162,7 @@ def test_each_seed_logs_its_own_tensorboard_stream(seeds_run):
     one-seed config as text, and the stage-end curves, GIF and hparams."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    out, _ = seeds_run
+    out, _, _ = seeds_run
     assert not os.path.exists(out / "seeds" / "logs"), "the seeds' parent logs nothing itself"
     losses = []
     for seed in range(3):
@@ -183,7 +184,7 @@ def test_each_seed_logs_its_own_tensorboard_stream(seeds_run):
 
 @pytest.mark.slow
 def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
-    out, _ = seeds_run
+    out, _, _ = seeds_run
     row = rows(out / "eval")["gnn_il"]
     assert row["num_seeds"] == 3 and row["num_sims"] == 7
     means = row["discounted_coverage_seeds"]
@@ -192,6 +193,23 @@ def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
     low, high = row["discounted_coverage_seed_ci95"]
     assert low <= np.mean(means) <= high
     assert row["discounted_coverage_std"] >= 0  # the per-simulation spread, beside it
+
+
+@pytest.mark.slow
+def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(seeds_run):
+    """Seed 1 lacks IL's last step (seeds 0 and 2 have it): the run resumes every seed from
+    the step all reached, writes the last one again, and ends as the uninterrupted run,
+    to the bit (the same program on the same machine)."""
+    out, log, stdout = seeds_run
+    assert f"[il] resumed from epoch 1 in {out / 'resumed'}" in stdout
+    deleted = [line for line in log.splitlines() if line.startswith("warning: deleting")]
+    assert len(deleted) == 2 and all("resumes from step 1" in line for line in deleted)
+    for seed in range(3):
+        resumed = out / "resumed" / f"seed_{seed}"
+        assert history(resumed, "il", train="") == history(
+            out / "seeds" / f"seed_{seed}", "il", train=""
+        )
+        assert sorted(os.listdir(resumed / "checkpoints" / "il")) == ["1", "2"]
 
 
 def free_port() -> int:
@@ -211,7 +229,13 @@ def test_two_processes_of_two_devices_give_the_single_process_numbers(runs, tmp_
         JAX_COORDINATOR_ADDRESS=f"localhost:{free_port()}",
         JAX_NUM_PROCESSES="2",
     )
-    command = [sys.executable, os.path.join(HERE, "scale_run.py"), "distributed", str(tmp_path)]
+    command = [
+        sys.executable,
+        os.path.join(HERE, "scale_run.py"),
+        "distributed",
+        str(tmp_path),
+        str(one),
+    ]
     processes = [
         subprocess.Popen(command, env=dict(env, JAX_PROCESS_ID=str(i)), stderr=subprocess.PIPE)
         for i in range(2)
@@ -224,8 +248,9 @@ def test_two_processes_of_two_devices_give_the_single_process_numbers(runs, tmp_
         for process in processes:  # a failed or hung run leaves no process (nor its port)
             process.kill()
             process.wait()
-    for metric in NUMBERS:  # the evaluation: bit for bit
+    for metric in NUMBERS:  # the evaluations, a baseline's and a learned policy's: bit for bit
         assert rows(tmp_path / "eval")["lsap"][metric] == rows(one / "eval")["lsap"][metric]
+        assert rows(tmp_path / "cross")["gnn_rl"][metric] == rows(one / "eval")["gnn_rl"][metric]
     for row_a, row_b in zip(history(one, "il"), history(tmp_path, "il"), strict=True):
         for name in row_a:
             np.testing.assert_allclose(row_a[name], row_b[name], rtol=1e-4, atol=1e-5)

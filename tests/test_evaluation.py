@@ -142,7 +142,7 @@ def test_the_intervals_are_a_seeded_bootstrap_of_the_simulations(tmp_path):
     )
     (row,) = results["rows"]
     params = WorldParams(n_agents=6, density=1.0, horizon=10)
-    cell = evaluation.run_cell(policies.hop0(params), params, seed, num_sims, chunk=50)
+    cell = evaluation.run_cell(lambda _: policies.hop0(params), params, seed, num_sims, chunk=50)
     per_simulation = dict(cell.summary, collisions_per_100=cell.summary["collisions"] / 0.06)
     picks = np.random.default_rng(seed).integers(0, num_sims, (10_000, num_sims))
     for metric, values in per_simulation.items():

@@ -166,11 +166,15 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, wa
 
 
 def discard_after(mngr: ocp.CheckpointManager, epoch: int, warn=warn) -> None:
-    """Deletes the steps newer than `epoch` (unreadable ones that a resumed run skipped),
-    so that training can write those steps again."""
+    """Deletes the steps newer than `epoch`, the step a run resumes from (unreadable ones it
+    skipped, or a seed's step that the other seeds of the run did not reach), so that
+    training can write those steps again."""
     for step in mngr.all_steps():
         if step > epoch:
-            warn(f"warning: deleting the unreadable checkpoint {mngr.directory}/{step}")
+            warn(
+                f"warning: deleting the checkpoint {mngr.directory}/{step}: training "
+                f"resumes from step {epoch} and writes it again"
+            )
             mngr.delete(step)
 
 

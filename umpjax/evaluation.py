@@ -20,7 +20,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -394,20 +394,25 @@ def seed_interval(means: np.ndarray) -> list[float]:
     return [float(np.mean(means) - half), float(np.mean(means) + half)]
 
 
-# Compiled cells, keyed by (policy name, its source, the cell's shape). Policies do not
-# depend on the density, and the square's side enters the compiled rollout as a traced
-# argument, so one compile serves every ρ of a team size. Baselines are pure functions of
-# their name; learned policies are keyed by their checkpoint and stage and kept only for
-# the duration of one `evaluate` call (a checkpoint may change between calls).
+# Compiled cells, keyed by (policy, the cell's shape). Policies do not depend on the
+# density, and the square's side enters the compiled rollout as a traced argument, so one
+# compile serves every ρ of a team size. A baseline is a pure function of its name; a
+# learned policy's parameters are an argument of its cell too, so one compile serves every
+# checkpoint, stage and seed of the same actor (the key is the flax module, which compares
+# by its fields).
 _COMPILED: dict = {}
 
 
-def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
+def _compiled_cell(policy, policy_params, params, keys, record: bool, cache_key):
     shape_params = params.replace(density=1.0)
 
-    def simulate(keys, width):
+    def simulate(keys, width, policy_params):
         trajectory = rollout.rollout_batch(
-            policy, devices.split(keys), shape_params, record_positions=record, width=width
+            policy(policy_params),
+            devices.split(keys),
+            shape_params,
+            record_positions=record,
+            width=width,
         )
         first = (trajectory.positions[0], trajectory.goals[0]) if record else None
         outputs = (
@@ -419,42 +424,45 @@ def _compiled_cell(policy, params, keys, record: bool, cache_key, cache: dict):
         return devices.replicate((outputs, first))
 
     full_key = (cache_key, shape_params, keys.shape[0], record)
-    if cache_key is not None and full_key in cache:
-        return cache[full_key], 0.0
+    if cache_key is not None and full_key in _COMPILED:
+        return _COMPILED[full_key], 0.0
     start = time.perf_counter()
     width = devices.replicated(jnp.float32(params.width))
-    compiled = jax.jit(simulate).lower(keys, width).compile()
+    compiled = jax.jit(simulate).lower(keys, width, policy_params).compile()
     if cache_key is not None:
-        cache[full_key] = compiled
+        _COMPILED[full_key] = compiled
     return compiled, time.perf_counter() - start
 
 
 def run_cell(
-    policy: policies.Policy,
+    policy: Callable[[Any], policies.Policy],
     params: WorldParams,
     seed: int,
     num_sims: int,
     chunk: int,
     record_first: bool = False,
     cache_key=None,
-    cache: dict | None = None,
+    policy_params: Any = (),
 ) -> CellResult:
     """All simulations of one cell, compiled once and run in equal chunks.
 
-    record_first: also return the positions of simulation 0 (for an animation).
-    cache_key: a hashable name of `policy` under which to keep the compiled cell in
-    `cache` (default: the module's cache of baselines).
+    policy: `policy(policy_params)` is the `Policy` (a learned one's parameters, () for a
+    baseline), called inside the compiled cell. record_first: also return the positions
+    of simulation 0 (for an animation). cache_key: a hashable name of `policy` under which
+    to keep the compiled cell for later cells and calls (None: not kept).
     """
     calls, size = _chunks(num_sims, chunk)
     keys = devices.replicated(cell_keys(seed, params.n_agents, params.density, calls * size))
+    policy_params = devices.replicated(policy_params)
     compiled, compile_seconds = _compiled_cell(
-        policy, params, keys[:size], record_first, cache_key, _COMPILED if cache is None else cache
+        policy, policy_params, params, keys[:size], record_first, cache_key
     )
     width = devices.replicated(jnp.float32(params.width))
     start = time.perf_counter()
     outputs, first = [], None
     for i in range(calls):
-        scores, recorded = jax.device_get(compiled(keys[i * size : (i + 1) * size], width))
+        batch = keys[i * size : (i + 1) * size]
+        scores, recorded = jax.device_get(compiled(batch, width, policy_params))
         outputs.append(scores)
         first = recorded if i == 0 else first
     seconds = time.perf_counter() - start
@@ -562,6 +570,14 @@ def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
     return rows, curves
 
 
+def _cell_policy(source, params: WorldParams) -> Callable[[Any], policies.Policy]:
+    """`run_cell`'s policy: of a baseline's name, or of a learned policy's actor (its
+    parameters given to the cell, its messages delayed by the cell's comm_interval)."""
+    if isinstance(source, str):
+        return lambda _: policies.baseline(source, params)
+    return lambda actor_params: policies.delayed(source, actor_params, params.comm_steps)
+
+
 def _print(*args):
     if devices.is_writer():  # every process of a multi-process run evaluates
         print(*args, flush=True)
@@ -589,7 +605,6 @@ def evaluate(config, workdir: str, log=_print) -> dict:
 def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     earlier, curves = previous_results(workdir, plan)
     rows = []
-    learned_cells = {}  # compiled learned cells, for this call only (see _COMPILED)
     total = len(plan.cells) * len(plan.policies)
     # The bar on process 0 only: every process of a multi-process run evaluates; it counts
     # all cells of the 4-axis grid.
@@ -599,25 +614,23 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
             n, density = params.n_agents, params.density
             for name in plan.policies:
                 record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
-                learned = policy_names.is_learned(name)
-                seeds = (
-                    [policies.delayed(*p, params.comm_steps) for p in learned_policies[name]]
-                    if learned
-                    else [policies.baseline(name, params)]
-                )
+                if policy_names.is_learned(name):  # (actor, its parameters) of each seed
+                    seeds = learned_policies[name]
+                else:
+                    seeds = [(name, ())]
                 result = pool_seeds(
                     [
                         run_cell(
-                            policy,
+                            _cell_policy(source, params),
                             params,
                             plan.seed,
                             plan.num_sims,
                             plan.chunk,
                             record_first=record and i == 0,
-                            cache_key=(name, plan.checkpoint, i) if learned else name,
-                            cache=learned_cells if learned else None,
+                            cache_key=source,
+                            policy_params=policy_params,
                         )
-                        for i, policy in enumerate(seeds)
+                        for i, (source, policy_params) in enumerate(seeds)
                     ]
                 )
                 row = make_row(name, params, plan, result)
