@@ -234,22 +234,23 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
     slots = jnp.arange(_BUCKET_SLOTS)
     empty = size * size * _BUCKET_SLOTS  # one past the last slot: a write there is dropped
 
-    def bucket(points):  # (..., 2) -> (...,) int32 bucket ids
-        ij = jnp.floor(points / cell).astype(jnp.int32)
+    def cell_of(points):  # (..., 2) -> (..., 2) int32 cells of the unbounded plane
+        return jnp.floor(points / cell).astype(jnp.int32)
+
+    def bucket(ij):  # (..., 2) cells -> (...,) bucket ids
         return jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)
 
     def place(i, carry):
         slot_x, slot_y, counts, points, ok = carry
         options = candidates[i]  # (C, 2)
-        ij = jnp.floor(options / cell).astype(jnp.int32)[:, None, :] + NEIGHBOR_CELLS[None]
-        around = jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)  # (C, 9)
+        around = bucket(cell_of(options)[:, None, :] + NEIGHBOR_CELLS[None])  # (C, 9)
         near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(per_point, -1)
         dx = options[:, 0:1] - slot_x[near]
         dy = options[:, 1:2] - slot_y[near]
         good = jnp.all(dx * dx + dy * dy >= min_separation**2, axis=1)
         choice = jnp.argmax(good)
         point = options[choice]
-        home = bucket(point)
+        home = bucket(cell_of(point))
         taken = counts[home]
         at = jnp.where(taken < _BUCKET_SLOTS, home * _BUCKET_SLOTS + taken, empty)
         return (
