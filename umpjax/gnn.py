@@ -121,14 +121,25 @@ class GraphFilter(nn.Module):
     filter_taps: int = 3
     activation: Activation = default_activation
     apply_activation: bool = True
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(
-        self, z: Array, senders: Array, receivers: Array, received: Array | None = None
+        self,
+        z: Array,
+        senders: Array,
+        receivers: Array,
+        received: Array | None = None,
+        edge_offsets: Array | None = None,
     ) -> Array:
         if self.filter_taps < 1:
             raise ValueError(f"filter_taps must be >= 1, got {self.filter_taps}")
-        if received is None:
+        if received is None and self.aggregation == "edge":
+            shift = EdgeMessages(z.shape[-1], self.activation, name="messages")
+            taps = [z]
+            for _ in range(self.filter_taps - 1):
+                taps.append(shift(taps[-1], senders, receivers, edge_offsets))
+        elif received is None:
             taps = graph_filter_taps(z, senders, receivers, self.filter_taps)
         else:
             taps = [z, *received]
@@ -136,6 +147,47 @@ class GraphFilter(nn.Module):
         # eq. 14: Σ_k S^k Z H_k (+ one bias), stacked H = [H_0; H_1; ...; H_{K-1}].
         out = nn.Dense(self.features, name="H")(jnp.concatenate(taps, axis=-1))
         return self.activation(out) if self.apply_activation else out
+
+
+class EdgeMessages(nn.Module):
+    """The edge-conditioned shift of the `aggregation="edge"` filter (not in the paper):
+    ``M(Y)_i = Σ_{edges j->i} σ(Y_j W + e_ij V + b)``, with ``e_ij = x_j − x_i`` the
+    offset of the sender as the receiver observes it.
+
+    Eq. 14's ``S Y`` sums the neighbours' features, so a receiver cannot tell which
+    neighbour sent what, nor compose a neighbour's offsets with its own; here each message
+    is a nonlinear function of the sender's features and of where the sender is. The
+    matrix product is per node (``Y W``); per edge only an addition and σ.
+
+    Call: ``(y (total_nodes, F), senders, receivers, edge_offsets (total_edges, 2)) ->
+    (total_nodes, features)``.
+    """
+
+    features: int
+    activation: Activation = default_activation
+
+    @nn.compact
+    def __call__(self, y: Array, senders: Array, receivers: Array, edge_offsets: Array) -> Array:
+        sent = nn.Dense(self.features, name="W")(y)[senders]
+        where = nn.Dense(self.features, use_bias=False, name="V")(edge_offsets)
+        return jax.ops.segment_sum(
+            self.activation(sent + where),
+            receivers,
+            num_segments=y.shape[0],
+            indices_are_sorted=True,
+        )
+
+
+def edge_offsets(graph: jraph.GraphsTuple) -> Array:
+    """``(total_edges, 2)``: for each edge j -> i of a kNN graph of ``umpjax.world``, the
+    sender's offset ``x_j − x_i``, read from the receiver's observation (its k nearest
+    robots, nearest first, are its in-edges in the same order; docs/design.md §4)."""
+    nodes, edges = graph.nodes.shape[0], graph.senders.shape[0]
+    k = edges // nodes
+    return graph.nodes[:, 2 + 2 * k : 2 + 4 * k].reshape(edges, 2)
+
+
+AGGREGATIONS = ("sum", "edge")
 
 
 # --------------------------------------------------------------------------------------
@@ -183,15 +235,25 @@ class GNNLayer(nn.Module):
     mlp_features: int = 256
     activation: Activation = default_activation
     residual_init_scale: float = 1.0
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(
-        self, z: Array, senders: Array, receivers: Array, received: Array | None = None
+        self,
+        z: Array,
+        senders: Array,
+        receivers: Array,
+        received: Array | None = None,
+        edge_offsets: Array | None = None,
     ) -> Array:
         # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
-        z_hat = GraphFilter(self.features, self.filter_taps, self.activation, name="filter")(
-            z, senders, receivers, received
-        )
+        z_hat = GraphFilter(
+            self.features,
+            self.filter_taps,
+            self.activation,
+            aggregation=self.aggregation,
+            name="filter",
+        )(z, senders, receivers, received, edge_offsets)
         # eq. 15: Z ← Z + σ(σ(Ẑ W_1) … W_{L_MLP})
         update = MLP(
             self.mlp_features,
@@ -227,10 +289,12 @@ class GNN(nn.Module):
     out_features: int = 2
     activation: Activation = default_activation
     readout_init_scale: float = 1e-2
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
         senders, receivers = graph.senders, graph.receivers
+        offsets = edge_offsets(graph) if self.aggregation == "edge" else None
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
             graph.nodes
         )
@@ -242,8 +306,9 @@ class GNN(nn.Module):
                 self.mlp_features,
                 self.activation,
                 residual_init_scale=1.0 / max(self.num_layers, 1),
+                aggregation=self.aggregation,
                 name=f"layer_{layer}",
-            )(z, senders, receivers, None if received is None else received[layer])
+            )(z, senders, receivers, None if received is None else received[layer], offsets)
         return MLP(
             self.mlp_features,
             self.out_features,
@@ -285,6 +350,7 @@ class Actor(nn.Module):
     mlp_features: int = 256
     max_speed: float = 0.5
     activation: Activation = default_activation
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
@@ -296,6 +362,7 @@ class Actor(nn.Module):
             self.mlp_features,
             out_features=2,
             activation=self.activation,
+            aggregation=self.aggregation,
             name="gnn",
         )(graph, received)
         return radial_squash(v, self.max_speed)
@@ -314,6 +381,7 @@ class Critic(nn.Module):
     mlp_features: int = 256
     activation: Activation = default_activation
     readout_init_scale: float = 1.0  # Q-values are not small; default LeCun read-out
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
@@ -327,6 +395,7 @@ class Critic(nn.Module):
             out_features=1,
             activation=self.activation,
             readout_init_scale=self.readout_init_scale,
+            aggregation=self.aggregation,
             name="gnn",
         )(graph._replace(nodes=x))
         return q[..., 0]
@@ -348,6 +417,7 @@ class TwinCritic(nn.Module):
     activation: Activation = default_activation
     readout_init_scale: float = 1.0
     num_critics: int = 2
+    aggregation: str = "sum"
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
@@ -367,6 +437,7 @@ class TwinCritic(nn.Module):
             mlp_features=self.mlp_features,
             activation=self.activation,
             readout_init_scale=self.readout_init_scale,
+            aggregation=self.aggregation,
             name="critics",
         )(graph, actions)
 
@@ -377,13 +448,14 @@ class TwinCritic(nn.Module):
 _FIELDS: Sequence[str] = ("features", "filter_taps", "num_layers", "mlp_layers", "mlp_features")
 
 
-def _kwargs(cfg: Any) -> dict[str, int]:
-    """Read the GNN hyper-parameters from a ``ConfigDict`` (or any attribute/dict object)."""
-    get = cfg.get if hasattr(cfg, "get") else (lambda k: getattr(cfg, k))
+def _kwargs(cfg: Any) -> dict[str, Any]:
+    """Read the GNN hyper-parameters from a ``ConfigDict`` (or any attribute/dict object);
+    ``aggregation`` is optional ("sum", eq. 14's, when absent)."""
+    get = cfg.get if hasattr(cfg, "get") else (lambda k: getattr(cfg, k, None))
     missing = [k for k in _FIELDS if get(k) is None]
     if missing:
         raise KeyError(f"GNN config is missing fields {missing}")
-    return {k: int(get(k)) for k in _FIELDS}
+    return {**{k: int(get(k)) for k in _FIELDS}, "aggregation": get("aggregation") or "sum"}
 
 
 def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:

@@ -21,6 +21,7 @@ import dataclasses
 import math
 from typing import ClassVar
 
+from umpjax.gnn import AGGREGATIONS
 from umpjax.world import WorldParams
 
 SEED_LIMIT = 2**32  # seeds are in [0, 2**32): jax.random.PRNGKey's range on every backend
@@ -66,6 +67,16 @@ def _number(low: float, high: float = math.inf, low_open: bool = False, high_ope
 
 def _field(default, check):
     return dataclasses.field(default=default, metadata={"check": check})
+
+
+def _choice(allowed: tuple[str, ...]):
+    """A check: one of the strings `allowed`."""
+
+    def check(name, value):
+        if value not in allowed:
+            raise ValueError(f"{name}={value!r}: must be one of {', '.join(allowed)}")
+
+    return check
 
 
 _COUNT = _integer(1)
@@ -152,6 +163,10 @@ class NetworkParams(Block):
     num_layers: int = _field(5, _COUNT)
     mlp_layers: int = _field(3, _COUNT)
     mlp_features: int = _field(256, _COUNT)
+    # How a filter tap gathers the neighbours' features: "sum", eq. 14's S Z; "edge", each
+    # message a function of the sender's features and offset (gnn.EdgeMessages; not in
+    # the paper).
+    aggregation: str = _field("sum", _choice(AGGREGATIONS))
 
 
 @dataclasses.dataclass(frozen=True)

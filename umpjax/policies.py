@@ -206,6 +206,12 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
     """
     if comm_steps == 0:
         return learned(actor.apply, actor_params)
+    if actor.aggregation != "sum":
+        raise ValueError(
+            f"comm_interval > 0: the delayed exchange holds eq. 14's summed taps; this "
+            f"policy's network.aggregation={actor.aggregation!r} is evaluated with "
+            f"comm_interval=0 only"
+        )
     layers, taps_k, features = actor.num_layers, actor.filter_taps, actor.features
 
     def init(state, sensing):
