@@ -23,7 +23,7 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from umpjax import devices
+from umpjax import devices, workdirs
 from umpjax.hparams import STAGE_PARAMS
 
 STAGES = tuple(STAGE_PARAMS)  # pipeline order
@@ -182,11 +182,8 @@ def write_config(workdir: str, config: ml_collections.ConfigDict) -> None:
     """Stores the training config beside the checkpoints (atomically), so analysis code can
     rebuild the network without being told its sizes."""
     os.makedirs(workdir, exist_ok=True)
-    path = os.path.join(workdir, "config.json")
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
+    with workdirs.atomic_write(os.path.join(workdir, "config.json")) as f:
         f.write(config.to_json_best_effort(indent=2))
-    os.replace(tmp, path)
 
 
 def read_config(workdir: str) -> ml_collections.ConfigDict:

@@ -1,6 +1,7 @@
 """The command lines' frame: every expected failure (a bad flag, config file or field, a
 bad workdir or checkpoint) is one line `error: ...` on stderr and exit status 1, no
-traceback; and JAX's persistent compilation cache, on by default (docs/design.md §17).
+traceback, and an interrupt one line too (`workdirs.Interrupted`); and JAX's persistent
+compilation cache, on by default (docs/design.md §17).
 """
 
 from __future__ import annotations
@@ -157,12 +158,19 @@ def parse_flags(argv):
 
 
 def run(main) -> None:
-    """app.run(main) with one-line errors, the compile cache enabled first."""
+    """app.run(main) with one-line errors, the compile cache enabled first; SIGINT and
+    SIGTERM stop it between two writes with one line and exit status 128 + the signal
+    (130 for Ctrl-C), as a shell reports a process the signal killed."""
+    from umpjax import workdirs
 
     def checked(argv):
+        workdirs.handle_interrupts()
         try:
             enable_compile_cache(flags.FLAGS.compile_cache)
             main(argv)
+        except workdirs.Interrupted as interrupt:
+            print(interrupt, file=sys.stderr, flush=True)
+            sys.exit(128 + interrupt.signum)
         except ERRORS as error:
             sys.exit(f"error: {_last_line(error)}")
 

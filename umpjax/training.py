@@ -70,12 +70,10 @@ def _format_duration(seconds: float) -> str:
 
 
 def _write_csv(path: str, history: list[dict]) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
+    with workdirs.atomic_write(path, newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(history[0]))
         writer.writeheader()
         writer.writerows(history)
-    os.replace(tmp, path)
 
 
 def _metrics_line(row) -> str:
@@ -274,89 +272,98 @@ def run_stage(
         [config] if seeds == 1 else [_seed_config(config, config.seed + i) for i in index]
     )
     writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
-    for writer, seed_config in zip(writers, seed_configs):
-        writer.add_text(
-            "config", "```\n" + seed_config.to_json_best_effort(indent=2) + "\n```", epoch
-        )
-    chunk = config.epochs_per_chunk
-    started, done_here = time.time(), 0
-    label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
-    with progress.Bar(f"[{label}]", total, epoch, "epochs", enabled=write) as bar:
-        while epoch < total:
-            epochs = min(chunk, total - epoch)
-            state, metrics = train_chunk(state, epochs)
-            metrics = jax.device_get(metrics)
-            for i, s in enumerate(index):
-                name = stage if s is None else f"{stage} seed {config.seed + i}"
-                diverged = _divergence(
-                    name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
-                )
-                if diverged:
-                    for writer in writers:
-                        writer.close()
-                    raise ValueError(
-                        f"{diverged}: training diverged; stopped, and the last finite "
-                        f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                        f"the learning rates or change the config"
-                    )
-            for s, history in zip(index, histories):
-                seed_metrics = _seed_slice(metrics, s)
-                for i in range(epochs):
-                    row = {"epoch": epoch + i + 1}
-                    row.update(
-                        {name: float(np.asarray(v)[i]) for name, v in sorted(seed_metrics.items())}
-                    )
-                    history.append(row)
-            for history, writer in zip(histories, writers):
-                for row in history[-epochs:]:
-                    for name, value in row.items():
-                        if name != "epoch":
-                            writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
-            epoch += epochs
-            done_here += epochs
-            for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
-                checkpoints.save(
-                    mngr,
-                    epoch,
-                    _seed_slice(state, s),
-                    {"epoch": epoch, "history": history, "upstream": upstream},
-                )
-                if write:
-                    _write_csv(csv_path, history)
-            for writer in writers:
-                writer.flush()
-            rate = done_here / (time.time() - started)
-            mean = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
-            shown = _metrics_line(mean)
-            bar.update(
-                epoch,
-                f"[{label}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
-                f"{_format_duration((total - epoch) / rate)}",
-                status=shown,
+    saved = epoch  # the newest checkpoint: where an interrupted run resumes
+    try:
+        for writer, seed_config in zip(writers, seed_configs):
+            writer.add_text(
+                "config", "```\n" + seed_config.to_json_best_effort(indent=2) + "\n```", epoch
             )
-    _print(
-        f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
-        flush=True,
-    )
-    # The exported policies, to the host on process 0: each seed's GIF rollout runs there alone.
-    policy_params = jax.device_get(state.policy_params) if write else None
-    simulate = _stage_rollout(learner, world) if write else None
-    for i, (s, d, csv_path, history, writer) in enumerate(
-        zip(index, dirs, csv_paths, histories, writers)
-    ):
-        _log_stage_end(
-            writer,
-            seed_configs[i],
-            stage,
-            simulate,
-            _seed_slice(policy_params, s),
-            world,
-            csv_path,
-            d,
-            history,
+        chunk = config.epochs_per_chunk
+        started, done_here = time.time(), 0
+        label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
+        with progress.Bar(f"[{label}]", total, epoch, "epochs", enabled=write) as bar:
+            while epoch < total:
+                epochs = min(chunk, total - epoch)
+                state, metrics = train_chunk(state, epochs)
+                metrics = jax.device_get(metrics)
+                for i, s in enumerate(index):
+                    name = stage if s is None else f"{stage} seed {config.seed + i}"
+                    diverged = _divergence(
+                        name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
+                    )
+                    if diverged:
+                        raise ValueError(
+                            f"{diverged}: training diverged; stopped, and the last finite "
+                            f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                            f"the learning rates or change the config"
+                        )
+                for s, history in zip(index, histories):
+                    seed_metrics = _seed_slice(metrics, s)
+                    for i in range(epochs):
+                        row = {"epoch": epoch + i + 1}
+                        row.update(
+                            {
+                                name: float(np.asarray(v)[i])
+                                for name, v in sorted(seed_metrics.items())
+                            }
+                        )
+                        history.append(row)
+                for history, writer in zip(histories, writers):
+                    for row in history[-epochs:]:
+                        for name, value in row.items():
+                            if name != "epoch":
+                                writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
+                epoch += epochs
+                done_here += epochs
+                with workdirs.uninterrupted():  # every seed's step and CSV row, or none
+                    for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
+                        checkpoints.save(
+                            mngr,
+                            epoch,
+                            _seed_slice(state, s),
+                            {"epoch": epoch, "history": history, "upstream": upstream},
+                        )
+                        if write:
+                            _write_csv(csv_path, history)
+                    saved = epoch
+                for writer in writers:
+                    writer.flush()
+                rate = done_here / (time.time() - started)
+                mean = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
+                shown = _metrics_line(mean)
+                bar.update(
+                    epoch,
+                    f"[{label}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
+                    f"{_format_duration((total - epoch) / rate)}",
+                    status=shown,
+                )
+        _print(
+            f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
+            flush=True,
         )
-        writer.close()
-    return state.policy_params
+        # The exported policies, to the host on process 0: each seed's GIF rollout runs there alone.
+        policy_params = jax.device_get(state.policy_params) if write else None
+        simulate = _stage_rollout(learner, world) if write else None
+        for i, (s, d, csv_path, history, writer) in enumerate(
+            zip(index, dirs, csv_paths, histories, writers)
+        ):
+            _log_stage_end(
+                writer,
+                seed_configs[i],
+                stage,
+                simulate,
+                _seed_slice(policy_params, s),
+                world,
+                csv_path,
+                d,
+                history,
+            )
+        return state.policy_params
+    except workdirs.Interrupted as interrupt:
+        raise workdirs.Interrupted(interrupt.signum, f"{stage} epoch {saved}") from None
+    finally:
+        for writer in writers:
+            writer.close()
 
 
 def _seed_config(config, seed: int) -> ml_collections.ConfigDict:

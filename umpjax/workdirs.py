@@ -3,7 +3,13 @@ names the owner's pid, for the duration of a training or evaluation run.
 
 A second run on a locked workdir is refused in one line naming the owner; a lock whose
 owner is no longer running (a killed run) is stale, and is taken over with a warning.
-Writing JSON files goes through `write_json_atomic`, so a reader never sees half a file.
+Every file a run writes goes through `atomic_write` (JSON through `write_json_atomic`), so
+a reader never sees half a file and a failed write (a full disk) leaves no temporary.
+
+SIGINT and SIGTERM (`handle_interrupts`, which the command lines install) raise
+`Interrupted` between two writes, never inside an `uninterrupted` block (an
+`atomic_write`, a checkpoint's save): what was written stays whole, and the same command
+resumes.
 """
 
 from __future__ import annotations
@@ -11,9 +17,53 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import sys
 
 LOCK = ".lock"
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived; str(): the one line a command prints, naming where it
+    stopped (`where`, e.g. 'il epoch 3')."""
+
+    def __init__(self, signum: int, where: str = ""):
+        self.signum = signum
+        super().__init__(f"interrupted{f' at {where}' if where else ''}; the same command resumes")
+
+
+_deferring = 0  # depth of nested `uninterrupted` blocks
+_pending: list[int] = []  # a signal that arrived inside one
+
+
+def _on_signal(signum, frame) -> None:
+    del frame
+    if _deferring:
+        _pending.append(signum)
+    else:
+        raise Interrupted(signum)
+
+
+def handle_interrupts() -> None:
+    """SIGINT and SIGTERM raise `Interrupted` (call it in the main thread)."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _on_signal)
+
+
+@contextlib.contextmanager
+def uninterrupted():
+    """The block runs to its end whatever signal arrives; one that arrived is raised as
+    `Interrupted` when the outermost block ends (unless the block raised)."""
+    global _deferring
+    _deferring += 1
+    try:
+        yield
+    finally:
+        _deferring -= 1
+    if not _deferring and _pending:
+        signum = _pending[0]
+        _pending.clear()
+        raise Interrupted(signum)
 
 
 def check_writable(workdir: str) -> None:
@@ -59,9 +109,9 @@ def lock(workdir: str, hold: bool = True):
         return
     path = os.path.join(workdir, LOCK)
     mine = f"{path}.{os.getpid()}"
-    with open(mine, "w") as f:
-        f.write(f"{os.getpid()}\n")
     try:
+        with open(mine, "w") as f:
+            f.write(f"{os.getpid()}\n")
         while True:
             try:
                 os.link(mine, path)  # atomic, and the lock holds the pid from the start
@@ -82,15 +132,31 @@ def lock(workdir: str, hold: bool = True):
                 with contextlib.suppress(FileNotFoundError):
                     os.remove(path)
     finally:
-        os.remove(mine)
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(mine)
     try:
         yield
     finally:
         os.remove(path)
 
 
-def write_json_atomic(path: str, data) -> None:
+@contextlib.contextmanager
+def atomic_write(path: str, mode: str = "w", **kwargs):
+    """`open(path, mode)` for writing, atomically: the block writes a temporary beside
+    `path` that replaces it when the block ends, uninterrupted; if the block (or the disk)
+    fails, `path` is left as it was and the temporary is removed."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
+    with uninterrupted():
+        try:
+            with open(tmp, mode, **kwargs) as f:
+                yield f
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(tmp)
+            raise
+
+
+def write_json_atomic(path: str, data) -> None:
+    with atomic_write(path) as f:
         json.dump(data, f, indent=1)
-    os.replace(tmp, path)
