@@ -14,9 +14,15 @@ analyses like a training workdir but cannot resume training.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import glob
 import json
+import logging
 import os
+import shutil
 import sys
+import threading
 from typing import Any
 
 import jax
@@ -82,14 +88,70 @@ def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointMan
     )
 
 
+def _write_failure(error: Exception) -> str:
+    """Why a write failed, short: orbax reports a full disk as an OSError or as a
+    tensorstore ValueError ('RESOURCE_EXHAUSTED: ... No space left on device')."""
+    if getattr(error, "errno", None) == errno.ENOSPC or "No space left on device" in str(error):
+        return "no space left on device"
+    return _first_line(error)
+
+
+class _MainThreadOnly:
+    """A stream that passes on what the main thread writes and drops the rest."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        if threading.current_thread() is threading.main_thread():
+            return self.stream.write(text)
+        return len(text)
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
+
+
+@contextlib.contextmanager
+def _written(what: str, temporaries: str, remedy: str):
+    """Runs an orbax save of `what`, uninterrupted (`workdirs.uninterrupted`). If it fails
+    (a full disk), orbax's report of each failed thread is silenced, its temporaries (the
+    glob `temporaries`) are removed, and an OSError says it in one line with `remedy`."""
+    absl_logger, stderr = logging.getLogger("absl"), sys.stderr
+    level = absl_logger.level
+    absl_logger.setLevel(logging.CRITICAL)  # orbax logs every failed thread's traceback
+    # and tensorstore prints one for each write that ends after orbax gave up, from its
+    # own threads, even after the save returned: only the main thread's lines stay
+    sys.stderr = _MainThreadOnly(stderr)
+    try:
+        with workdirs.uninterrupted():
+            yield
+    except (OSError, ValueError) as error:
+        # orbax's abandoned tasks log "Task exception was never retrieved" when collected
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        stderr = sys.stderr
+        for tmp in glob.glob(temporaries):
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise OSError(f"{what}: cannot be written ({_write_failure(error)}); {remedy}") from None
+    finally:
+        absl_logger.setLevel(level)
+        sys.stderr = stderr
+
+
 def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> None:
-    mngr.save(
-        epoch,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), record=ocp.args.JsonSave(record)
-        ),
-    )
-    mngr.wait_until_finished()
+    """Saves step `epoch` (uninterrupted). A failed save (a full disk) leaves the earlier
+    steps as they were and no temporary: OSError in one line."""
+    with _written(
+        f"checkpoint {mngr.directory}/{epoch}",
+        f"{mngr.directory}/{epoch}.orbax-checkpoint-tmp*",
+        "the earlier steps are intact: free space, then run the same command to resume",
+    ):
+        mngr.save(
+            epoch,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state), record=ocp.args.JsonSave(record)
+            ),
+        )
+        mngr.wait_until_finished()
 
 
 def _target(like: Any) -> Any:
