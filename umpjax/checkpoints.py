@@ -20,6 +20,7 @@ import glob
 import json
 import logging
 import os
+import re
 import shutil
 import sys
 import threading
@@ -33,6 +34,8 @@ from umpjax import devices, workdirs
 from umpjax.hparams import STAGE_PARAMS
 
 STAGES = tuple(STAGE_PARAMS)  # pipeline order
+# The JSON files of an orbax directory (besides *.json): a garbled one is named
+JSON_FILES = ("_METADATA", "_CHECKPOINT_METADATA", "_sharding", "metadata", "process_0")
 
 
 def warn(message: str) -> None:
@@ -112,29 +115,39 @@ class _MainThreadOnly:
 
 
 @contextlib.contextmanager
-def _written(what: str, temporaries: str, remedy: str):
-    """Runs an orbax save of `what`, uninterrupted (`workdirs.uninterrupted`). If it fails
-    (a full disk), orbax's report of each failed thread is silenced, its temporaries (the
-    glob `temporaries`) are removed, and an OSError says it in one line with `remedy`."""
+def _quiet():
+    """orbax and tensorstore report every failed thread of a save or restore with a
+    traceback: orbax logs them, tensorstore prints them from its own threads, also after
+    the call returned. Silenced while the block runs, and for good once it failed (the
+    failure itself is the caller's one line)."""
     absl_logger, stderr = logging.getLogger("absl"), sys.stderr
     level = absl_logger.level
-    absl_logger.setLevel(logging.CRITICAL)  # orbax logs every failed thread's traceback
-    # and tensorstore prints one for each write that ends after orbax gave up, from its
-    # own threads, even after the save returned: only the main thread's lines stay
+    absl_logger.setLevel(logging.CRITICAL)
     sys.stderr = _MainThreadOnly(stderr)
     try:
-        with workdirs.uninterrupted():
-            yield
-    except (OSError, ValueError) as error:
+        yield
+    except Exception:
         # orbax's abandoned tasks log "Task exception was never retrieved" when collected
         logging.getLogger("asyncio").setLevel(logging.CRITICAL)
         stderr = sys.stderr
-        for tmp in glob.glob(temporaries):
-            shutil.rmtree(tmp, ignore_errors=True)
-        raise OSError(f"{what}: cannot be written ({_write_failure(error)}); {remedy}") from None
+        raise
     finally:
         absl_logger.setLevel(level)
         sys.stderr = stderr
+
+
+@contextlib.contextmanager
+def _written(what: str, temporaries: str, remedy: str):
+    """Runs an orbax save of `what`, uninterrupted (`workdirs.uninterrupted`) and quiet
+    (`_quiet`). If it fails (a full disk), its temporaries (the glob `temporaries`) are
+    removed and an OSError says it in one line, with `remedy`."""
+    try:
+        with workdirs.uninterrupted(), _quiet():
+            yield
+    except (OSError, ValueError) as error:
+        for tmp in glob.glob(temporaries):
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise OSError(f"{what}: cannot be written ({_write_failure(error)}); {remedy}") from None
 
 
 def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> None:
@@ -161,19 +174,21 @@ def _target(like: Any) -> Any:
 
 
 def _restore_step(mngr: ocp.CheckpointManager, abstract: Any, epoch: int):
-    restored = mngr.restore(
-        epoch,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()
-        ),
-    )
+    with _quiet():
+        restored = mngr.restore(
+            epoch,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), record=ocp.args.JsonRestore()
+            ),
+        )
     return restored.state, restored.record
 
 
 def _does_not_fit(error: Exception) -> bool:
     """orbax's error for a state of another shape or structure (a plain ValueError; a
-    truncated JSON file raises its subclass JSONDecodeError, a missing item KeyError)."""
-    return type(error) is ValueError
+    truncated JSON file raises its subclass JSONDecodeError, a missing item KeyError, a
+    damaged data file a ValueError with tensorstore's status, 'OUT_OF_RANGE: ...')."""
+    return type(error) is ValueError and not re.match(r"[A-Z_]{5,}: ", str(error))
 
 
 def _first_line(error: Exception) -> str:
@@ -182,6 +197,35 @@ def _first_line(error: Exception) -> str:
         if str(error).strip()
         else type(error).__name__
     )
+
+
+def _damage(directory: str, error: Exception) -> str:
+    """What makes the orbax directory `directory` unreadable, in a few words: its first
+    file of 0 bytes or JSON file (orbax's metadata, `record.json`) that does not parse,
+    else `error`'s first line."""
+    for root, folders, files in os.walk(directory):
+        folders.sort()
+        for name in sorted(files):
+            path = os.path.join(root, name)
+            if os.path.getsize(path) == 0:
+                return f"{path} is empty"
+            if name in JSON_FILES or name.endswith(".json"):
+                try:
+                    with open(path) as f:
+                        json.load(f)
+                except (OSError, ValueError):
+                    return f"{path} is not valid JSON"
+    return _first_line(error)
+
+
+def _misfit(error: Exception) -> str:
+    """The first line of orbax's error for a tree of another structure (it lists every key
+    of both trees)."""
+    lines = str(error).split(". Expected", 1)[0].splitlines()
+    reason = lines[0]
+    if reason.endswith(":") and len(lines) > 1:  # "trees do not match:", then a path
+        reason += " " + lines[1].strip().rstrip(":")
+    return reason
 
 
 def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, warn=warn):
@@ -205,24 +249,22 @@ def restore(mngr: ocp.CheckpointManager, like: Any, epoch: int | None = None, wa
         for bad, error in failures:
             warn(
                 f"warning: checkpoint {mngr.directory}/{bad} is unreadable "
-                f"({_first_line(error)}); using step {step}"
+                f"({_damage(f'{mngr.directory}/{bad}', error)}); using step {step}"
             )
         return state, record
     fit = [(step, error) for step, error in failures if _does_not_fit(error)]
-    if fit:  # orbax lists every key of both trees: keep the first line
+    if fit:
         step, error = fit[0]
-        lines = str(error).split(". Expected", 1)[0].splitlines()
-        reason = lines[0]
-        if reason.endswith(":") and len(lines) > 1:  # "trees do not match:", then a path
-            reason += " " + lines[1].strip().rstrip(":")
         raise ValueError(
             f"checkpoint {mngr.directory}/{step}: its state does not fit this "
-            f"version's learner ({reason}); it was written by another version "
+            f"version's learner ({_misfit(error)}); it was written by another version "
             f"or config: train again in a new workdir"
         )
     raise ValueError(
         f"checkpoint {mngr.directory}: no intact step ("
-        + "; ".join(f"{step}: {_first_line(error)}" for step, error in failures)
+        + "; ".join(
+            f"{step}: {_damage(f'{mngr.directory}/{step}', error)}" for step, error in failures
+        )
         + "); train again in a new workdir"
     )
 
@@ -275,19 +317,40 @@ def latest_stage(workdir: str) -> str:
 
 
 def save_policy(workdir: str, stage: str, params: Any, record: dict) -> None:
-    """Writes `policies/<stage>/{params,record.json}` of an exported workdir."""
-    checkpointer = ocp.StandardCheckpointer()
-    checkpointer.save(os.path.join(policy_dir(workdir, stage), "params"), params)
-    checkpointer.wait_until_finished()
-    with open(os.path.join(policy_dir(workdir, stage), "record.json"), "w") as f:
+    """Writes `policies/<stage>/{params,record.json}` of an exported workdir (OSError in
+    one line if it cannot: a full disk)."""
+    where = os.path.join(policy_dir(workdir, stage), "params")
+    with _written(f"exported policy {where}", f"{where}*", "free space and export again"):
+        checkpointer = ocp.StandardCheckpointer()
+        checkpointer.save(where, params)
+        checkpointer.wait_until_finished()
+    with workdirs.atomic_write(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
         json.dump(record, f)
 
 
 def restore_policy(workdir: str, stage: str, like: Any) -> tuple[Any, dict]:
-    """(params shaped like the pytree `like`, record) of `stage`'s exported policy."""
-    params = ocp.StandardCheckpointer().restore(
-        os.path.join(policy_dir(workdir, stage), "params"),
-        _target(like),
-    )
-    with open(os.path.join(policy_dir(workdir, stage), "record.json")) as f:
-        return params, json.load(f)
+    """(params shaped like the pytree `like`, record) of `stage`'s exported policy.
+    ValueError in one line naming what is damaged or does not fit."""
+    where = os.path.join(policy_dir(workdir, stage), "params")
+    try:
+        with _quiet():
+            params = ocp.StandardCheckpointer().restore(where, _target(like))
+    except Exception as error:  # noqa: BLE001 — orbax raises a zoo of types on bad files
+        reason = _damage(where, error)
+        if _does_not_fit(error) and reason == _first_line(error):
+            raise ValueError(
+                f"exported policy {where}: does not fit this version's actor "
+                f"({_misfit(error)}); it was exported by another version or config"
+            ) from None
+        raise ValueError(
+            f"exported policy {where}: unreadable ({reason}); export it again from its "
+            f"training workdir"
+        ) from None
+    path = os.path.join(policy_dir(workdir, stage), "record.json")
+    try:
+        with open(path) as f:
+            return params, json.load(f)
+    except (OSError, ValueError) as error:
+        raise ValueError(
+            f"{path}: unreadable ({_first_line(error)}); export it again from its training workdir"
+        ) from None
