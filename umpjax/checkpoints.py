@@ -78,9 +78,31 @@ def has_policy(workdir: str, stage: str) -> bool:
     return has_checkpoint(workdir, stage) or has_exported_policy(workdir, stage)
 
 
+def seed_dirs(workdir: str) -> list[str]:
+    """The `seed_<seed>` workdirs of a top folder trained with `num_seeds` > 1 (its
+    config.json says so), else []."""
+    if not os.path.exists(os.path.join(workdir, "config.json")):
+        return []
+    config = read_config(workdir)
+    return seed_workdirs(workdir, config) if config.get("num_seeds", 1) > 1 else []
+
+
+def check_one_seed(workdir: str) -> None:
+    """ValueError in one line if `workdir` is the top folder of a multi-seed training,
+    which holds no policy of its own: say how to name a seed."""
+    seeds = seed_dirs(workdir)
+    if seeds:
+        raise ValueError(
+            f"checkpoint={workdir!r}: holds the workdirs of {len(seeds)} seeds, not a "
+            f"policy of its own; name one seed, e.g. {seeds[0]}"
+        )
+
+
 def trained_stages(workdir: str) -> list[str]:
-    """The stages of `workdir` with a trained policy, in pipeline order."""
-    return [stage for stage in STAGES if has_policy(workdir, stage)]
+    """The stages of `workdir` with a trained policy, in pipeline order (of a multi-seed
+    top folder: those every seed has)."""
+    dirs = seed_dirs(workdir) or [workdir]
+    return [stage for stage in STAGES if all(has_policy(d, stage) for d in dirs)]
 
 
 def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -312,6 +334,15 @@ def latest_stage(workdir: str) -> str:
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: no checkpoint of any stage "
             f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}"
+        )
+    planned = str(read_config(workdir).get("stages", ""))
+    final = planned.split(",")[-1].strip()
+    exported = not os.path.isdir(os.path.join(workdir, "checkpoints"))
+    if exported and final in STAGES and final not in stages:  # not a training in progress
+        raise FileNotFoundError(
+            f"checkpoint={workdir!r}: an exported workdir of stages {planned} without "
+            f"{policy_dir(workdir, final)}: it is incomplete; export it again, or name "
+            f"the stage to evaluate (policy gnn_{stages[-1]})"
         )
     return stages[-1]
 

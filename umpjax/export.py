@@ -10,11 +10,9 @@ training logs (no replay buffers or optimizer states; see `umpjax.trained`).
 
 from __future__ import annotations
 
-import sys
+from absl import flags
 
-from absl import app, flags
-
-from umpjax import trained
+from umpjax import cli, trained
 
 flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
 flags.DEFINE_string("out", None, "The directory to create.")
@@ -25,13 +23,10 @@ def main(argv):
     from absl import logging
 
     logging.set_verbosity(logging.ERROR)
-    try:
-        stages = trained.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        sys.exit(f"error: {error}")
+    stages = trained.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
     print(f"exported {', '.join(stages)} of {flags.FLAGS.workdir} to {flags.FLAGS.out}")
 
 
 if __name__ == "__main__":
     flags.mark_flags_as_required(["workdir", "out"])
-    app.run(main)
+    cli.run(main)

@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 import shutil
 
+import jax
+import jax.numpy as jnp
+
 from umpjax import checkpoints, gnn, hparams, stages
 from umpjax.finite import nonfinite_leaves
 from umpjax.policies import Policy, delayed
@@ -20,6 +23,12 @@ def load_actor_params(workdir: str, stage: str | None = None):
     """(actor module, params of the policy `stage` exports, record) of the stage's latest
     intact checkpoint in `workdir`, or of its exported policy; `stage` None: the latest
     trained stage. A policy whose parameters are not finite is refused in one line."""
+    if isinstance(jnp.zeros(()), jax.core.Tracer):  # inside jit: orbax cannot restore
+        raise RuntimeError(
+            "trained.load_policy: called inside jax.jit; load the policy once outside jit "
+            "and pass or close over the result"
+        )
+    checkpoints.check_one_seed(workdir)
     config = checkpoints.read_config(workdir)
     stage = checkpoints.latest_stage(workdir) if stage is None else stage
     world = hparams.world_from_config(config.world)
@@ -63,22 +72,51 @@ def load_policy(workdir: str, stage: str | None = None, comm_steps: int = 0) -> 
 def export_policies(workdir: str, out: str) -> list[str]:
     """Writes `out` as an exported workdir of `workdir`'s trained policies: config.json,
     `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
-    Returns the stages exported. `out` must not exist yet (nothing is overwritten)."""
+    Returns the stages exported. `out` must not exist yet (nothing is overwritten), nor
+    lie inside a workdir's checkpoints or policies; a failed export leaves nothing."""
+    checkpoints.check_one_seed(workdir)
     exported = [stage for stage in checkpoints.STAGES if checkpoints.has_checkpoint(workdir, stage)]
     if not exported:
-        checkpoints.latest_stage(workdir)  # raises the one-line error
+        checkpoints.latest_stage(workdir)  # raises the one-line error when there is no policy
+        raise ValueError(
+            f"workdir={workdir!r}: is an exported workdir already (policies/, no learner "
+            f"checkpoints): copy it instead; export the --workdir of a train.py run"
+        )
     if os.path.exists(out):
         raise FileExistsError(f"out={out!r}: exists; export into a new directory")
+    inside = _checkpoint_tree(out)
+    if inside:
+        raise ValueError(
+            f"out={out!r}: is inside {inside}, a workdir's own checkpoints; export elsewhere"
+        )
     tmp = out.rstrip("/") + ".export-tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    os.makedirs(tmp)
-    shutil.copy(os.path.join(workdir, "config.json"), tmp)
-    for stage in exported:
-        _, params, record = load_actor_params(workdir, stage)
-        checkpoints.save_policy(tmp, stage, params, record)
-        for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
-            if os.path.exists(os.path.join(workdir, extra)):
-                os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
-                shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
-    os.replace(tmp, out)
+    try:
+        os.makedirs(tmp)
+        shutil.copy(os.path.join(workdir, "config.json"), tmp)
+        for stage in exported:
+            _, params, record = load_actor_params(workdir, stage)
+            checkpoints.save_policy(tmp, stage, params, record)
+            for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
+                if os.path.exists(os.path.join(workdir, extra)):
+                    os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
+                    shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return exported
+
+
+def _checkpoint_tree(path: str) -> str | None:
+    """The `checkpoints/` or `policies/` folder of a workdir (a folder beside a
+    config.json) that `path` lies in, if any."""
+    path = os.path.realpath(path)
+    while os.path.dirname(path) != path:
+        parent = os.path.dirname(path)
+        if os.path.basename(path) in ("checkpoints", "policies") and os.path.exists(
+            os.path.join(parent, "config.json")
+        ):
+            return path
+        path = parent
+    return None

@@ -385,8 +385,11 @@ def _check_owned_config(
     try:
         old_config = checkpoints.read_config(workdir)
         old = hparams.TrainingParams.from_config(old_config)
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from None
+    except (ValueError, TypeError, AttributeError, KeyError) as error:  # a hand-edited file
+        raise ValueError(
+            f"{path}: not a training config of this version ({type(error).__name__}: "
+            f"{error}); restore the file, or train in a new workdir"
+        ) from None
     trained = [
         stage
         for stage in checkpoints.STAGES
@@ -426,15 +429,15 @@ def train_and_evaluate(
     for stage in names:  # the batches split over the devices (ValueError in one line)
         for name, size in params.blocks[stage].split_batches().items():
             devices.check_split(name, size)
-    memory.check(
-        seeds
-        * max(
-            memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims) for stage in names
-        ),
-        f"world.n_agents={world.n_agents}",
-        f"world.n_agents, num_seeds or the trajectories, buffer_size, batch_size of "
-        f"{', '.join(names)}",
+    per_seed = max(
+        memory.stage_bytes(world, params.blocks[stage], params.run.eval_sims) for stage in names
     )
+    memory.check(
+        per_seed,
+        f"world.n_agents={world.n_agents}",
+        f"world.n_agents or the trajectories, buffer_size, batch_size of {', '.join(names)}",
+    )
+    memory.check(seeds * per_seed, f"num_seeds={seeds}", "num_seeds")
     with workdirs.lock(workdir, hold=devices.is_writer()):
         _check_owned_config(workdir, params, allow_config_change)
         dirs = checkpoints.seed_workdirs(workdir, config)
