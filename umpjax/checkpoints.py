@@ -180,12 +180,17 @@ def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> N
         f"{mngr.directory}/{epoch}.orbax-checkpoint-tmp*",
         "the earlier steps are intact: free space, then run the same command to resume",
     ):
-        mngr.save(
-            epoch,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(state), record=ocp.args.JsonSave(record)
-            ),
-        )
+        try:
+            mngr.save(
+                epoch,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardSave(state), record=ocp.args.JsonSave(record)
+                ),
+            )
+        except BaseException:
+            with contextlib.suppress(Exception):  # the failed step's other writes end first
+                mngr.wait_until_finished()
+            raise
         mngr.wait_until_finished()
 
 

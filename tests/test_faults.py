@@ -1,0 +1,216 @@
+"""Faults a hostile user or machine causes (issue 24): Ctrl-C, a full disk (an injected
+ENOSPC), damaged files, bad exports. Each is one line, or the correct result, and leaves
+every earlier checkpoint readable and no temporary behind."""
+
+import errno
+import glob
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from orbax.checkpoint._src.handlers import json_checkpoint_handler
+
+from tiny_configs import tiny_config
+from umpjax import checkpoints, cli, trained, training, workdirs
+
+STATE = {"a": jnp.arange(6.0), "b": {"c": jnp.ones((2, 3))}}
+
+
+def _leftovers(workdir) -> list[str]:
+    """Temporaries and lock files under `workdir`."""
+    return [
+        path
+        for path in glob.glob(os.path.join(workdir, "**"), recursive=True)
+        if "tmp" in os.path.basename(path) or ".lock" in os.path.basename(path)
+    ]
+
+
+@pytest.fixture(scope="module")
+def interrupted_run(tmp_path_factory):
+    """(workdir, the Interrupted) of a 2-epoch IL run that got SIGINT during its second
+    checkpoint's save."""
+    workdir = str(tmp_path_factory.mktemp("interrupted"))
+    config = tiny_config()
+    config.stages = "il"
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    save = checkpoints.save
+
+    def save_then_signal(mngr, epoch, state, record):
+        if epoch == 2:
+            os.kill(os.getpid(), signal.SIGINT)  # lands inside the save
+        save(mngr, epoch, state, record)
+
+    workdirs.handle_interrupts()
+    checkpoints.save = save_then_signal
+    try:
+        with pytest.raises(workdirs.Interrupted) as interrupt:
+            training.train_and_evaluate(config, workdir)
+    finally:
+        checkpoints.save = save
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return workdir, interrupt.value
+
+
+def test_sigint_during_a_save_finishes_the_step_and_stops_in_one_line(interrupted_run):
+    workdir, interrupt = interrupted_run
+    assert str(interrupt) == "interrupted at il epoch 2; the same command resumes"
+    assert interrupt.signum == signal.SIGINT
+    assert checkpoints.manager(workdir, "il").all_steps() == [1, 2]
+    _, _, record = trained.load_actor_params(workdir, "il")
+    assert record["epoch"] == 2
+    assert _leftovers(workdir) == []
+
+
+def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
+    def main(argv):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(30)
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    monkeypatch.setattr(sys, "argv", ["command", "--compile_cache=off"])
+    try:
+        with pytest.raises(SystemExit) as done:
+            cli.run(main)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    assert done.value.code == 130
+    assert capsys.readouterr().err == "interrupted; the same command resumes\n"
+
+
+def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_steps(tmp_path, monkeypatch):
+    mngr = checkpoints.manager(str(tmp_path), "il")
+    checkpoints.save(mngr, 1, STATE, {"epoch": 1})
+
+    def full(self, x, directory):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(json_checkpoint_handler.JsonCheckpointHandler, "_save_fn", full)
+    with pytest.raises(OSError) as error:
+        checkpoints.save(mngr, 2, STATE, {"epoch": 2})
+    message = str(error.value)
+    assert f"checkpoint {mngr.directory}/2: cannot be written (no space left on device)" in message
+    assert "\n" not in message
+    monkeypatch.undo()
+    assert os.listdir(mngr.directory) == ["1"]
+    state, record = checkpoints.restore(checkpoints.manager(str(tmp_path), "il"), STATE)
+    assert record == {"epoch": 1}
+    np.testing.assert_array_equal(state["a"], STATE["a"])
+
+
+def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    path = str(tmp_path / "results.json")
+    workdirs.write_json_atomic(path, {"rows": [1]})
+    with pytest.raises(TypeError):
+        workdirs.write_json_atomic(path, {"rows": [object()]})  # fails halfway through
+    assert json.load(open(path)) == {"rows": [1]}
+    assert os.listdir(tmp_path) == ["results.json"]
+
+
+@pytest.fixture(scope="module")
+def exported(interrupted_run, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("exports") / "out")
+    assert trained.export_policies(interrupted_run[0], out) == ["il"]
+    return out
+
+
+def test_a_full_disk_during_an_export_is_one_line_and_leaves_nothing(
+    interrupted_run, tmp_path, monkeypatch
+):
+    save_policy = checkpoints.save_policy
+
+    def full(*args):
+        save_policy(*args)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(checkpoints, "save_policy", full)
+    with pytest.raises(OSError, match="No space left on device"):
+        trained.export_policies(interrupted_run[0], str(tmp_path / "out"))
+    assert os.listdir(tmp_path) == []
+
+
+def test_export_refuses_what_it_cannot_do(interrupted_run, exported, tmp_path):
+    workdir = interrupted_run[0]
+    with pytest.raises(ValueError, match="is an exported workdir already"):
+        trained.export_policies(exported, str(tmp_path / "again"))
+    with pytest.raises(ValueError, match="inside .*checkpoints, a workdir's own checkpoints"):
+        trained.export_policies(workdir, os.path.join(workdir, "checkpoints", "il", "9"))
+    top = tmp_path / "seeds"
+    top.mkdir()
+    config = tiny_config()
+    config.update(stages="il", num_seeds=2)
+    checkpoints.write_config(str(top), config)
+    for seed in (0, 1):
+        shutil.copytree(workdir, top / f"seed_{seed}")
+    with pytest.raises(ValueError, match=f"name one seed, e.g. {top}/seed_0"):
+        trained.export_policies(str(top), str(tmp_path / "out"))
+    assert checkpoints.trained_stages(str(top)) == ["il"]  # what the report evaluates
+    assert not (tmp_path / "out").exists() and not (tmp_path / "again").exists()
+
+
+def test_an_exported_workdir_missing_its_final_stage_is_refused(exported, tmp_path):
+    out = str(tmp_path / "partial")
+    shutil.copytree(exported, out)
+    config = json.load(open(os.path.join(out, "config.json")))
+    config["stages"] = "il,rl"  # as if policies/rl had been lost
+    json.dump(config, open(os.path.join(out, "config.json"), "w"))
+    with pytest.raises(FileNotFoundError, match=r"without .*policies/rl: it is incomplete"):
+        trained.load_actor_params(out)
+    assert trained.load_actor_params(out, "il")[2]["epoch"] == 2
+
+
+DAMAGE = {
+    "truncated data": lambda p: [open(f, "r+b").truncate(10) for f in glob.glob(f"{p}/params/d/*")],
+    "emptied data": lambda p: [
+        open(f, "w").close() for f in glob.glob(f"{p}/params/**/d/*", recursive=True)
+    ],
+    "garbled _METADATA": lambda p: open(f"{p}/params/_METADATA", "w").write("{garbled"),
+    "garbled record.json": lambda p: open(f"{p}/record.json", "w").write("{garbled"),
+}
+NAMED = {
+    "truncated data": "params: unreadable",
+    "emptied data": "is empty",
+    "garbled _METADATA": "_METADATA is not valid JSON",
+    "garbled record.json": "record.json: unreadable",
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_exported_policy_is_one_line_naming_the_file(exported, tmp_path, damage):
+    out = str(tmp_path / "damaged")
+    shutil.copytree(exported, out)
+    DAMAGE[damage](checkpoints.policy_dir(out, "il"))
+    with pytest.raises(ValueError) as error:
+        trained.load_actor_params(out, "il")
+    assert NAMED[damage] in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_hand_edited_config_json_is_one_line(interrupted_run, tmp_path):
+    workdir = str(tmp_path / "edited")
+    shutil.copytree(interrupted_run[0], workdir)
+    config = json.load(open(os.path.join(workdir, "config.json")))
+    config["world"] = "x"
+    json.dump(config, open(os.path.join(workdir, "config.json"), "w"))
+    with pytest.raises(ValueError, match=r"config.json: not a training config of this version"):
+        training.train_and_evaluate(tiny_config(), workdir)
+
+
+def test_num_seeds_too_large_for_memory_is_blamed_on_num_seeds(tmp_path):
+    config = tiny_config()
+    config.num_seeds = 1_000_000
+    with pytest.raises(ValueError, match=r"^num_seeds=1000000: needs about .* lower num_seeds$"):
+        training.train_and_evaluate(config, str(tmp_path / "w"))
+    assert not (tmp_path / "w").exists()
+
+
+def test_load_policy_inside_jit_is_one_line(exported):
+    with pytest.raises(RuntimeError, match="called inside jax.jit; load the policy once outside"):
+        jax.jit(lambda x: trained.load_policy(exported) and x)(1.0)
