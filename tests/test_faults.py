@@ -6,6 +6,7 @@ import errno
 import glob
 import json
 import os
+import re
 import shutil
 import signal
 import sys
@@ -214,3 +215,86 @@ def test_num_seeds_too_large_for_memory_is_blamed_on_num_seeds(tmp_path):
 def test_load_policy_inside_jit_is_one_line(exported):
     with pytest.raises(RuntimeError, match="called inside jax.jit; load the policy once outside"):
         jax.jit(lambda x: trained.load_policy(exported) and x)(1.0)
+
+
+@pytest.mark.parametrize(
+    "field, value, allowed",
+    [
+        ("alpha", float("nan"), "alpha=nan: must be a finite number >= 0"),
+        ("beta", 0.0, "beta=0.0: must be a finite number > 0"),
+        ("warm_eps_start", -1.0, "warm_eps_start=-1.0: must be None or a finite number > 0"),
+    ],
+)
+def test_env_refuses_bad_parameters_in_one_line(field, value, allowed):
+    from umpjax.env import Env
+
+    with pytest.raises(ValueError, match=f"^{re.escape(allowed)}$"):
+        Env(**{field: value})
+
+
+@pytest.fixture(scope="module")
+def env_step():
+    from umpjax.env import Env
+    from umpjax.world import WorldParams
+
+    env = Env(WorldParams(n_agents=6, density=1.0, horizon=8))
+    _, state = env.reset(jax.random.PRNGKey(0))
+    return env, state, jax.jit(env.step)
+
+
+def test_env_refuses_actions_of_another_shape_in_one_line(env_step):
+    env, state, step = env_step
+    for actions in (jnp.zeros((5, 2)), jnp.zeros((6, 3)), jnp.zeros(12)):
+        with pytest.raises(
+            ValueError, match=r"^actions: float32 of shape .*must be numbers of shape \(6, 2\)"
+        ):
+            step(jax.random.PRNGKey(1), state, actions)
+
+
+def test_env_zeroes_and_flags_non_finite_actions(env_step):
+    env, state, step = env_step
+    actions = jnp.full((6, 2), 0.1).at[0, 0].set(jnp.nan).at[1, 1].set(jnp.inf)
+    observations, after, rewards, _, info = step(jax.random.PRNGKey(1), state, actions)
+    np.testing.assert_array_equal(
+        info["nonfinite_actions"], [True, True, False, False, False, False]
+    )
+    assert np.isfinite(after.world.positions).all() and np.isfinite(rewards).all()
+    np.testing.assert_array_equal(after.world.positions[:2], state.world.positions[:2])
+    spec = env.observation_spec().neighbors
+    assert (
+        spec.low
+        <= int(observations.neighbors.min())
+        <= int(observations.neighbors.max())
+        <= spec.high
+    )
+
+
+def test_the_gradient_through_a_step_is_finite_at_a_zero_action(env_step):
+    from umpjax import world
+
+    env, state, _ = env_step
+
+    def end(actions):
+        return world.step(state.world, actions, env.params).positions.sum()
+
+    grad = jax.grad(end)(jnp.zeros((6, 2)))
+    assert np.isfinite(grad).all()
+
+
+def test_clip_speed_is_bitwise_the_plain_norms_on_random_actions():
+    from umpjax import world
+
+    def plain(action, max_speed):
+        speed = jnp.linalg.norm(action, axis=-1, keepdims=True)
+        return action * jnp.minimum(1.0, max_speed / jnp.maximum(speed, 1e-12))
+
+    actions = (
+        jax.random.normal(jax.random.PRNGKey(3), (3, 4096, 2))
+        * jnp.array([1e-6, 0.5, 1e3])[:, None, None]
+    )
+    actions = actions.at[0, :3].set(0.0).at[1, 0, 0].set(0.0).at[2, 0].set(jnp.nan)
+    for fn in (lambda f: f, lambda f: jax.jit(f, static_argnums=1)):
+        assert (
+            np.asarray(fn(world.clip_speed)(actions, 0.5)).tobytes()
+            == np.asarray(fn(plain)(actions, 0.5)).tobytes()
+        )

@@ -15,6 +15,8 @@ dataclass, so `reset` and `step` are pure functions that `jax.jit` and `jax.vmap
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from typing import Any, NamedTuple
 
 import jax
@@ -61,6 +63,25 @@ class Env:
     warm_eps_start: float | None = hparams.RunParams().expert_warm_eps_start
     auto_reset: bool = False
 
+    def __post_init__(self):
+        if not isinstance(self.params, WorldParams):
+            raise TypeError(f"params={self.params!r}: must be a umpjax.world.WorldParams")
+        for name, low, strict in (("alpha", 0.0, False), ("beta", 0.0, True)):
+            value = getattr(self, name)
+            if not (
+                isinstance(value, numbers.Real)
+                and math.isfinite(value)
+                and (value > low if strict else value >= low)
+            ):
+                raise ValueError(
+                    f"{name}={value!r}: must be a finite number {'>' if strict else '>='} {low:g}"
+                )
+        eps = self.warm_eps_start
+        if eps is not None and not (
+            isinstance(eps, numbers.Real) and math.isfinite(eps) and eps > 0
+        ):
+            raise ValueError(f"warm_eps_start={eps!r}: must be None or a finite number > 0")
+
     @property
     def num_agents(self) -> int:
         return self.params.n_agents
@@ -92,13 +113,24 @@ class Env:
 
         Returns (observations, state, rewards (N,) of eq. 17, dones (N,) True from
         t = T on, info). info: `coverage` c(t) (eq. 7), `collisions` and `near_collisions`
-        (robot pairs closer than 2R and 4R, §5) of the new state, and `solver_converged`,
-        every LSAP solve of the episode so far converged; with `auto_reset`, also
-        `terminal_observation`, the observations of the state after the step. The
-        dynamics are deterministic: the key only seeds the episode an `auto_reset` starts.
-        Without `auto_reset`, call `reset` after T steps.
+        (robot pairs closer than 2R and 4R, §5) of the new state, `solver_converged`,
+        every LSAP solve of the episode so far converged, and `nonfinite_actions` (N,),
+        the robots whose action held a NaN or an Inf: it is applied as zero, so no NaN
+        reaches the state; with `auto_reset`, also `terminal_observation`, the
+        observations of the state after the step. The dynamics are deterministic: the
+        key only seeds the episode an `auto_reset` starts. Without `auto_reset`, call
+        `reset` after T steps. ValueError in one line (when traced, so outside jit) for
+        actions of another shape than `action_spec`'s.
         """
         params = self.params
+        shape = (params.n_agents, 2)
+        if jnp.shape(actions) != shape or not jnp.issubdtype(jnp.result_type(actions), jnp.number):
+            raise ValueError(
+                f"actions: {jnp.result_type(actions)} of shape {jnp.shape(actions)}; must be "
+                f"numbers of shape {shape}, one (vx, vy) velocity per robot (action_spec)"
+            )
+        nonfinite = ~jnp.all(jnp.isfinite(actions), axis=-1)
+        actions = jnp.where(nonfinite[:, None], 0.0, actions)
         after = world.step(state.world, actions, params)
         lsap = policies.lsap_solve(after, state.lsap, self.warm_eps_start)
         rewards = metrics.reward(
@@ -110,6 +142,7 @@ class Env:
             "collisions": collisions,
             "near_collisions": near_collisions,
             "solver_converged": lsap.converged,
+            "nonfinite_actions": nonfinite,
         }
         done = after.t >= params.horizon
         observations, state = world.sense(after, params), EnvState(after, lsap)

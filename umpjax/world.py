@@ -352,8 +352,13 @@ def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -
 
 
 def clip_speed(action: jax.Array, max_speed: float) -> jax.Array:
-    """Rescales each velocity (N, 2) to norm <= max_speed (eq. 4), keeping its direction."""
-    speed = jnp.linalg.norm(action, axis=-1, keepdims=True)
+    """Rescales each velocity (N, 2) to norm <= max_speed (eq. 4), keeping its direction.
+
+    The norm of a zero velocity is taken of a stand-in (the double `where`), so its
+    gradient is finite there; every value is the plain norm's."""
+    moving = jnp.any(action != 0, axis=-1, keepdims=True)
+    norm = jnp.linalg.norm(jnp.where(moving, action, 1.0), axis=-1, keepdims=True)
+    speed = jnp.where(moving, norm, 0.0)
     return action * jnp.minimum(1.0, max_speed / jnp.maximum(speed, 1e-12))
 
 
