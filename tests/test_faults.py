@@ -298,3 +298,16 @@ def test_clip_speed_is_bitwise_the_plain_norms_on_random_actions():
             np.asarray(fn(world.clip_speed)(actions, 0.5)).tobytes()
             == np.asarray(fn(plain)(actions, 0.5)).tobytes()
         )
+
+
+def test_process_0_on_a_port_in_use_is_one_line():
+    import socket
+
+    from umpjax import devices
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(ValueError, match=f"cannot serve on port {port} .*pick a free port"):
+            devices.initialize(f"localhost:{port}", 2, 0, 5)

@@ -57,9 +57,27 @@ def initialize(
             f"{process_id} of {num_processes} within {timeout_s} s; start process 0 there, "
             f"or check the address and port"
         )
+    if process_id == 0:  # jaxlib raises 27 lines when it cannot serve there
+        in_use = _bind_failure(int(port))
+        if in_use:
+            raise ValueError(
+                f"coordinator_address={coordinator_address}: process 0 cannot serve on port "
+                f"{port} ({in_use}); pick a free port for every process"
+            )
     jax.distributed.initialize(
         coordinator_address, num_processes, process_id, initialization_timeout=timeout_s
     )
+
+
+def _bind_failure(port: int) -> str | None:
+    """Why this machine cannot listen on `port` (in use, not allowed), or None."""
+    with socket.socket(socket.AF_INET6 if socket.has_ipv6 else socket.AF_INET) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(("", port))
+        except OSError as error:
+            return error.strerror or str(error)
+    return None
 
 
 def _reachable(host: str, port: int, timeout_s: float) -> bool:
