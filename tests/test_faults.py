@@ -9,7 +9,9 @@ import os
 import re
 import shutil
 import signal
+import socket
 import sys
+import threading
 import time
 
 import jax
@@ -300,14 +302,70 @@ def test_clip_speed_is_bitwise_the_plain_norms_on_random_actions():
         )
 
 
-def test_process_0_on_a_port_in_use_is_one_line():
-    import socket
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
+
+def _meet(processes: list[tuple[int, int]], timeout_s: float = 3) -> list:
+    """What `devices.rendezvous` returns or raises on each (num_processes, process_id),
+    run side by side on one port (threads)."""
     from umpjax import devices
 
-    with socket.socket() as taken:
-        taken.bind(("127.0.0.1", 0))
-        taken.listen()
-        port = taken.getsockname()[1]
+    port, results = _free_port(), {}
+
+    def one(index, num_processes, process_id):
+        try:
+            results[index] = devices.rendezvous(
+                "localhost", port, num_processes, process_id, timeout_s
+            )
+        except ValueError as error:
+            results[index] = error
+
+    threads = [threading.Thread(target=one, args=(i, *p)) for i, p in enumerate(processes)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=timeout_s + 10)
+    return [results[i] for i in range(len(processes))]
+
+
+def test_processes_that_all_meet_go_on():
+    assert _meet([(3, 0), (3, 2), (3, 1)]) == [None, None, None]
+
+
+def test_process_0_alone_is_one_line_within_the_timeout():
+    (error,) = _meet([(2, 0)], timeout_s=1)
+    assert "0 of the 1 other processes joined process 0 within 1 s (missing process_id 1)" in str(
+        error
+    )
+
+
+def test_a_mismatched_num_processes_stops_every_process_in_one_line():
+    errors = _meet([(2, 0), (3, 1)])
+    for error in errors:
+        assert "process 1 has num_processes=3, process 0 has num_processes=2" in str(error)
+        assert "\n" not in str(error)
+
+
+def test_a_foreign_listener_and_a_port_in_use_are_one_line():
+    from umpjax import devices
+
+    with socket.socket() as foreign:
+        foreign.bind(("127.0.0.1", 0))
+        foreign.listen()
+        port = foreign.getsockname()[1]
+
+        def answer():
+            connection, _ = foreign.accept()
+            with connection:
+                connection.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+
+        server = threading.Thread(target=answer)
+        server.start()
+        with pytest.raises(ValueError, match="is not process 0 of this run"):
+            devices.rendezvous("localhost", port, 2, 1, 3)
+        server.join()
         with pytest.raises(ValueError, match=f"cannot serve on port {port} .*pick a free port"):
             devices.initialize(f"localhost:{port}", 2, 0, 5)

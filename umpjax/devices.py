@@ -13,6 +13,7 @@ mesh, and the compiled programs are unchanged (docs/design.md §19).
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 
@@ -50,47 +51,141 @@ def initialize(
     host, _, port = coordinator_address.rpartition(":")
     if not host or not port.isdigit():
         raise ValueError(f"coordinator_address={coordinator_address!r}: must be HOST:PORT")
-    # jaxlib aborts the whole process when it cannot reach the coordinator: find out first.
-    if process_id != 0 and not _reachable(host, int(port), timeout_s):
-        raise ValueError(
-            f"coordinator_address={coordinator_address}: no coordinator answered process "
-            f"{process_id} of {num_processes} within {timeout_s} s; start process 0 there, "
-            f"or check the address and port"
-        )
-    if process_id == 0:  # jaxlib raises 27 lines when it cannot serve there
-        in_use = _bind_failure(int(port))
-        if in_use:
-            raise ValueError(
-                f"coordinator_address={coordinator_address}: process 0 cannot serve on port "
-                f"{port} ({in_use}); pick a free port for every process"
-            )
+    # jaxlib aborts the whole interpreter when the processes do not all meet: meet first.
+    rendezvous(host, int(port), num_processes, process_id, timeout_s)
     jax.distributed.initialize(
         coordinator_address, num_processes, process_id, initialization_timeout=timeout_s
     )
 
 
-def _bind_failure(port: int) -> str | None:
-    """Why this machine cannot listen on `port` (in use, not allowed), or None."""
-    with socket.socket(socket.AF_INET6 if socket.has_ipv6 else socket.AF_INET) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+HELLO = "umpjax-distributed"  # a process's first line: HELLO num_processes process_id
+
+
+def rendezvous(host: str, port: int, num_processes: int, process_id: int, timeout_s: float):
+    """Meets every process of the run on process 0's `host:port` before jax.distributed
+    does, so that whatever would make jaxlib abort is one ValueError line within
+    `timeout_s` on each process: process 0 listens there until each other process has said
+    hello with the same `num_processes` and its own id, answers "ok" to all, and closes
+    before jax's coordinator opens the port. Refused: a port process 0 cannot listen on,
+    a process missing at the deadline, another num_processes or a repeated id, something
+    else listening on the port. (A process that dies after the meeting, before
+    jax.distributed connects, still aborts the others: jaxlib's own check.)"""
+    address = f"coordinator_address={host}:{port}"
+    deadline = time.monotonic() + timeout_s
+    if process_id == 0:
+        _meet_as_coordinator(address, port, num_processes, deadline, timeout_s)
+    else:
+        _meet_as_peer(address, host, port, num_processes, process_id, deadline, timeout_s)
+
+
+def _read_line(connection: socket.socket, deadline: float) -> str:
+    """The first line `connection` sends before `deadline` ('' if none: closed, silent)."""
+    data = b""
+    while b"\n" not in data and len(data) < 256:
+        connection.settimeout(max(deadline - time.monotonic(), 0.01))
         try:
-            probe.bind(("", port))
-        except OSError as error:
-            return error.strerror or str(error)
+            chunk = connection.recv(256)
+        except OSError:
+            break
+        if not chunk:
+            break
+        data += chunk
+    return data.split(b"\n", 1)[0].decode(errors="replace").strip() if b"\n" in data else ""
+
+
+def _meet_as_coordinator(address, port, num_processes, deadline, timeout_s) -> None:
+    try:
+        server = (
+            socket.create_server(("", port), family=socket.AF_INET6, dualstack_ipv6=True)
+            if socket.has_dualstack_ipv6()
+            else socket.create_server(("", port))
+        )
+    except OSError as error:
+        raise ValueError(
+            f"{address}: process 0 cannot serve on port {port} ({error.strerror or error}); "
+            f"pick a free port for every process"
+        ) from None
+    joined: dict[int, socket.socket] = {}
+    try:
+        with server:
+            refusal = _gather(server, joined, num_processes, deadline, timeout_s)
+        for connection in joined.values():  # the processes that joined stop too, or go on
+            with contextlib.suppress(OSError):
+                connection.sendall(
+                    f"refused process 0 stopped: {refusal}\n".encode() if refusal else b"ok\n"
+                )
+        if refusal:
+            raise ValueError(f"{address}: {refusal}")
+        for connection in joined.values():  # each peer closes first: the port stays free
+            _read_line(connection, time.monotonic() + 5)
+    finally:
+        for connection in joined.values():
+            connection.close()
+
+
+def _gather(server, joined: dict, num_processes: int, deadline: float, timeout_s) -> str | None:
+    """Accepts the hellos of processes 1..num_processes-1 into `joined` (id -> connection);
+    returns why the run cannot start, or None when all joined."""
+    while len(joined) < num_processes - 1:
+        server.settimeout(max(deadline - time.monotonic(), 0.01))
+        try:
+            connection, _ = server.accept()
+        except TimeoutError:
+            missing = sorted(set(range(1, num_processes)) - set(joined))
+            return (
+                f"{len(joined)} of the {num_processes - 1} other processes joined process 0 "
+                f"within {timeout_s} s (missing process_id {', '.join(map(str, missing))}); "
+                f"start each with the same command and its --process_id"
+            )
+        words = _read_line(connection, min(deadline, time.monotonic() + 5)).split()
+        if len(words) != 3 or words[0] != HELLO or not all(w.isdigit() for w in words[1:]):
+            connection.close()  # not one of ours (a probe, a stray client)
+            continue
+        theirs, their_id = int(words[1]), int(words[2])
+        refusal = (
+            f"process {their_id} has num_processes={theirs}, process 0 has "
+            f"num_processes={num_processes}; start every process with the same"
+            if theirs != num_processes
+            else f"two processes have process_id={their_id}; give each its own"
+            if their_id in joined or not 0 < their_id < num_processes
+            else None
+        )
+        if refusal:
+            with connection:
+                connection.sendall(f"refused {refusal}\n".encode())
+            return refusal
+        joined[their_id] = connection
     return None
 
 
-def _reachable(host: str, port: int, timeout_s: float) -> bool:
-    """Whether a TCP connection to host:port opens within `timeout_s`, retrying."""
-    deadline = time.monotonic() + timeout_s
+def _meet_as_peer(address, host, port, num_processes, process_id, deadline, timeout_s) -> None:
     while True:
         try:
-            socket.create_connection((host, port), timeout=1.0).close()
-            return True
+            connection = socket.create_connection((host, port), timeout=1.0)
+            break
         except OSError:
             if time.monotonic() > deadline:
-                return False
+                raise ValueError(
+                    f"{address}: no coordinator answered process {process_id} of "
+                    f"{num_processes} within {timeout_s} s; start process 0 there, or check "
+                    f"the address and port"
+                ) from None
             time.sleep(0.2)
+    with connection:
+        connection.sendall(f"{HELLO} {num_processes} {process_id}\n".encode())
+        answer = _read_line(connection, deadline)
+    if answer.startswith("refused "):
+        raise ValueError(f"{address}: {answer.removeprefix('refused ')}")
+    if not answer:
+        raise ValueError(
+            f"{address}: process {process_id} connected, but no ok came within {timeout_s} s: "
+            f"another process is missing, or what listens there is not process 0 of this run"
+        )
+    if answer != "ok":
+        raise ValueError(
+            f"{address}: what listens there is not process 0 of this run (it answered "
+            f"{answer[:40]!r} within {timeout_s} s, not ok); check the address and port"
+        )
 
 
 def is_writer() -> bool:
