@@ -23,9 +23,10 @@ import sys
 LOCK = ".lock"
 
 
-class Interrupted(Exception):
+class Interrupted(BaseException):
     """SIGINT or SIGTERM arrived; str(): the one line a command prints, naming where it
-    stopped (`where`, e.g. 'il epoch 3')."""
+    stopped (`where`, e.g. 'il epoch 3'). Not an Exception, as KeyboardInterrupt is not:
+    code that skips a file it cannot read (`except Exception`) does not take it for one."""
 
     def __init__(self, signum: int, where: str = ""):
         self.signum = signum
