@@ -186,6 +186,8 @@ NAMED = {
 }
 
 
+# tensorstore's reads still running when orbax gave up end in a closed event loop
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_exported_policy_is_one_line_naming_the_file(exported, tmp_path, damage):
     out = str(tmp_path / "damaged")

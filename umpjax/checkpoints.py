@@ -24,6 +24,7 @@ import re
 import shutil
 import sys
 import threading
+import time
 from typing import Any
 
 import jax
@@ -163,10 +164,14 @@ def _written(what: str, temporaries: str, remedy: str):
     """Runs an orbax save of `what`, uninterrupted (`workdirs.uninterrupted`) and quiet
     (`_quiet`). If it fails (a full disk), its temporaries (the glob `temporaries`) are
     removed and an OSError says it in one line, with `remedy`."""
+    running = set(threading.enumerate())
     try:
         with workdirs.uninterrupted(), _quiet():
             yield
     except (OSError, ValueError) as error:
+        deadline = time.monotonic() + 10
+        for thread in set(threading.enumerate()) - running:  # its writes still under way
+            thread.join(timeout=max(deadline - time.monotonic(), 0.0))
         for tmp in glob.glob(temporaries):
             shutil.rmtree(tmp, ignore_errors=True)
         raise OSError(f"{what}: cannot be written ({_write_failure(error)}); {remedy}") from None
