@@ -149,7 +149,7 @@ def bench_apg(config, world, actor_params):
         jax.random.split(jax.random.PRNGKey(2), a.trajectories)
     )
     window = jax.jit(
-        jax.grad(lambda p, s: apg.window_cost(learner.actor, p, s, world, a, a.window)[0])
+        jax.grad(lambda p, s: apg.window_cost(learner.actor, p, s, None, world, a, a.window)[0])
     )
     seconds, compile_s = timed(window, actor_params, states)
     robot_steps = a.trajectories * a.window * world.n_agents

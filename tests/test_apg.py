@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import apg
+from umpjax import apg, policies
 from umpjax.hparams import APGParams
 from umpjax.imitation import make_imitation
 from umpjax.training import world_from_config
-from umpjax.world import reset
+from umpjax.world import WorldParams, reset
 
 
 def test_coverage_cost_is_the_softmin_distance_of_each_goal():
@@ -41,6 +41,23 @@ def test_costs_have_finite_gradients_on_goals_and_for_coincident_robots():
     assert np.all(np.isfinite(np.asarray(grads)))
 
 
+def test_assigned_cost_is_the_mean_distance_to_the_lsap_goals():
+    """eq. 17's d_i, σ the optimal assignment (SciPy's LSAP, the oracle)."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(0)
+    positions, goals = rng.uniform(0, 3, (2, 7, 2)).astype(np.float32)
+    d = np.linalg.norm(positions[:, None] - goals[None], axis=-1)
+    rows, cols = linear_sum_assignment(d)
+    state = reset(jax.random.PRNGKey(0), WorldParams(n_agents=7))._replace(
+        positions=jnp.asarray(positions), goals=jnp.asarray(goals)
+    )
+    goal_of = policies.lsap_solve(state, None).assignment
+    np.testing.assert_allclose(
+        apg.assigned_cost(state.positions, state.goals, goal_of), d[rows, cols].mean(), rtol=1e-4
+    )
+
+
 @pytest.fixture(scope="module")
 def tiny_apg():
     config = tiny_config()
@@ -49,14 +66,17 @@ def tiny_apg():
     return config, world, actor_params
 
 
-def test_a_gradient_step_lowers_the_window_cost(tiny_apg):
+@pytest.mark.parametrize("coverage", ["softmin", "assigned"])
+def test_a_gradient_step_lowers_the_window_cost(tiny_apg, coverage):
     config, world, actor_params = tiny_apg
     learner = apg.make_apg(config, world)
     states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
-    a = APGParams.from_config(config.apg)
+    a = APGParams.from_config({**config.apg, "coverage_cost": coverage})
+    expert = jax.vmap(lambda s: policies.lsap_solve(s, None))(states)
+    expert = expert if coverage == "assigned" else None
 
     def cost(params):
-        return apg.window_cost(learner.actor, params, states, world, a, world.horizon)[0]
+        return apg.window_cost(learner.actor, params, states, expert, world, a, world.horizon)[0]
 
     value, grads = jax.jit(jax.value_and_grad(cost))(actor_params)
     assert np.isfinite(float(value))

@@ -104,7 +104,7 @@ def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
 def test_velocity_dropout_zeroes_whole_states_and_keeps_the_rest():
     shape = (400, 5, 2)
     fields = [jax.random.normal(jax.random.PRNGKey(i), shape) for i in range(4)]
-    batch = Sample(*fields)
+    batch = Sample(*fields, t=jnp.arange(shape[0]))
     for rate in (0.0, 1.0):
         dropped = drop_velocity(batch, jax.random.PRNGKey(7), rate)
         np.testing.assert_array_equal(dropped.velocity, 0.0 if rate else batch.velocity)
@@ -113,7 +113,7 @@ def test_velocity_dropout_zeroes_whole_states_and_keeps_the_rest():
     kept = np.all(np.asarray(dropped.velocity) == np.asarray(batch.velocity), axis=(1, 2))
     assert np.all(zeroed ^ kept), "a state was only partly zeroed"
     assert 0.15 < zeroed.mean() < 0.35, zeroed.mean()
-    for name in ("positions", "goals", "expert_action"):
+    for name in ("positions", "goals", "expert_action", "t"):
         np.testing.assert_array_equal(getattr(dropped, name), getattr(batch, name))
 
 

@@ -16,6 +16,12 @@ distance below d_safe (> 2R), so robots feel each other before they touch. Its d
 γ_c may be 1: Table I counts collisions at every step alike, and a discounted penalty
 barely sees a pair that stays in contact late in the episode.
 
+With `apg.coverage_cost="assigned"` the coverage term is instead (1/N) Σ_i ||x_i − g_σ(i)||,
+σ the LSAP of the state (warm-started step to step, a constant of the cost): eq. 17's d_i.
+The softmin pulls a robot toward a goal only while no other robot is much nearer to it,
+so a robot whose neighbourhood is covered feels almost nothing of a free goal 2 m away;
+the assignment gives every robot a goal, and a unit pull toward it.
+
 One epoch: `trajectories` fresh simulations run for T steps in windows of `window` steps
 (truncated backpropagation: the window's start state is a constant); after each window,
 one Adam step on the window's cost, with the gradient's global norm clipped and the
@@ -34,7 +40,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import devices, gnn
+from umpjax import devices, gnn, policies
 from umpjax.hparams import APGParams, NetworkParams
 from umpjax.imitation import cosine_schedule, tail_average
 from umpjax.neighbors import squared_distances
@@ -80,40 +86,63 @@ def collision_cost(positions: jax.Array, safe_distance: float) -> jax.Array:
     return 0.5 * jnp.sum(hinge) / n
 
 
+def assigned_cost(positions: jax.Array, goals: jax.Array, goal_of: jax.Array) -> jax.Array:
+    """(1/N) Σ_i ||x_i − g_σ(i)|| (m), σ the LSAP assignment of the state (the d_i of
+    eq. 17): the stand-in for 1 − c(t) when `apg.coverage_cost="assigned"`. Unlike the
+    softmin, a robot whose nearby goals are all taken is pulled, at unit strength, toward
+    the free goal the expert gives it. positions, goals: (N, 2); goal_of: (N,) -> ()."""
+    d2 = jnp.sum((positions - goals[goal_of]) ** 2, axis=-1)
+    return jnp.mean(jnp.sqrt(d2 + _DISTANCE_EPS**2))
+
+
 def window_cost(
     actor: gnn.Actor,
     actor_params,
     state: State,
+    expert: policies.LsapCarry | None,
     world: WorldParams,
     apg: APGParams,
     length: int,
-) -> tuple[jax.Array, tuple[State, dict]]:
+    warm_eps_start: float | None = None,
+) -> tuple[jax.Array, tuple[State, policies.LsapCarry | None, dict]]:
     """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of the discounted
-    cost (its weights and temperature from `apg`), mean over the batch. Returns (cost,
-    (state after the window, mean terms)).
+    cost (its weights and temperature from `apg`), mean over the batch. `expert`: the
+    LSAP of each simulation's state, warm-started step to step (`coverage_cost="assigned"`;
+    None otherwise). Returns (cost, (state after the window, its LSAP, mean terms)).
 
     A scan of its own rather than `rollout.unroll`: the GNN sees one `GraphsTuple` of the
     whole batch per step, which differentiates faster than `unroll` vmapped over the
     simulations (docs/design.md §16); sensing and dynamics are still `world.sense` and
     `world.step`."""
 
-    def body(state, _):
+    def body(carry, _):
+        state, expert = carry
         sensing = jax.vmap(lambda s: sense(s, world))(state)
-        u = actor.apply(actor_params, graphs_tuple(sensing.observation, sensing.neighbors))
+        graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
+        u = actor.apply(actor_params, graph)
         state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
-        cover = jax.vmap(lambda x, g: coverage_cost(x, g, apg.temperature))(
-            state.positions, state.goals
-        )
+        if expert is None:
+            cover = jax.vmap(lambda x, g: coverage_cost(x, g, apg.temperature))(
+                state.positions, state.goals
+            )
+        else:  # the assignment is a constant of the cost: no gradient through the auction
+            expert = jax.vmap(lambda s, c: policies.lsap_solve(s, c, warm_eps_start))(
+                jax.lax.stop_gradient(state), expert
+            )
+            cover = jax.vmap(assigned_cost)(state.positions, state.goals, expert.assignment)
         collide = jax.vmap(lambda x: collision_cost(x, apg.safe_distance))(state.positions)
         t = state.t.astype(jnp.float32)
         cost = jnp.mean(
             world.gamma**t * cover + apg.collision_gamma**t * apg.collision_weight * collide
         )
-        return state, (cost, jnp.mean(cover), jnp.mean(collide))
+        return (state, expert), (cost, jnp.mean(cover), jnp.mean(collide))
 
-    state, (costs, cover, collide) = jax.lax.scan(body, state, None, length=length)
+    (state, expert), (costs, cover, collide) = jax.lax.scan(
+        body, (state, expert), None, length=length
+    )
     return jnp.sum(costs), (
         state,
+        expert,
         {"coverage_cost": jnp.mean(cover), "collision_cost": jnp.mean(collide)},
     )
 
@@ -131,7 +160,9 @@ def make_apg(config, world: WorldParams) -> APGLearner:
             f"horizon T={world.horizon}"
         )
     windows = world.horizon // apg.window
-    actor = gnn.actor_from_config(NetworkParams.from_config(config.network), world.max_speed)
+    actor = gnn.actor_from_config(
+        NetworkParams.from_config(config.network), world.max_speed, world.horizon
+    )
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(
@@ -156,13 +187,15 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         )
 
     cost_and_grad = jax.value_and_grad(
-        lambda params, state: window_cost(actor, params, state, world, apg, apg.window),
+        lambda params, state, expert: window_cost(
+            actor, params, state, expert, world, apg, apg.window, config.expert_warm_eps_start
+        ),
         has_aux=True,
     )
 
     def update(carry, _):
-        train_state, state = carry
-        (cost, (state, terms)), grads = cost_and_grad(train_state.params, state)
+        train_state, state, expert = carry
+        (cost, (state, expert, terms)), grads = cost_and_grad(train_state.params, state, expert)
         # Gradients through time can blow up (a window's norm reached 490, then inf): such a
         # window is skipped, parameters, optimizer state and step unchanged, and counted.
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
@@ -173,13 +206,21 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         return (
             keep(train_state.apply_gradients(grads=grads), train_state),
             jax.lax.stop_gradient(state),
+            expert,
         ), terms
 
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
         worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key, apg.trajectories))
         worlds = devices.split(worlds)  # the windows' simulations split over the devices
-        (train_state, _), terms = jax.lax.scan(update, (state.actor, worlds), None, length=windows)
+        expert = (
+            jax.vmap(lambda s: policies.lsap_solve(s, None))(worlds)
+            if apg.coverage_cost == "assigned"
+            else None
+        )
+        (train_state, _, _), terms = jax.lax.scan(
+            update, (state.actor, worlds, expert), None, length=windows
+        )
         policy_params = tail_average(
             state.policy_params, train_state.params, state.epoch + 1, apg.epochs, apg.average_epochs
         )

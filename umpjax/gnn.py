@@ -190,6 +190,20 @@ def edge_offsets(graph: jraph.GraphsTuple) -> Array:
 AGGREGATIONS = ("sum", "edge")
 
 
+def with_time(graph: jraph.GraphsTuple, horizon: int) -> jraph.GraphsTuple:
+    """The graph with every robot's observation augmented by t / T, the normalized step of
+    its simulation (the authors' code appends it to every input; not in the paper's
+    text). t comes from ``graph.globals`` ``(n_graphs, 1)`` (``world.graphs_tuple``'s
+    ``t``); no globals count as t = 0, which is what an init or a shape needs."""
+    nodes = graph.nodes
+    if graph.globals is None:
+        time = jnp.zeros((nodes.shape[0], 1), nodes.dtype)
+    else:
+        per_graph = graph.globals.astype(nodes.dtype) / horizon
+        time = jnp.repeat(per_graph, graph.n_node, axis=0, total_repeat_length=nodes.shape[0])
+    return graph._replace(nodes=jnp.concatenate([nodes, time], axis=-1))
+
+
 # --------------------------------------------------------------------------------------
 # MLPs
 # --------------------------------------------------------------------------------------
@@ -351,9 +365,13 @@ class Actor(nn.Module):
     max_speed: float = 0.5
     activation: Activation = default_activation
     aggregation: str = "sum"
+    time_feature: bool = False  # observe t / T (``with_time``), T = ``horizon``
+    horizon: int = 200
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
+        if self.time_feature:
+            graph = with_time(graph, self.horizon)
         v = GNN(
             self.features,
             self.filter_taps,
@@ -382,9 +400,13 @@ class Critic(nn.Module):
     activation: Activation = default_activation
     readout_init_scale: float = 1.0  # Q-values are not small; default LeCun read-out
     aggregation: str = "sum"
+    time_feature: bool = False
+    horizon: int = 200
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
+        if self.time_feature:
+            graph = with_time(graph, self.horizon)
         x = jnp.concatenate([graph.nodes, actions.astype(graph.nodes.dtype)], axis=-1)
         q = GNN(
             self.features,
@@ -418,6 +440,8 @@ class TwinCritic(nn.Module):
     readout_init_scale: float = 1.0
     num_critics: int = 2
     aggregation: str = "sum"
+    time_feature: bool = False
+    horizon: int = 200
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, actions: Array) -> Array:
@@ -438,6 +462,8 @@ class TwinCritic(nn.Module):
             activation=self.activation,
             readout_init_scale=self.readout_init_scale,
             aggregation=self.aggregation,
+            time_feature=self.time_feature,
+            horizon=self.horizon,
             name="critics",
         )(graph, actions)
 
@@ -448,14 +474,23 @@ class TwinCritic(nn.Module):
 _FIELDS: Sequence[str] = ("features", "filter_taps", "num_layers", "mlp_layers", "mlp_features")
 
 
+def _getter(cfg: Any) -> Callable[[str], Any]:
+    return cfg.get if hasattr(cfg, "get") else (lambda k: getattr(cfg, k, None))
+
+
 def _kwargs(cfg: Any) -> dict[str, Any]:
     """Read the GNN hyper-parameters from a ``ConfigDict`` (or any attribute/dict object);
     ``aggregation`` is optional ("sum", eq. 14's, when absent)."""
-    get = cfg.get if hasattr(cfg, "get") else (lambda k: getattr(cfg, k, None))
+    get = _getter(cfg)
     missing = [k for k in _FIELDS if get(k) is None]
     if missing:
         raise KeyError(f"GNN config is missing fields {missing}")
     return {**{k: int(get(k)) for k in _FIELDS}, "aggregation": get("aggregation") or "sum"}
+
+
+def _time_kwargs(cfg: Any, horizon: int) -> dict[str, Any]:
+    """``time_feature`` (optional, False when absent) and the T it normalizes by."""
+    return {"time_feature": bool(_getter(cfg)("time_feature")), "horizon": int(horizon)}
 
 
 def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:
@@ -464,20 +499,20 @@ def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:
     return GNN(out_features=out_features, **_kwargs(cfg))
 
 
-def actor_from_config(cfg: Any, max_speed: float = 0.5) -> Actor:
+def actor_from_config(cfg: Any, max_speed: float = 0.5, horizon: int = 200) -> Actor:
     """``Actor`` from a config with fields ``features, filter_taps, num_layers, mlp_layers,
-    mlp_features``."""
-    return Actor(max_speed=float(max_speed), **_kwargs(cfg))
+    mlp_features`` (and optionally ``aggregation``, ``time_feature``; T = ``horizon``)."""
+    return Actor(max_speed=float(max_speed), **_kwargs(cfg), **_time_kwargs(cfg, horizon))
 
 
-def critic_from_config(cfg: Any) -> Critic:
+def critic_from_config(cfg: Any, horizon: int = 200) -> Critic:
     """Single ``Critic`` from the same config fields."""
-    return Critic(**_kwargs(cfg))
+    return Critic(**_kwargs(cfg), **_time_kwargs(cfg, horizon))
 
 
-def twin_critic_from_config(cfg: Any) -> TwinCritic:
+def twin_critic_from_config(cfg: Any, horizon: int = 200) -> TwinCritic:
     """``TwinCritic`` (two independent critics) from the same config fields."""
-    return TwinCritic(**_kwargs(cfg))
+    return TwinCritic(**_kwargs(cfg), **_time_kwargs(cfg, horizon))
 
 
 def train_state(module: nn.Module, params: Any, tx: optax.GradientTransformation) -> TrainState:

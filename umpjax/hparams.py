@@ -79,6 +79,11 @@ def _choice(allowed: tuple[str, ...]):
     return check
 
 
+def _boolean(name, value):
+    if not isinstance(value, bool):
+        raise ValueError(f"{name}={value!r}: must be True or False")
+
+
 _COUNT = _integer(1)
 _RATE = _number(0.0, low_open=True)  # a learning rate: finite, > 0
 _NONNEGATIVE = _number(0.0)
@@ -167,6 +172,8 @@ class NetworkParams(Block):
     # message a function of the sender's features and offset (gnn.EdgeMessages; not in
     # the paper).
     aggregation: str = _field("sum", _choice(AGGREGATIONS))
+    # Every robot also observes t / T (the authors' code does; not in the paper's text).
+    time_feature: bool = _field(False, _boolean)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,6 +300,9 @@ class APGParams(Block):
     collision_weight: float = _field(1.0, _NONNEGATIVE)
     safe_distance: float = _field(0.15, _number(0.0, low_open=True))  # m, > 2R
     temperature: float = _field(0.25, _number(0.0, low_open=True))  # m, of the softmin
+    # The coverage term: "softmin", each goal's softmin distance to the robots; "assigned",
+    # each robot's distance to its goal in the LSAP of the state (eq. 17's d_i).
+    coverage_cost: str = _field("softmin", _choice(("softmin", "assigned")))
     # Per-step discount of the collision term: 0.99 discounts it like the coverage (eq. 10);
     # 1 weighs every step alike, as Table I counts collisions.
     collision_gamma: float = _field(0.99, _FRACTION)

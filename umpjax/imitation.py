@@ -39,6 +39,7 @@ class Sample(NamedTuple):
     goals: jax.Array
     velocity: jax.Array
     expert_action: jax.Array
+    t: jax.Array  # () int32, the step (for a network that observes time)
 
 
 class ImitationLearner(NamedTuple):
@@ -81,7 +82,8 @@ def tail_average(average, params, epoch, epochs: int, average_epochs: int):
 
 def imitation_loss(actor: gnn.Actor, actor_params, batch: Sample, world: WorldParams) -> jax.Array:
     """Eq. 16: mean over robots of ||Φ(O, S) − U*||², batch fields (B, N, 2)."""
-    u = actor.apply(actor_params, observe(batch.positions, batch.goals, batch.velocity, world))
+    graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
+    u = actor.apply(actor_params, graph)
     return jnp.mean(jnp.sum((u - batch.expert_action.reshape(u.shape)) ** 2, axis=-1))
 
 
@@ -121,7 +123,9 @@ def collect(
     student = policies.learned(actor.apply, actor_params)
 
     def record(memory, state, action, extras, next_state):
-        return memory, Sample(state.positions, state.goals, state.velocity, extras["expert_action"])
+        return memory, Sample(
+            state.positions, state.goals, state.velocity, extras["expert_action"], state.t
+        )
 
     def one(key):
         reset_key, driver_key, noise_key = jax.random.split(key, 3)
@@ -141,7 +145,9 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     """`config`: a training config; its `il` block becomes `ILParams` (validated, ValueError
     in one line), with eval_sims, eval_seed, and `network` sizes at `config.network`."""
     il = ILParams.from_config(config.il)
-    actor = gnn.actor_from_config(NetworkParams.from_config(config.network), world.max_speed)
+    actor = gnn.actor_from_config(
+        NetworkParams.from_config(config.network), world.max_speed, world.horizon
+    )
     optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
 
@@ -156,7 +162,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
             )
         else:  # a copy: the training chunk donates its input state
             actor_params = jax.tree.map(jnp.copy, actor_params)
-        example = Sample(state.positions, state.goals, state.velocity, state.velocity)
+        example = Sample(state.positions, state.goals, state.velocity, state.velocity, state.t)
         # Two buffers: a chunk donates its input state.
         return ILState(
             gnn.train_state(actor, actor_params, optimizer),

@@ -186,7 +186,7 @@ def learned(apply_fn: Callable, actor_params) -> Policy:
     """A GNN actor Φ(O, S) (§III) as a policy: `apply_fn(actor_params, graph) -> (N, 2)`."""
 
     def act(carry, state, sensing, key):
-        graph = graphs_tuple(sensing.observation, sensing.neighbors)
+        graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
         return carry, apply_fn(actor_params, graph), {}
 
     return Policy(lambda state, sensing: (), act)
@@ -218,7 +218,7 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
         return jnp.zeros((layers, taps_k, state.positions.shape[0], features), jnp.float32)
 
     def act(taps, state, sensing, key):
-        graph = graphs_tuple(sensing.observation, sensing.neighbors)
+        graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
         n = taps.shape[2]
         sent = jnp.moveaxis(taps[:, :-1], 2, 0).reshape(n, -1)  # (N, L·(K-1)·F)
         arrived = gnn.graph_shift(sent, graph.senders, graph.receivers)

@@ -60,6 +60,7 @@ class Transition(NamedTuple):
     action: jax.Array
     reward: jax.Array
     expert_action: jax.Array
+    t: jax.Array  # () int32, the step of the state (for a network that observes time)
 
 
 class TD3Learner(NamedTuple):
@@ -150,7 +151,9 @@ def collect(
         r = metrics.reward(
             next_state.positions, next_state.goals, lsap.assignment, world.radius, rl.alpha, rl.beta
         )
-        return lsap, Transition(state.positions, state.goals, state.velocity, action, r, expert_u)
+        return lsap, Transition(
+            state.positions, state.goals, state.velocity, action, r, expert_u, state.t
+        )
 
     def one(key):
         reset_key, noise_key = jax.random.split(key)
@@ -168,8 +171,8 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     ValueError in one line); `config.network` sizes both actor and critics."""
     rl = TD3Params.from_config(config.rl)
     network = NetworkParams.from_config(config.network)
-    actor = gnn.actor_from_config(network, world.max_speed)
-    critic = gnn.twin_critic_from_config(network)
+    actor = gnn.actor_from_config(network, world.max_speed, world.horizon)
+    critic = gnn.twin_critic_from_config(network, world.horizon)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
     actor_optimizer = optax.inject_hyperparams(optax.adamw)(
@@ -197,6 +200,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
             state.velocity,
             jnp.zeros(world.n_agents),
             state.velocity,
+            state.t,
         )
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
@@ -217,7 +221,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     def update(state: TD3State, key):
         sample_key, noise_key = jax.random.split(key)
         batch = devices.split(buffer.sample(state.buffer, sample_key, rl.batch_size))
-        graph = observe(batch.positions, batch.goals, batch.velocity, world)
+        graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
         action = batch.action.reshape(-1, 2)
         before = State(
             batch.positions,
@@ -227,7 +231,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
             feasible=jnp.array(True),
         )
         after = step(before, batch.action, world)  # the transition's s', not stored
-        next_graph = observe(after.positions, after.goals, after.velocity, world)
+        next_graph = observe(after.positions, after.goals, after.velocity, world, batch.t + 1)
         target = td3_target(
             critic,
             state.target_critic_params,

@@ -24,7 +24,7 @@ def load_actor_params(workdir: str, stage: str | None = None):
     stage = checkpoints.latest_stage(workdir) if stage is None else stage
     world = hparams.world_from_config(config.world)
     actor = gnn.actor_from_config(
-        hparams.NetworkParams.from_config(config.network), world.max_speed
+        hparams.NetworkParams.from_config(config.network), world.max_speed, world.horizon
     )
     if checkpoints.has_checkpoint(workdir, stage):
         like = stages.abstract_state(stages.make_stage(config, stage, world), world)

@@ -377,12 +377,16 @@ def sense(state: State, params: WorldParams) -> Sensing:
     return Sensing(observation=observation, neighbors=neighbors, nearest_goals=nearest_goals)
 
 
-def graphs_tuple(observation: jax.Array, neighbors: jax.Array) -> jraph.GraphsTuple:
+def graphs_tuple(
+    observation: jax.Array, neighbors: jax.Array, t: jax.Array | None = None
+) -> jraph.GraphsTuple:
     """Batched directed kNN graph: robot i receives from each j in neighbors[i] (S_ij = 1).
 
     observation: (..., N, F), neighbors: (..., N, k) -> one GraphsTuple holding every
     simulation of the leading dims as its own graph, nodes (B·N, F), edges grouped by
-    receiver in ascending order.
+    receiver in ascending order. t: the step of each simulation, int (...,), kept as the
+    graphs' `globals` (B, 1) for a network that observes time (gnn.with_time); None: no
+    globals.
     """
     n, k = neighbors.shape[-2:]
     nodes = observation.reshape(-1, observation.shape[-1])
@@ -396,21 +400,26 @@ def graphs_tuple(observation: jax.Array, neighbors: jax.Array) -> jraph.GraphsTu
         edges=None,
         senders=senders,
         receivers=receivers,
-        globals=None,
+        globals=None if t is None else jnp.reshape(t, (batch, 1)).astype(jnp.float32),
         n_node=jnp.full((batch,), n, jnp.int32),
         n_edge=jnp.full((batch,), n * k, jnp.int32),
     )
 
 
 def observe(
-    positions: jax.Array, goals: jax.Array, velocity: jax.Array, params: WorldParams
+    positions: jax.Array,
+    goals: jax.Array,
+    velocity: jax.Array,
+    params: WorldParams,
+    t: jax.Array | None = None,
 ) -> jraph.GraphsTuple:
-    """The GNN's input for a batch of world states, (..., N, 2) each: one GraphsTuple of
-    their observations on their kNN graphs. Replay buffers store world states and call this,
-    which costs less memory than storing observations and graphs."""
+    """The GNN's input for a batch of world states, (..., N, 2) each, at steps t (...,)
+    (None: 0): one GraphsTuple of their observations on their kNN graphs. Replay buffers
+    store world states and call this, which costs less memory than storing observations
+    and graphs."""
     n = params.n_agents
     flat = [a.reshape(-1, n, 2) for a in (positions, goals, velocity)]
-    t0 = jnp.zeros(flat[0].shape[0], jnp.int32)
-    states = State(*flat, t=t0, feasible=jnp.ones_like(t0, dtype=bool))
+    steps = jnp.zeros(flat[0].shape[0], jnp.int32) if t is None else jnp.reshape(t, (-1,))
+    states = State(*flat, t=steps, feasible=jnp.ones_like(steps, dtype=bool))
     sensing = jax.vmap(lambda s: sense(s, params))(states)
-    return graphs_tuple(sensing.observation, sensing.neighbors)
+    return graphs_tuple(sensing.observation, sensing.neighbors, states.t)

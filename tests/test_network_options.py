@@ -1,0 +1,117 @@
+"""The network's options beyond eq. 14 (docs/design.md §8): the edge-conditioned shift
+(`network.aggregation="edge"`) and the time feature (`network.time_feature`)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from umpjax import gnn, hparams
+from umpjax.world import WorldParams, graphs_tuple, reset, sense
+
+SMALL = dict(features=16, filter_taps=3, num_layers=2, mlp_layers=2, mlp_features=32)
+WORLD = WorldParams(n_agents=12, density=1.0, horizon=20)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    states = jax.vmap(lambda k: reset(k, WORLD))(jax.random.split(jax.random.PRNGKey(3), 2))
+    sensing = jax.vmap(lambda s: sense(s, WORLD))(states)
+    return states, sensing
+
+
+def test_edge_offsets_are_sender_minus_receiver(scene):
+    states, sensing = scene
+    graph = graphs_tuple(sensing.observation, sensing.neighbors)
+    x = np.asarray(states.positions).reshape(-1, 2)
+    expected = x[np.asarray(graph.senders)] - x[np.asarray(graph.receivers)]
+    np.testing.assert_allclose(gnn.edge_offsets(graph), expected, atol=1e-6)
+
+
+def _apply(actor, graph, seed=0):
+    params = actor.init(jax.random.PRNGKey(seed), graph)
+    return np.asarray(actor.apply(params, graph))
+
+
+def test_edge_messages_tell_which_neighbour_sent_what(scene):
+    """Eq. 14's sum S Y cannot tell which neighbour sent what; the edge shift pairs each
+    message with its sender's offset: exchanging the offsets of a robot's two nearest
+    neighbours changes what that robot receives, and only that robot."""
+    _, sensing = scene
+    graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
+    y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
+    shift = gnn.EdgeMessages(8)
+    offsets = gnn.edge_offsets(graph)
+    params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
+    out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
+    # Robot 0's in-edges are 0..k-1; exchange the offsets of its first two senders.
+    swapped = offsets.at[0].set(offsets[1]).at[1].set(offsets[0])
+    out_swapped = shift.apply(params, y, graph.senders, graph.receivers, swapped)
+    assert not np.allclose(out[0], out_swapped[0])
+    np.testing.assert_array_equal(out[1:], out_swapped[1:])
+
+
+def test_edge_network_batched_equals_single(scene):
+    """Simulations batched into one GraphsTuple give the outputs of each alone."""
+    _, sensing = scene
+    actor = gnn.Actor(**SMALL, aggregation="edge")
+    batched = graphs_tuple(sensing.observation, sensing.neighbors)
+    params = actor.init(jax.random.PRNGKey(0), batched)
+    both = np.asarray(actor.apply(params, batched)).reshape(2, WORLD.n_agents, 2)
+    for b in range(2):
+        alone = graphs_tuple(sensing.observation[b], sensing.neighbors[b])
+        np.testing.assert_allclose(actor.apply(params, alone), both[b], atol=1e-5)
+
+
+def test_time_feature_reads_each_simulations_step(scene):
+    _, sensing = scene
+    t = jnp.array([0, 10], jnp.int32)
+    graph = graphs_tuple(sensing.observation, sensing.neighbors, t)
+    timed = gnn.with_time(graph, WORLD.horizon)
+    n = WORLD.n_agents
+    np.testing.assert_array_equal(timed.nodes[:, :-1], graph.nodes)
+    np.testing.assert_array_equal(timed.nodes[:n, -1], 0.0)
+    np.testing.assert_array_equal(timed.nodes[n:, -1], 0.5)
+    # No globals (an init, a shape): t = 0.
+    plain = gnn.with_time(graphs_tuple(sensing.observation, sensing.neighbors), WORLD.horizon)
+    np.testing.assert_array_equal(plain.nodes[:, -1], 0.0)
+
+
+def test_time_feature_changes_the_action_and_only_with_the_option(scene):
+    _, sensing = scene
+    at = lambda t: graphs_tuple(sensing.observation[0], sensing.neighbors[0], jnp.array(t))  # noqa: E731
+    timed = gnn.Actor(**SMALL, time_feature=True, horizon=WORLD.horizon)
+    params = timed.init(jax.random.PRNGKey(0), at(0))
+    assert params["params"]["gnn"]["readin"]["dense_0"]["kernel"].shape[0] == 15
+    assert not np.allclose(timed.apply(params, at(0)), timed.apply(params, at(15)))
+    plain = gnn.Actor(**SMALL)
+    plain_params = plain.init(jax.random.PRNGKey(0), at(0))
+    np.testing.assert_array_equal(
+        plain.apply(plain_params, at(0)), plain.apply(plain_params, at(15))
+    )
+
+
+def test_from_config_reads_the_options():
+    network = hparams.NetworkParams(**SMALL, aggregation="edge", time_feature=True)
+    actor = gnn.actor_from_config(network, 0.5, horizon=40)
+    assert (actor.aggregation, actor.time_feature, actor.horizon) == ("edge", True, 40)
+    critic = gnn.twin_critic_from_config(network, horizon=40)
+    assert (critic.aggregation, critic.time_feature, critic.horizon) == ("edge", True, 40)
+    # An older config without the fields: eq. 14 and no time.
+    old = {k: v for k, v in SMALL.items()}
+    assert (gnn.actor_from_config(old).aggregation, gnn.actor_from_config(old).time_feature) == (
+        "sum",
+        False,
+    )
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("aggregation", "max", "network.aggregation='max': must be one of sum, edge"),
+        ("time_feature", "yes", "network.time_feature='yes': must be True or False"),
+    ],
+)
+def test_bad_options_are_one_line(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        hparams.NetworkParams(**{field: value})
