@@ -74,6 +74,9 @@ def default_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config.seed = 0  # initial conditions depend on (seed, N, ρ) only: paired across policies
     config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
     config.gif = True  # animate one rollout of each policy in the first cell
+    # A policy of `policies` (e.g. capt): every other policy's row of a cell gets the mean
+    # paired difference to it on the same worlds and its 95 % interval; '' none.
+    config.reference = ""
 
     # The world of docs/design.md §3 (`WorldParams`; N and ρ come from the lists above).
     config.update({name: getattr(WorldParams(), name) for name in _WORLD_FIELDS})
@@ -99,11 +102,12 @@ class Plan:
     seed: int
     chunk: int
     gif: bool
-    checkpoint: str
+    checkpoint: str  # resolved: absolute, symbolic links and trailing slash gone ('' none)
     world: WorldParams  # the axes' fields are replaced per cell
     stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'rl', ...)
     scenarios: tuple[str, ...] = ("uniform",)
     comm_intervals: tuple[float, ...] = (0.0,)
+    reference: str = ""  # the policy of the paired differences ('' none)
 
     @property
     def cells(self) -> list[tuple[int, float, str, float]]:
@@ -201,6 +205,33 @@ def _positive_int(name: str, value) -> int:
     return value
 
 
+def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams) -> None:
+    """Each Δ at most the horizon and a whole number (>= 1) of steps of dt, no two the
+    same number of steps; ValueError in one line naming the value (`WorldParams` checks
+    the multiple of dt within its tolerance)."""
+    seconds = world.horizon * world.dt
+    steps = {}
+    for interval in intervals:
+        if interval > seconds:
+            raise ValueError(
+                f"comm_interval={value!r}: {interval!r} is longer than the horizon "
+                f"({world.horizon} steps of dt={world.dt} = {seconds:g} s); allowed: 0 to "
+                f"{seconds:g} s"
+            )
+        count = round(interval / world.dt)
+        if interval > 0 and count == 0:
+            raise ValueError(
+                f"comm_interval={value!r}: {interval!r} is less than one step of "
+                f"dt={world.dt}; give 0 (every step) or a multiple of dt"
+            )
+        if count in steps:
+            raise ValueError(
+                f"comm_interval={value!r}: {steps[count]!r} and {interval!r} are the same "
+                f"interval, {count} steps of dt={world.dt}; give each once"
+            )
+        steps[count] = interval
+
+
 def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -> dict:
     """Learned policy name -> its checkpoint stage; refuses a world whose sensing differs
     from the one the checkpoint was trained in."""
@@ -264,6 +295,12 @@ def parse_config(config) -> Plan:
     hparams.refuse_unknown("", config, defaults)
     config = {name: config.get(name, value) for name, value in defaults.items()}
     names = parse_policies(config["policies"])
+    reference = str(config["reference"] or "")
+    if reference and reference not in names:
+        raise ValueError(
+            f"reference={reference!r}: not one of policies={config['policies']!r}; give one "
+            f"of them, or '' for no paired differences"
+        )
     ns = parse_ints("n_agents", config["n_agents"])
     densities = parse_floats("density", config["density"])
     scenarios = tuple(_split("scenario", config["scenario"]))
@@ -284,6 +321,7 @@ def parse_config(config) -> Plan:
         {name: config[name] for name in _WORLD_FIELDS}
         | {"n_agents": ns[0], "density": densities[0]}
     )
+    _check_comm_intervals(config["comm_interval"], comm_intervals, world)
     for n in ns:
         for density in densities:
             for scenario in scenarios:
@@ -294,15 +332,30 @@ def parse_config(config) -> Plan:
                         scenario=scenario,
                         comm_interval=comm_interval,
                     )
+    gif = bool(config["gif"])
+    checkpoint = os.path.realpath(config["checkpoint"]) if config["checkpoint"] else ""
+    stages = _learned_stages(names, checkpoint, world)
+    seeds = len(seed_workdirs(checkpoint)) if stages else 1
     sims_per_call = _chunks(num_sims, chunk)[1]
     all_pairs = any(n in ("lsap", "capt") for n in names)
+    call = memory.rollout_bytes(max(ns), sims_per_call, world.horizon, all_pairs) + (
+        memory.trajectory_bytes(max(ns), sims_per_call, world.horizon) if gif else 0
+    )
     memory.check(
-        memory.rollout_bytes(max(ns), sims_per_call, world.horizon, all_pairs),
+        call,
         f"n_agents={max(ns)}, horizon={world.horizon}: a compiled call of "
         f"{sims_per_call} simulations",
         "n_agents, horizon or chunk",
     )
-    checkpoint = str(config["checkpoint"] or "")
+    rows = len(names) * len(ns) * len(densities) * len(scenarios) * len(comm_intervals)
+    memory.check(
+        call + memory.evaluation_bytes(max(ns), num_sims * seeds, world.horizon, rows, gif),
+        f"num_sims={num_sims}"
+        + (f" of each of {seeds} seeds (num_seeds of the checkpoint)" if seeds > 1 else "")
+        + f", horizon={world.horizon}, {rows} cells: the simulations' results, their "
+        f"bootstrap" + (" and the animation" if gif else ""),
+        "num_sims" + (", gif" if gif else "") + " or the number of cells",
+    )
     return Plan(
         policies=names,
         n_agents=ns,
@@ -310,32 +363,48 @@ def parse_config(config) -> Plan:
         num_sims=num_sims,
         seed=seed,
         chunk=chunk,
-        gif=bool(config["gif"]),
+        gif=gif,
         checkpoint=checkpoint,
         world=world,
-        stages=_learned_stages(names, checkpoint, world),
+        stages=stages,
         scenarios=scenarios,
         comm_intervals=comm_intervals,
+        reference=reference,
     )
 
 
 # --------------------------------------------------------------------------- running
 
 
-def load_learned(plan: Plan) -> dict:
-    """Learned policy name -> (actor, its parameters) of each seed of the checkpoint, loaded
-    before any cell runs (a checkpoint that cannot be read, or holds non-finite parameters,
-    is refused before any work); `policies.delayed` makes the policy of a cell's
-    comm_interval."""
+def load_learned(plan: Plan, log=None) -> dict:
+    """Learned policy name -> (actor, its parameters, the epoch of its step) of each seed of
+    the checkpoint, loaded before any cell runs (a checkpoint that cannot be read, or
+    holds non-finite parameters, is refused before any work); `policies.delayed` makes
+    the policy of a cell's comm_interval. A stage's newest finished step is loaded; `log`
+    gets one line per policy saying which, and whether the checkpoint is still training."""
     from umpjax import trained
 
     try:
-        return {
-            name: [trained.load_actor_params(d, stage)[:2] for d in seed_workdirs(plan.checkpoint)]
+        learned = {
+            name: [
+                (actor, params, record.get("epoch"))
+                for actor, params, record in (
+                    trained.load_actor_params(d, stage) for d in seed_workdirs(plan.checkpoint)
+                )
+            ]
             for name, stage in plan.stages.items()
         }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
+    owner = workdirs._owner(os.path.join(plan.checkpoint, workdirs.LOCK)) if learned else None
+    training = owner is not None and workdirs._running(owner)
+    for name, seeds in learned.items() if log else ():
+        log(
+            f"{name}: {plan.stages[name]} epoch "
+            f"{','.join(str(epoch) for _, _, epoch in seeds)} of {plan.checkpoint}"
+            + (f" (still training, process {owner}: the newest finished step)" if training else "")
+        )
+    return learned
 
 
 def cell_keys(seed: int, n_agents: int, density: float, count: int) -> jax.Array:
@@ -487,8 +556,12 @@ def run_cell(
     )
 
 
-def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> dict:
-    """One row of results.json (docs/design.md §14): the core fields first, then the extras."""
+def make_row(
+    name: str, params: WorldParams, plan: Plan, result: CellResult, epochs: Sequence = ()
+) -> dict:
+    """One row of results.json (docs/design.md §14): the core fields first, then the extras.
+
+    epochs: of a learned policy, the epoch of each seed's step that was scored."""
     row: dict[str, Any] = {
         "policy": name,
         "n_agents": params.n_agents,
@@ -515,6 +588,15 @@ def make_row(name: str, params: WorldParams, plan: Plan, result: CellResult) -> 
     row["compile_seconds"] = round(result.compile_seconds, 3)
     label = policy_names.paper_label(name, plan.stages.get(name))
     row.update(reporting.paper_values(label, params))
+    if name in plan.stages:
+        row["stage"] = plan.stages[name]
+        row["epoch"] = epochs[0]
+        if len(epochs) > 1:
+            row["epoch_seeds"] = list(epochs)
+    per_simulation = dict(result.summary, final_coverage=result.coverage[:, -1])
+    row["per_simulation"] = {
+        m: [float(v) for v in per_simulation[m]] for m in reporting.PER_SIMULATION
+    }
     return row
 
 
@@ -526,48 +608,60 @@ def merge_rows(old: Sequence[dict], new: Sequence[dict]) -> list[dict]:
     return merged + [row for row in new if reporting.row_key(row) in fresh]
 
 
-def results_config(plan: Plan, rows: Sequence[dict]) -> dict:
-    """The `config` block of results.json (docs/design.md §14) for `rows` run by `plan`:
-    the world's axes (N, ρ, scenario, comm_interval) are the sorted lists of the rows'."""
+def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
+    """The `config` block of results.json (docs/design.md §14) for `rows` run by `plan`
+    after the `earlier` config block of the workdir ({} if none): the world's axes (N, ρ,
+    scenario, comm_interval) are the sorted lists of the rows', the stages those of the
+    earlier block updated with this run's, the reference this run's or else the earlier."""
     world = dataclasses.asdict(plan.world) | {
         axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in AXES
     }
-    return {"seed": plan.seed, "world": world, "checkpoint": plan.checkpoint, "stages": plan.stages}
+    return {
+        "seed": plan.seed,
+        "world": world,
+        "checkpoint": plan.checkpoint or earlier.get("checkpoint", ""),
+        "stages": earlier.get("stages", {}) | plan.stages,
+        "reference": plan.reference or earlier.get("reference", ""),
+    }
 
 
-def previous_results(workdir: str, plan: Plan) -> tuple[list[dict], dict]:
-    """(rows, curves) that earlier runs left in `workdir`, to be merged with this run's;
-    ValueError in one line if they come from another seed, world or checkpoint."""
-    path = os.path.join(workdir, "results.json")
-    if not os.path.exists(path):
-        return [], {}
+def previous_results(workdir: str, plan: Plan, log) -> tuple[list[dict], dict, dict]:
+    """(rows, curves, config block) that earlier runs left in `workdir`, to be merged with
+    this run's; ValueError in one line if they come from another seed, world or
+    checkpoint. Damaged files (`reporting.DamagedError`) are set aside as
+    `<name>.damaged-<time>`, with one line to `log`, and the run starts the workdir afresh."""
+    if not os.path.exists(os.path.join(workdir, reporting.RESULTS)):
+        return [], {}, {}
     try:
-        results = reporting.load_results(workdir)
-        curves = reporting.load_curves(workdir)
-        before = {
-            "seed": results["config"]["seed"],
-            "world": {k: v for k, v in results["config"]["world"].items() if k not in AXES},
-        }
-        rows = list(results["rows"])
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise ValueError(
-            f"{path}: not results of evaluate.py, or coverage.npz beside it "
-            f"is missing ({type(error).__name__}: {error}); use a new "
-            f"workdir"
-        ) from None
+        results, curves = reporting.load_workdir(workdir)
+    except reporting.DamagedError as error:
+        moved = reporting.set_aside(workdir)
+        log(f"warning: {error}; moved to {', '.join(moved)}: this run starts the workdir afresh")
+        return [], {}, {}
+    before = results["config"]
     now = dataclasses.asdict(plan.world)
-    changed = [f"{k}={now[k]!r} (was {v!r})" for k, v in before["world"].items() if now.get(k) != v]
+    changed = [
+        f"{k}={now[k]!r} (was {v!r})"
+        for k, v in before["world"].items()
+        if k not in AXES and now.get(k) != v
+    ]
     if before["seed"] != plan.seed:
         changed.insert(0, f"seed={plan.seed!r} (was {before['seed']!r})")
-    old_checkpoint = results["config"].get("checkpoint", "")
-    if plan.stages and old_checkpoint and old_checkpoint != plan.checkpoint:
-        changed.append(f"checkpoint={plan.checkpoint!r} (was {old_checkpoint!r})")
+    old_checkpoint = before.get("checkpoint", "")
+    if plan.stages and old_checkpoint:
+        if not os.path.isabs(old_checkpoint):
+            changed.append(
+                f"checkpoint={plan.checkpoint!r} (was recorded as typed, {old_checkpoint!r}, "
+                f"relative to a directory unknown now)"
+            )
+        elif os.path.realpath(old_checkpoint) != plan.checkpoint:
+            changed.append(f"checkpoint={plan.checkpoint!r} (was {old_checkpoint!r})")
     if changed:
         raise ValueError(
             f"workdir={workdir!r}: its results.json holds an evaluation with "
             f"another config: {', '.join(changed)}; use a new workdir"
         )
-    return rows, curves
+    return list(results["rows"]), curves, before
 
 
 def _cell_policy(source, params: WorldParams) -> Callable[[Any], policies.Policy]:
@@ -592,7 +686,7 @@ def evaluate(config, workdir: str, log=_print) -> dict:
     contents of results.json. Raises ValueError on a bad config.
     """
     plan = parse_config(config)
-    learned_policies = load_learned(plan)
+    learned_policies = load_learned(plan, log)
     with workdirs.lock(workdir, hold=devices.is_writer()):
         if devices.is_writer():
             return _evaluate(plan, learned_policies, workdir, log)
@@ -603,7 +697,9 @@ def evaluate(config, workdir: str, log=_print) -> dict:
 
 
 def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
-    earlier, curves = previous_results(workdir, plan)
+    for path in reporting.clean_temporaries(workdir):  # the lock is ours: nobody writes them
+        log(f"removed {path}, left by a run that was killed")
+    earlier, curves, earlier_config = previous_results(workdir, plan, log)
     rows = []
     total = len(plan.cells) * len(plan.policies)
     # The bar on process 0 only: every process of a multi-process run evaluates; it counts
@@ -615,9 +711,10 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
             for name in plan.policies:
                 record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
                 if policy_names.is_learned(name):  # (actor, its parameters) of each seed
-                    seeds = learned_policies[name]
+                    seeds = [(actor, params) for actor, params, _ in learned_policies[name]]
+                    epochs = [epoch for _, _, epoch in learned_policies[name]]
                 else:
-                    seeds = [(name, ())]
+                    seeds, epochs = [(name, ())], []
                 result = pool_seeds(
                     [
                         run_cell(
@@ -633,7 +730,7 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                         for i, (source, policy_params) in enumerate(seeds)
                     ]
                 )
-                row = make_row(name, params, plan, result)
+                row = make_row(name, params, plan, result, epochs)
                 rows.append(row)
                 curves[reporting.row_key(row)] = (
                     result.coverage.mean(0),
@@ -662,19 +759,33 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                         f"WARNING: {name} N={n} ρ={density:g}{where}: the assignment solver did "
                         f"not converge in {failed} of {len(result.policy_ok)} simulations"
                     )
-                if record:
-                    start = time.perf_counter()
-                    path = reporting.write_gif(
-                        name, params, result.positions, result.goals, workdir
-                    )
-                    log(f"    animation: {path} ({time.perf_counter() - start:.1f} s)")
                 merged = merge_rows(earlier, rows)
-                table = reporting.write_results(
-                    merged, curves, results_config(plan, merged), workdir
-                )
+                config = results_config(plan, merged, earlier_config)
+                merged = reporting.with_paired(merged, config["reference"], plan.seed)
+                # One commit per cell: its row, its curve, the table (and its animation).
+                with reporting.transaction(
+                    workdir, f"the results of {name} N={n} ρ={density:g}{where}"
+                ) as staging:
+                    table = reporting.write_results(merged, curves, config, staging)
+                    start = time.perf_counter()
+                    if record:
+                        reporting.write_gif(name, params, result.positions, result.goals, staging)
+                if record:
+                    log(
+                        f"    animation: {os.path.join(workdir, f'rollout_{name}.gif')} "
+                        f"({time.perf_counter() - start:.1f} s)"
+                    )
                 bar.update(len(rows))
 
-    reporting.write_tables_and_figures(rows, curves, plan.grid, plan.world.dt, workdir)
+    fresh = {reporting.row_key(row) for row in rows}
+    with reporting.transaction(workdir, "the tables and figures") as staging:
+        reporting.write_tables_and_figures(
+            [row for row in merged if reporting.row_key(row) in fresh],
+            curves,
+            plan.grid,
+            plan.world.dt,
+            staging,
+        )
     log("")
     log(table)
     log(

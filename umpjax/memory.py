@@ -5,12 +5,15 @@ The estimates count the large arrays only and are meant to be the right order of
 magnitude, not XLA's exact peak: per simulation or state rolled out or sensed at once,
 N × N float32 arrays (robot–robot and robot–goal distances, the k-nearest rounds, the
 expert's auction: about `PAIR_BYTES` per pair); per stored world state, its (N, 2)
-fields.
+fields; for an evaluation, per simulation what the host keeps and the bootstrap draws
+(`evaluation_bytes`), and the animation's frames.
 """
 
 from __future__ import annotations
 
 import os
+
+from umpjax.stats import RESAMPLES
 
 PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation
 STATE_BYTES = 48  # per robot of a stored state: positions, goals, velocity, actions, reward
@@ -18,6 +21,17 @@ STEP_BYTES = 16  # per simulation and time step kept: coverage, collisions, ...
 # per robot of a rollout without N × N arrays: the GNN's activations (hidden widths up to
 # 256, a few layers alive at once), its delayed taps, the sampling candidates
 ROBOT_BYTES = 64 * 1024
+# per simulation of an evaluation, on the host: the bootstrap's resample indices and
+# counts (int64 and float64 per resample), the key, c(t) in a few copies (float32 off the
+# device, float64, pooled), and its per-simulation metrics in results.json (a Python float
+# and its text, four metrics, in every row of the cell)
+BOOTSTRAP_BYTES = 16 * RESAMPLES
+SIM_STEP_BYTES = 3 * 8
+SIM_ROW_BYTES = 4 * 64
+# the animation (`plots.animate_rollout`'s defaults): 400 × 400 RGBA frames, every 4th
+# state, held until the GIF is written, and its N × N distances per frame (float64)
+FRAME_BYTES = 400 * 400 * 4
+FRAME_STRIDE = 4
 
 
 def rollout_bytes(n_agents: int, simulations: int, horizon: int, all_pairs: bool = True) -> int:
@@ -34,6 +48,23 @@ def rollout_bytes(n_agents: int, simulations: int, horizon: int, all_pairs: bool
         else ROBOT_BYTES * n_agents
     )
     return simulations * (per_sim + STEP_BYTES * (horizon + 1))
+
+
+def trajectory_bytes(n_agents: int, simulations: int, horizon: int) -> int:
+    """The positions of `simulations` rollouts kept at every step, float32 (N, 2) each
+    (an evaluation records them for the animation)."""
+    return simulations * (horizon + 1) * n_agents * 2 * 4
+
+
+def evaluation_bytes(n_agents: int, simulations: int, horizon: int, rows: int, gif: bool) -> int:
+    """What an evaluation holds on the host besides its compiled calls: per simulation of a
+    cell (`simulations`: num_sims times the seeds of a learned policy) its results and
+    bootstrap, the per-simulation metrics of `rows` rows, the bootstrap of a c(t) curve
+    (its resample means), and with `gif` the animation's frames."""
+    per_sim = BOOTSTRAP_BYTES + 8 + SIM_STEP_BYTES * (horizon + 1) + SIM_ROW_BYTES * rows
+    curve = 2 * 8 * RESAMPLES * (horizon + 1)
+    frames = (horizon // FRAME_STRIDE + 2) * FRAME_BYTES + 2 * 8 * n_agents**2 if gif else 0
+    return simulations * per_sim + curve + frames
 
 
 def stage_bytes(world, block, eval_sims: int) -> int:

@@ -10,16 +10,22 @@ from the files alone.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import glob
 import json
 import math
 import os
+import shutil
+import tempfile
+import time
+import zipfile
 from collections.abc import Sequence
 
 import numpy as np
 
-from umpjax import plots, workdirs
+from umpjax import plots, stats
 from umpjax.world import WorldParams
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
@@ -125,6 +131,77 @@ def row_key(row: dict) -> tuple:
     )
 
 
+# --------------------------------------------------------------------------- pairing
+
+# The per-simulation metrics a row keeps (`per_simulation`, docs/design.md §14), and those
+# with a paired difference against the reference policy (collisions per 100 robots are
+# the collisions scaled).
+PER_SIMULATION = ("discounted_coverage", "final_coverage", "collisions", "near_collisions")
+PAIRED_METRICS = (*PER_SIMULATION, "collisions_per_100")
+
+
+def per_world(row: dict, metric: str) -> np.ndarray:
+    """`metric` of each world of the row's cell, `(num_sims,)`: simulation i of every
+    policy of a cell starts from the same world; a row of several seeds (seed-major, as
+    pooled) is averaged over its seeds on each world."""
+    name = "collisions" if metric == "collisions_per_100" else metric
+    values = np.asarray(row["per_simulation"][name], np.float64).reshape(-1, row["num_sims"])
+    values = values.mean(axis=0)
+    return values / (row["n_agents"] / 100) if metric == "collisions_per_100" else values
+
+
+def paired_fields(row: dict, reference: dict, seed: int) -> dict:
+    """The paired fields of `row` against the `reference` row of the same cell: for every
+    `PAIRED_METRICS` m, `m_paired_diff` (row minus reference, mean over the worlds both
+    ran: the first `paired_num_sims`) and `m_paired_ci95` (its bootstrap interval,
+    `stats.paired_difference` with the evaluation's seed)."""
+    count = min(row["num_sims"], reference["num_sims"])
+    out: dict = {"paired_reference": reference["policy"], "paired_num_sims": count}
+    for metric in PAIRED_METRICS:
+        diff, ci95 = stats.paired_difference(
+            per_world(row, metric)[:count], per_world(reference, metric)[:count], seed
+        )
+        out[f"{metric}_paired_diff"] = diff
+        out[f"{metric}_paired_ci95"] = ci95
+    return out
+
+
+def _is_paired_field(name: str) -> bool:
+    return name.startswith("paired_") or name.endswith(("_paired_diff", "_paired_ci95"))
+
+
+def with_paired(rows: Sequence[dict], reference: str, seed: int) -> list[dict]:
+    """`rows` with the paired fields of every row whose cell has a row of the policy
+    `reference` (both with per-simulation metrics; rows of older files have none), and
+    no paired fields elsewhere ('' : none at all)."""
+    by_key = {row_key(r): r for r in rows}
+    out = []
+    for row in rows:
+        row = {k: v for k, v in row.items() if not _is_paired_field(k)}
+        ref = by_key.get((reference, *row_key(row)[1:]))
+        if ref is not None and row["policy"] != reference and "per_simulation" in row:
+            if "per_simulation" in ref:
+                row.update(paired_fields(row, ref, seed))
+        out.append(row)
+    return out
+
+
+def _signed(value: float, digits: int) -> str:
+    return f"{value:+.{digits}f}"
+
+
+def format_paired(row: dict, metric: str, digits: int) -> str:
+    """'+0.010 [+0.004, +0.016]': the mean paired difference to the reference and its 95 %
+    interval; '—' for a row without one (the reference itself, or an older row)."""
+    if f"{metric}_paired_diff" not in row:
+        return "—"
+    low, high = row[f"{metric}_paired_ci95"]
+    return (
+        f"{_signed(row[f'{metric}_paired_diff'], digits)} "
+        f"[{_signed(low, digits)}, {_signed(high, digits)}]"
+    )
+
+
 # --------------------------------------------------------------------------- tables
 
 
@@ -134,32 +211,46 @@ def _pm(row: dict, metric: str, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-_TABLE_METRICS = (  # (column, metric, paper key, digits)
-    ("discounted coverage", "discounted_coverage", "paper_discounted_coverage", 3),
-    ("collisions", "collisions", "paper_collisions", 2),
-    ("near collisions", "near_collisions", "paper_near_collisions", 2),
-    ("collisions / 100 robots", "collisions_per_100", "paper_collisions_per_100", 2),
+_TABLE_METRICS = (  # (column, metric, paper key, digits, paired column)
+    ("discounted coverage", "discounted_coverage", "paper_discounted_coverage", 3, True),
+    ("collisions (2R)", "collisions", "paper_collisions", 2, True),
+    ("near (4R)", "near_collisions", "paper_near_collisions", 2, False),
 )
 
 
+def _with_paper(row: dict, metric: str, paper: str, digits: int) -> str:
+    cell = _pm(row, metric, digits)
+    return cell + (f" (paper {row[paper]:.2f})" if paper in row else "")
+
+
 def format_table(rows: Sequence[dict]) -> str:
-    """Markdown table of all rows, mean ± std over simulations and the 95 % bootstrap
-    interval of the mean; a paper column beside each metric for which some row has the
-    paper's number."""
+    """Markdown table of all rows: mean ± std over simulations [95 % bootstrap interval of
+    the mean] (paper: its number for the cell, where it has one), c(T) beside the
+    discounted coverage, and, where some row has them, the paired differences to the
+    reference policy ('Δ vs <reference>', docs/design.md §14). Collisions per 100 robots
+    are the grid tables' (`write_grid_tables`)."""
     axes = [a for a in AXIS_DEFAULTS if any(row_value(r, a) != AXIS_DEFAULTS[a] for r in rows)]
+    references = sorted({r["paired_reference"] for r in rows if "paired_reference" in r})
+    against = f"Δ vs {', '.join(references)}"
     head = ["policy", "N", "ρ", *[{"comm_interval": "Δ (s)"}.get(a, a) for a in axes], "sims"]
-    for column, _, paper, _ in _TABLE_METRICS:
-        head += [column] + (["paper"] if any(paper in row for row in rows) else [])
-    head += ["solver converged", "seconds (run + compile)"]
+    for column, metric, _, _, paired in _TABLE_METRICS:
+        head.append(column)
+        if metric == "discounted_coverage":
+            head.append("c(T)")
+        if paired and references:
+            head.append(f"{against} ({column.split(' (')[0]})")
+    head += ["solver", "s (run + compile)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
         cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}"]
         cells += [f"{row_value(row, a):g}" if a == "comm_interval" else row[a] for a in axes]
         cells.append(str(row["num_sims"]))
-        for _, metric, paper, digits in _TABLE_METRICS:
-            cells.append(_pm(row, metric, digits))
-            if any(paper in r for r in rows):
-                cells.append(f"{row[paper]:.2f}" if paper in row else "—")
+        for _, metric, paper, digits, paired in _TABLE_METRICS:
+            cells.append(_with_paper(row, metric, paper, digits))
+            if metric == "discounted_coverage":
+                cells.append(f"{row['final_coverage']:.3f}")
+            if paired and references:
+                cells.append(format_paired(row, metric, digits))
         cells += [
             f"{row['solver_converged']:.0%}",
             f"{row['seconds'] + row['compile_seconds']:.1f}",
@@ -192,10 +283,11 @@ def write_grid_tables(
     """`stem`.md (one table per policy, rows ρ, columns N, mean ± std [95 % interval]) and
     `stem`.csv (the means)."""
     md = [
-        f"# {title}",
+        f"## {title}",
         "",
-        "Mean ± std over simulations [95 % bootstrap interval of the mean]; rows ρ "
-        "(robots/m²), columns N.",
+        "Mean ± std over simulations [95 % bootstrap interval of the mean]; Δ: the mean "
+        "paired difference to the reference policy on the same worlds [its 95 % interval]; "
+        "rows ρ (robots/m²), columns N.",
     ]
     with open(os.path.join(workdir, f"{stem}.csv"), "w", newline="") as f:
         out = csv.writer(f)
@@ -203,7 +295,7 @@ def write_grid_tables(
         for name in grid.policies:
             md += [
                 "",
-                f"## {name}",
+                f"### {name}",
                 "",
                 "| ρ \\ N | " + " | ".join(map(str, grid.n_agents)) + " |",
                 "|" + "---|" * (len(grid.n_agents) + 1),
@@ -212,9 +304,11 @@ def write_grid_tables(
                 cells, values = [], []
                 for n in grid.n_agents:
                     row = _lookup(rows, grid.key(name, n, d))
-                    cell = _pm(row, metric, digits)
-                    if metric == "collisions_per_100" and "paper_collisions_per_100" in row:
-                        cell += f" (paper {row['paper_collisions_per_100']:.2f})"
+                    cell = _with_paper(row, metric, f"paper_{metric}", digits)
+                    if f"{metric}_paired_diff" in row:
+                        cell += (
+                            f"; Δ vs {row['paired_reference']} {format_paired(row, metric, digits)}"
+                        )
                     cells.append(cell)
                     values.append(f"{row[metric]:.{digits + 2}f}")
                 md.append(f"| {d:g} | " + " | ".join(cells) + " |")
@@ -390,33 +484,109 @@ def write_gif(
 
 # --------------------------------------------------------------------------- files
 
+RESULTS, CURVES = "results.json", "coverage.npz"
+_STAGING = ".staging-"
+# What a killed run may leave: the folder of an unfinished `transaction`, and the
+# temporaries of older versions (results.json.tmp<pid>, coverage.npz.tmp).
+_TEMPORARIES = (_STAGING + "*", RESULTS + ".tmp*", CURVES + ".tmp*")
+# The fields of every row that the tables and figures read (older rows may lack the
+# axes, `per_simulation` and the paired fields, docs/design.md §14).
+REQUIRED_FIELDS = (
+    "policy",
+    "n_agents",
+    "density",
+    "num_sims",
+    *(
+        metric + suffix
+        for metric in ("discounted_coverage", "collisions", "near_collisions", "collisions_per_100")
+        for suffix in ("", "_std", "_ci95")
+    ),
+    "final_coverage",
+    "solver_converged",
+    "seconds",
+    "compile_seconds",
+)
+
+
+class DamagedError(ValueError):
+    """results.json or coverage.npz cannot be read as evaluate.py wrote them (one line)."""
+
+
+@contextlib.contextmanager
+def transaction(workdir: str, what: str):
+    """A folder for the files of one commit, which replace `workdir`'s together when the
+    block ends (results.json last, so that whoever reads it finds its coverage.npz). If
+    the block fails (a full disk), nothing in `workdir` changes, the folder is removed,
+    and an OSError becomes one line naming `what` and the workdir."""
+    try:
+        staging = tempfile.mkdtemp(prefix=_STAGING, dir=workdir)
+        try:
+            yield staging
+            for name in sorted(os.listdir(staging), key=lambda name: name == RESULTS):
+                os.replace(os.path.join(staging, name), os.path.join(workdir, name))
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    except OSError as error:
+        raise OSError(
+            error.errno,
+            f"workdir={workdir!r}: writing {what} failed ({error.strerror or error}); "
+            f"nothing of it was written: the workdir holds what it held before",
+        ) from None
+
+
+def clean_temporaries(workdir: str) -> list[str]:
+    """Removes what killed runs left in `workdir` (call it holding the workdir's lock);
+    returns the paths removed."""
+    removed = []
+    for pattern in _TEMPORARIES:
+        for path in sorted(glob.glob(os.path.join(glob.escape(workdir), pattern))):
+            if os.path.isdir(path):
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                os.remove(path)
+            removed.append(path)
+    return removed
+
+
+def set_aside(workdir: str) -> list[str]:
+    """Renames results.json and coverage.npz of `workdir` to `<name>.damaged-<UTC time>`
+    (never over an existing file); returns the new paths."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    moved = []
+    for name in (RESULTS, CURVES):
+        path = os.path.join(workdir, name)
+        if not os.path.exists(path):
+            continue
+        target, i = f"{path}.damaged-{stamp}", 1
+        while os.path.exists(target):
+            target, i = f"{path}.damaged-{stamp}-{i}", i + 1
+        os.replace(path, target)
+        moved.append(target)
+    return moved
+
 
 def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str) -> str:
-    """results.json, coverage.npz and table.md of `rows` (each file replaced atomically);
-    returns the table.
+    """Writes results.json, coverage.npz and table.md of `rows` into `workdir` (a
+    `transaction`'s folder); returns the table.
 
     config: the `config` block of results.json (docs/design.md §14).
     """
-    workdirs.write_json_atomic(
-        os.path.join(workdir, "results.json"), {"rows": list(rows), "config": config}
-    )
+    with open(os.path.join(workdir, RESULTS), "w") as f:
+        json.dump({"rows": list(rows), "config": config}, f, indent=1)
     cells = [curves[row_key(r)] for r in rows]
     world = config["world"]
-    path = os.path.join(workdir, "coverage.npz")
-    with open(path + ".tmp", "wb") as f:
-        np.savez(
-            f,
-            policy=np.array([r["policy"] for r in rows]),
-            n_agents=np.array([r["n_agents"] for r in rows]),
-            density=np.array([r["density"] for r in rows]),
-            scenario=np.array([row_value(r, "scenario") for r in rows]),
-            comm_interval=np.array([row_value(r, "comm_interval") for r in rows]),
-            mean=np.stack([mean for mean, _, _ in cells]),
-            std=np.stack([std for _, std, _ in cells]),
-            ci95=np.stack([ci95 for _, _, ci95 in cells]),
-            time=world["dt"] * np.arange(world["horizon"] + 1),
-        )
-    os.replace(path + ".tmp", path)
+    np.savez(
+        os.path.join(workdir, CURVES),
+        policy=np.array([r["policy"] for r in rows]),
+        n_agents=np.array([r["n_agents"] for r in rows]),
+        density=np.array([r["density"] for r in rows]),
+        scenario=np.array([row_value(r, "scenario") for r in rows]),
+        comm_interval=np.array([row_value(r, "comm_interval") for r in rows]),
+        mean=np.stack([mean for mean, _, _ in cells]),
+        std=np.stack([std for _, std, _ in cells]),
+        ci95=np.stack([ci95 for _, _, ci95 in cells]),
+        time=world["dt"] * np.arange(world["horizon"] + 1),
+    )
     table = format_table(rows)
     with open(os.path.join(workdir, "table.md"), "w") as f:
         f.write(table)
@@ -424,40 +594,83 @@ def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str
 
 
 def load_results(workdir: str) -> dict:
-    """The contents of `workdir`/results.json."""
-    with open(os.path.join(workdir, "results.json")) as f:
-        return json.load(f)
+    """The contents of `workdir`/results.json; DamagedError in one line naming the file
+    (and the row and field) when it is not what evaluate.py writes."""
+    path = os.path.join(workdir, RESULTS)
+    with open(path, "rb") as f:
+        text = f.read()
+    try:
+        results = json.loads(text)
+    except ValueError as error:  # JSONDecodeError, UnicodeDecodeError
+        raise DamagedError(f"{path}: damaged, not JSON ({error})") from None
+    if not (
+        isinstance(results, dict)
+        and isinstance(results.get("rows"), list)
+        and isinstance(results.get("config"), dict)
+        and "seed" in results["config"]
+        and isinstance(results["config"].get("world"), dict)
+    ):
+        raise DamagedError(f"{path}: damaged, not the rows and config of evaluate.py")
+    for i, row in enumerate(results["rows"]):
+        missing = [f for f in REQUIRED_FIELDS if not isinstance(row, dict) or f not in row]
+        if missing:
+            raise DamagedError(f"{path}: damaged, row {i} has no field {missing[0]!r}")
+    return results
 
 
 def load_curves(workdir: str) -> dict:
     """row_key -> (mean, std, ci95) of c(t), from `workdir`/coverage.npz (files written
-    before the scenario and comm_interval axes: their defaults)."""
-    data = np.load(os.path.join(workdir, "coverage.npz"))
-    count = len(data["policy"])
-    scenarios = data["scenario"] if "scenario" in data else [AXIS_DEFAULTS["scenario"]] * count
-    intervals = (
-        data["comm_interval"]
-        if "comm_interval" in data
-        else [AXIS_DEFAULTS["comm_interval"]] * count
-    )
-    return {
-        (str(p), int(n), float(d), str(s), float(c)): (m, sd, ci)
-        for p, n, d, s, c, m, sd, ci in zip(
-            data["policy"],
-            data["n_agents"],
-            data["density"],
-            scenarios,
-            intervals,
-            data["mean"],
-            data["std"],
-            data["ci95"],
+    before the scenario and comm_interval axes: their defaults), or None for a file
+    written before the intervals (`ci95`); DamagedError in one line naming the file when
+    it cannot be read."""
+    path = os.path.join(workdir, CURVES)
+    try:
+        data = np.load(path)
+        if "ci95" not in data:
+            return None
+        count = len(data["policy"])
+        axes = [
+            data[name] if name in data else [default] * count
+            for name, default in AXIS_DEFAULTS.items()
+        ]
+        return {
+            (str(p), int(n), float(d), str(s), float(c)): (m, sd, ci)
+            for p, n, d, s, c, m, sd, ci in zip(
+                data["policy"],
+                data["n_agents"],
+                data["density"],
+                *axes,
+                data["mean"],
+                data["std"],
+                data["ci95"],
+                strict=True,
+            )
+        }
+    except (zipfile.BadZipFile, EOFError, KeyError, TypeError, ValueError) as error:
+        raise DamagedError(f"{path}: damaged ({type(error).__name__}: {error})") from None
+
+
+def load_workdir(workdir: str) -> tuple[dict, dict]:
+    """(results, curves) of an evaluation workdir, every row with its curve;
+    DamagedError in one line naming the file otherwise."""
+    results, curves = load_results(workdir), load_curves(workdir)
+    if curves is None:
+        raise ValueError(
+            f"{os.path.join(workdir, CURVES)}: written before the 95 % intervals existed; "
+            f"evaluate into a new workdir"
         )
-    }
+    for i, row in enumerate(results["rows"]):
+        if row_key(row) not in curves:
+            raise DamagedError(
+                f"{os.path.join(workdir, CURVES)}: damaged, no curve of row {i} of "
+                f"results.json ({row['policy']} N={row['n_agents']} ρ={row['density']:g})"
+            )
+    return results, curves
 
 
 def redraw_figures(workdir: str) -> list[str]:
     """Figs. 3–6 again from results.json and coverage.npz, without re-running anything."""
-    results = load_results(workdir)
+    results, curves = load_workdir(workdir)
     rows, world = results["rows"], results["config"]["world"]
     grid = Grid(
         policies=tuple(dict.fromkeys(r["policy"] for r in rows)),
@@ -468,4 +681,6 @@ def redraw_figures(workdir: str) -> list[str]:
         ),
         comm_intervals=tuple(world.get("comm_interval", [AXIS_DEFAULTS["comm_interval"]])),
     )
-    return write_figures(rows, load_curves(workdir), grid, world["dt"], workdir)
+    with transaction(workdir, "the figures") as staging:
+        written = write_figures(rows, curves, grid, world["dt"], staging)
+    return [os.path.join(workdir, os.path.basename(path)) for path in written]

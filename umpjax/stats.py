@@ -1,5 +1,6 @@
 """Confidence intervals of the numbers the tables report: a seeded percentile bootstrap of
-the mean over simulations (docs/design.md §14)."""
+the mean over simulations, and of the mean paired difference of two policies on the same
+worlds (docs/design.md §14)."""
 
 from __future__ import annotations
 
@@ -24,3 +25,11 @@ def bootstrap_ci95(values, seed: int, resamples: int = RESAMPLES) -> np.ndarray:
     np.add.at(times_picked, (np.arange(resamples)[:, None], picks), 1.0)
     means = times_picked @ values.reshape(count, -1) / count
     return np.percentile(means, [2.5, 97.5], axis=0).reshape(2, *values.shape[1:])
+
+
+def paired_difference(values, reference, seed: int, resamples: int = RESAMPLES):
+    """(mean, [low, high]) of `values - reference`, one entry per simulation of the same
+    worlds: the mean paired difference and its 95 % percentile-bootstrap interval
+    (`bootstrap_ci95` of the differences, so the resamples pick whole pairs)."""
+    differences = np.asarray(values, np.float64) - np.asarray(reference, np.float64)
+    return float(np.mean(differences)), bootstrap_ci95(differences, seed, resamples).tolist()

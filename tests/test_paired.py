@@ -1,0 +1,90 @@
+"""Paired comparison (docs/design.md §14): per-simulation metrics in every row, and the mean
+paired difference to the `reference` policy with its bootstrap interval."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from test_evaluation import tiny_config
+
+from umpjax import evaluation, reporting
+
+SEED, SIMS = 3, 2  # the shapes test_evaluation.py compiled
+QUIET = dict(log=lambda *a: None)
+
+
+@pytest.fixture(scope="module")
+def paired(tmp_path_factory):
+    """hop0 against the reference lsap (N = 6, ρ = 1, 2 simulations)."""
+    workdir = str(tmp_path_factory.mktemp("paired"))
+    config = tiny_config(policies="hop0,lsap", reference="lsap", num_sims=SIMS, seed=SEED)
+    return workdir, evaluation.evaluate(config, workdir, **QUIET)
+
+
+def test_rows_keep_their_per_simulation_metrics(paired):
+    _, results = paired
+    for row in results["rows"]:
+        sims = row["per_simulation"]
+        assert set(sims) == set(reporting.PER_SIMULATION)
+        assert all(len(v) == SIMS for v in sims.values())
+        for metric in ("discounted_coverage", "collisions", "near_collisions", "final_coverage"):
+            assert np.mean(sims[metric]) == row[metric]  # the row's mean, to the bit
+
+
+def test_the_paired_interval_is_a_bootstrap_of_the_differences(paired):
+    """The same resampling as every interval: default_rng(seed).integers(0, S, (10000, S)),
+    each resample picking whole pairs (the same world for both policies)."""
+    _, results = paired
+    hop0, lsap = results["rows"]
+    assert hop0["paired_reference"] == "lsap" and hop0["paired_num_sims"] == SIMS
+    assert not any("paired" in key for key in lsap)  # the reference itself
+    picks = np.random.default_rng(SEED).integers(0, SIMS, (10_000, SIMS))
+    for metric in ("discounted_coverage", "collisions", "final_coverage"):
+        diff = np.subtract(hop0["per_simulation"][metric], lsap["per_simulation"][metric])
+        assert hop0[f"{metric}_paired_diff"] == pytest.approx(np.mean(diff), abs=1e-12)
+        direct = np.percentile(diff[picks].mean(axis=1), [2.5, 97.5])
+        np.testing.assert_allclose(hop0[f"{metric}_paired_ci95"], direct, rtol=1e-12, atol=1e-12)
+    per_100 = np.array(hop0["per_simulation"]["collisions"]) - lsap["per_simulation"]["collisions"]
+    assert hop0["collisions_per_100_paired_diff"] == pytest.approx(np.mean(per_100) / 0.06)
+
+
+def test_table_i_shows_c_t_and_the_paired_differences(paired):
+    workdir, results = paired
+    with open(os.path.join(workdir, "table.md")) as f:
+        head, _, hop0, lsap = f.read().splitlines()
+    assert "| discounted coverage | c(T) | Δ vs lsap (discounted coverage) |" in head
+    assert head.count("collisions") == 2  # collisions and its Δ; near (4R)
+    row = results["rows"][0]
+    low, high = row["discounted_coverage_paired_ci95"]
+    assert f"{row['discounted_coverage_paired_diff']:+.3f} [{low:+.3f}, {high:+.3f}]" in hop0
+    assert f"| {row['final_coverage']:.3f} |" in hop0 and "| — |" in lsap
+
+
+def test_rows_of_older_files_without_per_simulation_metrics_stay_readable(paired, tmp_path):
+    workdir, _ = paired
+    shutil.copytree(workdir, tmp_path, dirs_exist_ok=True)
+    with open(tmp_path / "results.json") as f:
+        results = json.load(f)
+    results["config"].pop("reference")
+    results["rows"] = [
+        {k: v for k, v in row.items() if k != "per_simulation" and "paired" not in k}
+        for row in results["rows"]
+    ]
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    config = tiny_config(policies="lsap", reference="lsap", num_sims=SIMS, seed=SEED)
+    rows = evaluation.evaluate(config, str(tmp_path), **QUIET)["rows"]
+    # the old hop0 row has no per-simulation metrics: no paired fields against lsap
+    assert [r["policy"] for r in rows] == ["hop0", "lsap"]
+    assert not any("paired" in key for row in rows for key in row)
+    assert "per_simulation" not in rows[0] and "per_simulation" in rows[1]
+
+
+def test_a_reference_outside_the_policies_is_refused_in_one_line():
+    with pytest.raises(ValueError) as error:
+        evaluation.parse_config(tiny_config(policies="hop0", reference="capt"))
+    assert str(error.value) == (
+        "reference='capt': not one of policies='hop0'; give one of them, or '' for no "
+        "paired differences"
+    )
