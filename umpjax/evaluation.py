@@ -227,7 +227,7 @@ def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams)
         if count in steps:
             raise ValueError(
                 f"comm_interval={value!r}: {steps[count]!r} and {interval!r} are the same "
-                f"interval, {count} steps of dt={world.dt}; give each once"
+                f"interval, {count} step{'s' * (count != 1)} of dt={world.dt}; give each once"
             )
         steps[count] = interval
 
