@@ -48,9 +48,12 @@ gpu-check: $(STAMP)
 	$(PY) benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json
 
 # Every table and figure of the paper from the checkpoints of WORKDIR, and a report, in
-# runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified).
+# runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified);
+# NUM_SIMS simulations per cell (the paper's 50; fewer for a quick look).
+NUM_SIMS ?= 50
 paper: $(STAMP)
-	$(PY) -m umpjax.report --workdir=$(WORKDIR) --out=runs/paper/$(notdir $(abspath $(WORKDIR)))
+	$(PY) -m umpjax.report --workdir=$(WORKDIR) --num_sims=$(NUM_SIMS) \
+	  --out=runs/paper/$(notdir $(abspath $(WORKDIR)))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

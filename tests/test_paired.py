@@ -1,6 +1,7 @@
 """Paired comparison (docs/design.md §14): per-simulation metrics in every row, and the mean
 paired difference to the `reference` policy with its bootstrap interval."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -10,6 +11,7 @@ import pytest
 from test_evaluation import tiny_config
 
 from umpjax import evaluation, reporting
+from umpjax.world import WorldParams
 
 SEED, SIMS = 3, 2  # the shapes test_evaluation.py compiled
 QUIET = dict(log=lambda *a: None)
@@ -53,7 +55,8 @@ def test_the_paired_interval_is_a_bootstrap_of_the_differences(paired):
 def test_table_i_shows_c_t_and_the_paired_differences(paired):
     workdir, results = paired
     with open(os.path.join(workdir, "table.md")) as f:
-        head, _, hop0, lsap = f.read().splitlines()
+        caption, _, head, _, hop0, lsap = f.read().splitlines()
+    assert caption.startswith(f"N = 6, ρ = 1, {SIMS} simulations. Mean ± std")
     assert "| discounted coverage | c(T) | Δ vs lsap (discounted coverage) |" in head
     assert head.count("collisions") == 2  # collisions and its Δ; near (4R)
     row = results["rows"][0]
@@ -88,3 +91,38 @@ def test_a_reference_outside_the_policies_is_refused_in_one_line():
         "reference='capt': not one of policies='hop0'; give one of them, or '' for no "
         "paired differences"
     )
+
+
+def test_the_report_summary_sets_the_learned_policy_against_the_best_baseline(paired):
+    from umpjax import report
+
+    _, results = paired
+    hop0, lsap = results["rows"]
+    learned = dict(lsap, policy="gnn_il", stage="il")  # the expert's numbers, as if learned
+    line = report.summary(dict(results, rows=[learned, hop0, lsap]), "gnn_il")
+    fields = reporting.paired_fields(learned, hop0, SEED)
+    assert line.startswith("**Summary.** GNN (IL) (`gnn_il`) reaches a discounted coverage")
+    assert "of 0-Hop (`hop0`), the best baseline after the LSAP expert" in line
+    assert reporting.format_paired(fields, "discounted_coverage", 3) in line
+    assert f"over the same {SIMS} worlds" in line and "\n" not in line.rstrip("\n")
+
+
+def test_the_delay_table_lists_a_policy_without_messages_once(paired):
+    from umpjax import report
+
+    _, results = paired
+    hop0, lsap = results["rows"]
+    rows = [hop0, dict(hop0, comm_interval=0.2), lsap, dict(lsap, comm_interval=0.2)]
+    rows[-1]["discounted_coverage"] += 0.01  # a policy that a delay changes
+    table = report.delay_table(dict(results, rows=rows))
+    assert table.count("| hop0 |") == 1 and table.count("| lsap |") == 2
+    assert "hop0: no messages, the same numbers at every interval" in table
+
+
+def test_the_paper_table_ii_goes_beside_ours_in_the_paper_world_only(paired):
+    _, results = paired
+    row = dict(results["rows"][0], policy="gnn_rl", n_agents=20, collisions_per_100=0.5)
+    assert reporting.format_paper_table2(dict(results, rows=[row]), "gnn_rl") is None  # T = 10
+    paper_world = dict(results, rows=[row], config={"world": dataclasses.asdict(WorldParams())})
+    table = reporting.format_paper_table2(paper_world, "gnn_rl")
+    assert "| ρ \\ N | 20 |" in table and "| 1 | 0.50 / 0.20 |" in table

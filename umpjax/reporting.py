@@ -223,16 +223,24 @@ def _with_paper(row: dict, metric: str, paper: str, digits: int) -> str:
     return cell + (f" (paper {row[paper]:.2f})" if paper in row else "")
 
 
+def _number(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def format_table(rows: Sequence[dict]) -> str:
-    """Markdown table of all rows: mean ± std over simulations [95 % bootstrap interval of
-    the mean] (paper: its number for the cell, where it has one), c(T) beside the
-    discounted coverage, and, where some row has them, the paired differences to the
-    reference policy ('Δ vs <reference>', docs/design.md §14). Collisions per 100 robots
-    are the grid tables' (`write_grid_tables`)."""
+    """Markdown table of all rows, under a line saying what the cells are: mean ± std over
+    simulations [95 % bootstrap interval of the mean] (paper: its number for the cell,
+    where it has one), c(T) beside the discounted coverage, and, where some row has them,
+    the paired differences to the reference policy ('Δ vs <reference>', docs/design.md
+    §14). N, ρ and the simulations are columns where the rows differ in them, else in the
+    line above; collisions per 100 robots are the grid tables' (`write_grid_tables`)."""
+    columns = {"N": "n_agents", "ρ": "density", "sims": "num_sims"}
+    shared = {c: f for c, f in columns.items() if len({r[f] for r in rows}) == 1}
     axes = [a for a in AXIS_DEFAULTS if any(row_value(r, a) != AXIS_DEFAULTS[a] for r in rows)]
     references = sorted({r["paired_reference"] for r in rows if "paired_reference" in r})
     against = f"Δ vs {', '.join(references)}"
-    head = ["policy", "N", "ρ", *[{"comm_interval": "Δ (s)"}.get(a, a) for a in axes], "sims"]
+    head = ["policy", *[c for c in columns if c not in shared]]
+    head += [{"comm_interval": "Δ (s)"}.get(a, a) for a in axes]
     for column, metric, _, _, paired in _TABLE_METRICS:
         head.append(column)
         if metric == "discounted_coverage":
@@ -240,11 +248,29 @@ def format_table(rows: Sequence[dict]) -> str:
         if paired and references:
             head.append(f"{against} ({column.split(' (')[0]})")
     head += ["solver", "s (run + compile)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    first = rows[0] if rows else {}
+    cell = ", ".join(
+        f"{c} = {_number(first[f])}" if c != "sims" else f"{first[f]} simulations"
+        for c, f in shared.items()
+    )
+    lines = [
+        (f"{cell}. " if cell else "")
+        + "Mean ± std over simulations [95 % bootstrap interval of the mean]; c(T): the "
+        "coverage at the last step"
+        + (
+            f"; {against}: the mean paired difference on the same worlds [its 95 % interval]"
+            if references
+            else ""
+        )
+        + "; solver: simulations whose every assignment converged.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for row in rows:
-        cells = [row["policy"], str(row["n_agents"]), f"{row['density']:g}"]
+        cells = [row["policy"]]
+        cells += [_number(row[f]) for c, f in columns.items() if c not in shared]
         cells += [f"{row_value(row, a):g}" if a == "comm_interval" else row[a] for a in axes]
-        cells.append(str(row["num_sims"]))
         for _, metric, paper, digits, paired in _TABLE_METRICS:
             cells.append(_with_paper(row, metric, paper, digits))
             if metric == "discounted_coverage":
@@ -256,6 +282,56 @@ def format_table(rows: Sequence[dict]) -> str:
             f"{row['seconds'] + row['compile_seconds']:.1f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def distinct_delay_rows(rows: Sequence[dict]) -> tuple[list[dict], list[str]]:
+    """`rows` with each policy whose rows are the same at every communication interval (one
+    that exchanges no messages, hop0) kept once, at its first interval; returns (rows, the
+    policies kept once)."""
+    numbers = ("discounted_coverage", "collisions", "near_collisions", "final_coverage")
+    by_policy: dict = {}
+    for row in rows:
+        by_policy.setdefault(row["policy"], []).append(row)
+    once = [
+        name
+        for name, group in by_policy.items()
+        if len(group) > 1 and len({tuple(r[m] for m in numbers) for r in group}) == 1
+    ]
+    kept = [r for r in rows if r["policy"] not in once or r is by_policy[r["policy"]][0]]
+    return kept, once
+
+
+def format_paper_table2(results: dict, name: str) -> str | None:
+    """Markdown table of `name`'s collisions per 100 robots beside the paper's GNN (RL)
+    Table II, in the cells of the paper's grid that `results` holds; None when the world
+    is not the paper's (docs/design.md §3) or no cell is the paper's."""
+    fields = {f.name for f in dataclasses.fields(WorldParams)} - {"n_agents", "density"}
+    fields -= set(AXIS_DEFAULTS)
+    world = results["config"]["world"]
+    if any(world.get(f, getattr(WorldParams(), f)) != getattr(WorldParams(), f) for f in fields):
+        return None
+    rows = {(r["n_agents"], r["density"]): r for r in results["rows"] if r["policy"] == name}
+    rows = {k: r for k, r in rows.items() if row_value(r, "scenario") == "uniform"}
+    ns = [n for n in PAPER_TABLE2_NS if any(k[0] == n for k in rows)]
+    densities = [d for d in PAPER_TABLE2 if any(k[1] == d for k in rows)]
+    if not ns or not densities:
+        return None
+    lines = [
+        f"Collisions per 100 robots of {name} / the paper's GNN (RL); rows ρ, columns N.",
+        "",
+        "| ρ \\ N | " + " | ".join(map(str, ns)) + " |",
+        "|" + "---|" * (len(ns) + 1),
+    ]
+    for d in densities:
+        cells = [
+            f"{rows[n, d]['collisions_per_100']:.2f} / "
+            f"{PAPER_TABLE2[d][PAPER_TABLE2_NS.index(n)]:.2f}"
+            if (n, d) in rows
+            else "—"
+            for n in ns
+        ]
+        lines.append(f"| {d:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
