@@ -3,8 +3,10 @@
 `python evaluate.py --config=configs/evaluate.py --workdir=runs/table1` reproduces Table I
 (N=100, ρ=1, 50 simulations); `--config=configs/evaluate.py:grid` the grid of Table II and
 Figs. 4–6. Lists are comma-separated strings: `--config.n_agents=20,50,100
---config.density=0.5,1 --config.policies=lsap,hop1,gnn --config.checkpoint=runs/train`.
-The settings and their defaults are documented in `umpjax.evaluation.default_config`.
+--config.density=0.5,1 --config.policies=lsap,hop1,gnn --config.checkpoint=runs/train`;
+`--config.reference=capt` adds to every other policy's row the mean paired difference to
+CAPT on the same worlds and its 95 % interval. The settings and their defaults are
+documented in `umpjax.evaluation.default_config`.
 """
 
 import ml_collections

@@ -8,9 +8,13 @@ cell of it into a workdir. A cell runs all its simulations as one jitted, vmappe
 (seed, N, ρ, i) only, so all policies of a cell face the same worlds (a paired
 comparison), and the first m simulations of a run are those of any run with more.
 
-Each cell becomes one results.json row (docs/design.md §14), merged with the rows that
-earlier runs left in the workdir; `umpjax.reporting` writes the files (§12) and can redraw
-the figures from them alone.
+Each cell becomes one results.json row (docs/design.md §14) holding its per-simulation
+metrics, merged with the rows that earlier runs left in the workdir; with
+`config.reference` every other policy's row of a cell also holds the mean paired
+difference to that policy on the same worlds and its bootstrap interval. After every cell
+results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
+so a full disk or a kill leaves the workdir as the previous cell left it; `umpjax.reporting`
+writes the files (§12) and can redraw the figures from them alone.
 """
 
 from __future__ import annotations
@@ -612,14 +616,19 @@ def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
     """The `config` block of results.json (docs/design.md §14) for `rows` run by `plan`
     after the `earlier` config block of the workdir ({} if none): the world's axes (N, ρ,
     scenario, comm_interval) are the sorted lists of the rows', the stages those of the
-    earlier block updated with this run's, the reference this run's or else the earlier."""
+    earlier block updated with this run's, the reference this run's or else the earlier
+    one."""
     world = dataclasses.asdict(plan.world) | {
         axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in AXES
     }
     return {
         "seed": plan.seed,
         "world": world,
-        "checkpoint": plan.checkpoint or earlier.get("checkpoint", ""),
+        # the training of the learned rows: this run's (checked to be the earlier one), or
+        # the earlier one when this run has no learned policy
+        "checkpoint": plan.checkpoint
+        if plan.stages
+        else earlier.get("checkpoint", plan.checkpoint),
         "stages": earlier.get("stages", {}) | plan.stages,
         "reference": plan.reference or earlier.get("reference", ""),
     }

@@ -358,12 +358,18 @@ def write_grid_tables(
 ) -> None:
     """`stem`.md (one table per policy, rows ρ, columns N, mean ± std [95 % interval]) and
     `stem`.csv (the means)."""
+    paired = any(f"{metric}_paired_diff" in row for row in rows)
     md = [
         f"## {title}",
         "",
-        "Mean ± std over simulations [95 % bootstrap interval of the mean]; Δ: the mean "
-        "paired difference to the reference policy on the same worlds [its 95 % interval]; "
-        "rows ρ (robots/m²), columns N.",
+        "Mean ± std over simulations [95 % bootstrap interval of the mean]; "
+        + (
+            "Δ: the mean paired difference to the reference policy on the same worlds "
+            "[its 95 % interval]; "
+            if paired
+            else ""
+        )
+        + "rows ρ (robots/m²), columns N.",
     ]
     with open(os.path.join(workdir, f"{stem}.csv"), "w", newline="") as f:
         out = csv.writer(f)
@@ -722,6 +728,8 @@ def load_curves(workdir: str) -> dict:
                 strict=True,
             )
         }
+    except FileNotFoundError:
+        raise DamagedError(f"{path}: missing beside results.json") from None
     except (zipfile.BadZipFile, EOFError, KeyError, TypeError, ValueError) as error:
         raise DamagedError(f"{path}: damaged ({type(error).__name__}: {error})") from None
 
