@@ -6,7 +6,9 @@ Writes under `--out` (default `<workdir>/paper/`; `make paper` uses `runs/paper/
 so a shipped workdir such as `pretrained/cpu` stays unmodified): `table1/` (Table I, Fig. 3,
 animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), `scenarios/`
 (every Table I policy in every start layout), `delay/` (the latest stage against the
-communication interval), the training curves (Fig. 2) and `report.md` linking them all.
+communication interval), the training curves (Fig. 2) and `report.md` linking them all,
+under a summary line: the latest stage against the best baseline after the LSAP expert,
+by the paired difference on the same worlds (Table I's differences are to CAPT).
 Each evaluation is `umpjax.evaluation.evaluate`, the same code as evaluate.py.
 """
 

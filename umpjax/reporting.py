@@ -737,12 +737,13 @@ def load_curves(workdir: str) -> dict:
 def load_workdir(workdir: str) -> tuple[dict, dict]:
     """(results, curves) of an evaluation workdir, every row with its curve;
     DamagedError in one line naming the file otherwise."""
-    results, curves = load_results(workdir), load_curves(workdir)
+    curves = load_curves(workdir)  # first: rows before the intervals lack their fields
     if curves is None:
         raise ValueError(
             f"{os.path.join(workdir, CURVES)}: written before the 95 % intervals existed; "
             f"evaluate into a new workdir"
         )
+    results = load_results(workdir)
     for i, row in enumerate(results["rows"]):
         if row_key(row) not in curves:
             raise DamagedError(
