@@ -630,8 +630,13 @@ def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
         if plan.stages
         else earlier.get("checkpoint", plan.checkpoint),
         "stages": earlier.get("stages", {}) | plan.stages,
-        "reference": plan.reference or earlier.get("reference", ""),
+        "reference": _reference(plan, earlier),
     }
+
+
+def _reference(plan: Plan, earlier: dict) -> str:
+    """The reference of the workdir's paired differences: this run's, else the earlier."""
+    return plan.reference or earlier.get("reference", "")
 
 
 def previous_results(workdir: str, plan: Plan, log) -> tuple[list[dict], dict, dict]:
@@ -708,7 +713,10 @@ def evaluate(config, workdir: str, log=_print) -> dict:
 def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     for path in reporting.clean_temporaries(workdir):  # the lock is ours: nobody writes them
         log(f"removed {path}, left by a run that was killed")
-    earlier, curves, earlier_config = previous_results(workdir, plan, log)
+    merged, curves, earlier_config = previous_results(workdir, plan, log)
+    reference = _reference(plan, earlier_config)
+    if reference != earlier_config.get("reference", ""):  # else the rows hold its fields
+        merged = reporting.with_paired(merged, reference, plan.seed)
     rows = []
     total = len(plan.cells) * len(plan.policies)
     # The bar on process 0 only: every process of a multi-process run evaluates; it counts
@@ -768,9 +776,11 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                         f"WARNING: {name} N={n} ρ={density:g}{where}: the assignment solver did "
                         f"not converge in {failed} of {len(result.policy_ok)} simulations"
                     )
-                merged = merge_rows(earlier, rows)
+                # the paired fields of this cell's rows only: the others are unchanged
+                merged = reporting.with_paired(
+                    merge_rows(merged, [row]), reference, plan.seed, reporting.row_key(row)[1:]
+                )
                 config = results_config(plan, merged, earlier_config)
-                merged = reporting.with_paired(merged, config["reference"], plan.seed)
                 # One commit per cell: its row, its curve, the table (and its animation).
                 with reporting.transaction(
                     workdir, f"the results of {name} N={n} ρ={density:g}{where}"

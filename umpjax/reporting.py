@@ -170,18 +170,20 @@ def _is_paired_field(name: str) -> bool:
     return name.startswith("paired_") or name.endswith(("_paired_diff", "_paired_ci95"))
 
 
-def with_paired(rows: Sequence[dict], reference: str, seed: int) -> list[dict]:
+def with_paired(rows: Sequence[dict], reference: str, seed: int, cell=None) -> list[dict]:
     """`rows` with the paired fields of every row whose cell has a row of the policy
     `reference` (both with per-simulation metrics; rows of older files have none), and
-    no paired fields elsewhere ('' : none at all)."""
+    no paired fields elsewhere ('' : none at all). cell: only the rows of this cell
+    (row_key without the policy) are done again, the others kept as they are."""
     by_key = {row_key(r): r for r in rows}
     out = []
     for row in rows:
-        row = {k: v for k, v in row.items() if not _is_paired_field(k)}
-        ref = by_key.get((reference, *row_key(row)[1:]))
-        if ref is not None and row["policy"] != reference and "per_simulation" in row:
-            if "per_simulation" in ref:
-                row.update(paired_fields(row, ref, seed))
+        if cell is None or row_key(row)[1:] == cell:
+            row = {k: v for k, v in row.items() if not _is_paired_field(k)}
+            ref = by_key.get((reference, *row_key(row)[1:]))
+            if ref is not None and row["policy"] != reference and "per_simulation" in row:
+                if "per_simulation" in ref:
+                    row.update(paired_fields(row, ref, seed))
         out.append(row)
     return out
 
