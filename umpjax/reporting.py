@@ -180,10 +180,9 @@ def with_paired(rows: Sequence[dict], reference: str, seed: int, cell=None) -> l
     for row in rows:
         if cell is None or row_key(row)[1:] == cell:
             row = {k: v for k, v in row.items() if not _is_paired_field(k)}
-            ref = by_key.get((reference, *row_key(row)[1:]))
-            if ref is not None and row["policy"] != reference and "per_simulation" in row:
-                if "per_simulation" in ref:
-                    row.update(paired_fields(row, ref, seed))
+            ref = by_key.get((reference, *row_key(row)[1:]), {})
+            if row["policy"] != reference and "per_simulation" in row and "per_simulation" in ref:
+                row.update(paired_fields(row, ref, seed))
         out.append(row)
     return out
 
