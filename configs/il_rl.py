@@ -62,6 +62,17 @@ def cpu(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+def edge(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """`:cpu` with two levers (docs/experiments.md): the edge-conditioned shift
+    (`network.aggregation="edge"`: each message a function of its sender's offset, so a
+    robot can place what its neighbours report) and APG's assigned cost (each robot's
+    distance to its LSAP goal instead of each goal's softmin distance)."""
+    config = cpu(config)
+    config.network.aggregation = "edge"
+    config.apg.coverage_cost = "assigned"
+    return config
+
+
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
     config.stages = "il,rl"
@@ -71,6 +82,10 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
         return quick(config)
     if variant == "cpu":
         return cpu(config)
+    if variant == "edge":
+        return edge(config)
     if variant not in (None, ""):
-        raise ValueError(f"variant={variant!r}: configs/il_rl.py knows '', 'quick' and 'cpu'")
+        raise ValueError(
+            f"variant={variant!r}: configs/il_rl.py knows '', 'quick', 'cpu' and 'edge'"
+        )
     return config
