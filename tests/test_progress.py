@@ -24,3 +24,18 @@ def test_on_a_terminal_a_bar_shows_done_total_and_status(monkeypatch):
     shown = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", terminal.getvalue())  # no colours
     assert "[il]" in shown and "2/4 epochs" in shown and "loss 0.5" in shown
     assert "epoch 2/4" not in shown  # the plain line is for logs only
+
+
+def test_on_a_terminal_the_bar_says_compiling_until_the_first_update(monkeypatch):
+    terminal = io.StringIO()
+    terminal.isatty = lambda: True
+    monkeypatch.setattr(sys, "stdout", terminal)
+    with progress.Bar("evaluation", 8, unit="cells") as bar:
+        bar._progress.refresh()
+        before = terminal.getvalue()
+        bar.update(1, status="lsap N=100")
+        bar._progress.refresh()
+        after = terminal.getvalue()[len(before) :]
+    before, after = (re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", t) for t in (before, after))
+    assert "compiling …" in before and "0/8 cells" in before
+    assert "compiling" not in after and "lsap N=100" in after

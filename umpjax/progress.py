@@ -2,7 +2,9 @@
 stdout is a terminal, one plain line per update otherwise (CI, logs, pipes).
 
 While the bar is live, rich redirects stdout above it, so `print` (and the evaluation's
-`log`) keeps writing lines that stay on the screen.
+`log`) keeps writing lines that stay on the screen. Until the first update the bar says
+`compiling …`: the first epoch or cell of a process compiles (or loads from the compile
+cache) before it runs, which takes seconds to minutes with nothing else to show.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from rich.progress import (
 )
 from rich.text import Text
 
+# The bar's status until the first update.
+COMPILING = "compiling …"
 # The rate and ETA average over the whole run (rich's default of 30 s would forget a
 # training chunk of a minute and show no rate at all).
 _SPEED_PERIOD_SECONDS = 7 * 24 * 3600.0
@@ -38,7 +42,7 @@ class Bar:
     """`with Bar("[il]", total, completed, "epochs") as bar: bar.update(done, line, status)`.
 
     On a terminal, a bar of `completed` out of `total` with the rate and ETA, and `status`
-    beside it; elsewhere, `update` prints `line` (if any) and nothing else. With
+    beside it (`COMPILING` until the first update); elsewhere, `update` prints `line` (if any) and nothing else. With
     `enabled=False` (the processes but 0 of a multi-process run), nothing at all.
     """
 
@@ -66,7 +70,7 @@ class Bar:
                 speed_estimate_period=_SPEED_PERIOD_SECONDS,
             )
             self._task = self._progress.add_task(
-                description, total=total, completed=completed, status=""
+                description, total=total, completed=completed, status=COMPILING
             )
 
     @property
