@@ -5,22 +5,41 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WORKDIR ?= runs/demo
 
-.PHONY: install demo lint test test-fast bench gpu-check paper clean
+# Demo training overrides (the tests shrink it: DEMO_TRAIN="--config.il.epochs=1 ...").
+DEMO_TRAIN ?=
+DEMO_EVAL ?=
 
-$(STAMP): pyproject.toml
+.PHONY: install constraints demo lint test test-fast bench gpu-check paper clean
+
+# The exact versions of constraints.txt: those the tests and the shipped policy's numbers
+# were made with.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
 
-# The main job: the quick IL -> RL pipeline on the CPU, then Table I against the baselines.
+# Refresh constraints.txt from .venv (after `.venv/bin/pip install -U ...` of what you
+# want newer, then `make test`): every installed version but umpjax's own.
+constraints: $(STAMP)
+	{ sed -n '/^#/p' constraints.txt; $(PY) -m pip freeze --exclude-editable | grep -v '^#'; } \
+	  > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+
+# The main job (about 26 min on 2 idle cores): the shipped policy's pipeline,
+# configs/il_rl.py:cpu (IL, then APG), then Table I against the baselines, then the shipped
+# policy (pretrained/cpu) on the same 50 worlds, to compare with.
 demo: $(STAMP)
-	$(PY) train.py --config=configs/il_rl.py:quick --workdir=$(WORKDIR)
+	$(PY) train.py --config=configs/il_rl.py:cpu --workdir=$(WORKDIR) $(DEMO_TRAIN)
 	$(PY) evaluate.py --config=configs/evaluate.py \
-	  --config.policies=lsap,capt,gnn_il,gnn_rl,hop0,hop1 --config.checkpoint=$(WORKDIR) \
-	  --workdir=$(WORKDIR)/table1
+	  --config.policies=lsap,capt,gnn_il,gnn_apg,hop0,hop1 --config.checkpoint=$(WORKDIR) \
+	  --workdir=$(WORKDIR)/table1 $(DEMO_EVAL)
+	@echo; echo "The shipped policy (pretrained/cpu) on the same worlds, to compare with:"
+	$(PY) evaluate.py --config=configs/evaluate.py --config.policies=gnn_il,gnn_apg \
+	  --config.checkpoint=pretrained/cpu --config.gif=False \
+	  --workdir=$(WORKDIR)/table1-shipped $(DEMO_EVAL)
 
 # ruff's lint rules are in pyproject.toml ([tool.ruff.lint]); `make test` runs them first.
 lint: $(STAMP)

@@ -42,8 +42,9 @@ class Bar:
     """`with Bar("[il]", total, completed, "epochs") as bar: bar.update(done, line, status)`.
 
     On a terminal, a bar of `completed` out of `total` with the rate and ETA, and `status`
-    beside it (`COMPILING` until the first update); elsewhere, `update` prints `line` (if any) and nothing else. With
-    `enabled=False` (the processes but 0 of a multi-process run), nothing at all.
+    beside it (`COMPILING` until the first update); elsewhere, `update` prints `line` (if
+    any) and nothing else. With `enabled=False` (the processes but 0 of a multi-process
+    run), nothing at all.
     """
 
     def __init__(

@@ -1,0 +1,48 @@
+"""`--help` of train.py and evaluate.py (umpjax/confighelp.py): every field of the typed
+params with its default, allowed values and meaning, and every config variant."""
+
+import os
+import subprocess
+import sys
+
+from configs import il_rl
+from umpjax import confighelp, evaluation
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_every_field_has_one_meaning_and_every_meaning_a_field():
+    fields = {name for name, _, _ in confighelp.training_fields()}
+    fields |= {name for name, _, _ in confighelp.evaluation_fields()}
+    assert fields == set(confighelp.MEANINGS)
+
+
+def test_each_field_shows_its_configs_default_and_its_validators_range():
+    training = {name: (default, allowed) for name, default, allowed in confighelp.training_fields()}
+    assert training["stages"] == ("il,rl", "one of il, rl, apg (comma-separated, in order)")
+    assert training["il.epochs"] == (161, "an integer >= 1")
+    assert training["world.k"] == (3, "an integer with 1 <= k < n_agents=100")
+    assert training["apg.collision_gamma"] == (0.99, "a finite number in [0, 1]")
+    evaluating = {name: (d, a) for name, d, a in confighelp.evaluation_fields()}
+    assert evaluating["num_sims"] == (50, "an integer >= 1")
+    assert evaluating["gif"] == (True, "True or False")
+    assert set(evaluating) == set(evaluation.default_config())
+
+
+def test_the_variants_list_the_fields_they_change():
+    text = confighelp.training_help()
+    assert "configs/il_rl.py:cpu  apg.average_epochs=20" in text
+    assert "configs/il.py:quick" in text and "stages='il,apg'" in text
+    assert "configs/evaluate.py:grid  density='0.2,0.5,1,2,5'" in confighelp.evaluation_help()
+    assert il_rl.get_config("cpu").world.n_agents == 50 and "world.n_agents=50" in text
+
+
+def test_train_py_help_prints_the_fields_and_the_flags():
+    run = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "train.py"), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert "il.epochs = 161" in run.stdout and "epochs of imitation learning" in run.stdout
+    assert "--workdir" in run.stdout and "--[no]allow_config_change" in run.stdout

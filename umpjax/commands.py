@@ -1,0 +1,95 @@
+"""The command lines: `train.py` and `evaluate.py` of a checkout, and the console scripts
+`umpjax-train`, `umpjax-evaluate`, `umpjax-report` and `umpjax-export` of an installed
+package (pyproject.toml), each one function here.
+
+A command defines its flags when called (two commands in one process would clash), and its
+`--help` lists the config's variants and fields (`umpjax.confighelp`) above the flags.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from absl import app, flags, logging
+
+from umpjax import cli
+
+
+def _help(text: str, names) -> None:
+    """`--help` prints `text`, then the flags `names` (absl shows the main module's)."""
+    sys.modules["__main__"].__doc__ = text.replace("%", "%%")
+    for name in names:
+        flags.FLAGS.register_key_flag_for_module(sys.argv[0], flags.FLAGS[name])
+
+
+def _one_process(argv) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    cli.initialize_distributed()  # several processes: one run (README, "Scaling out")
+    logging.set_verbosity(logging.ERROR)  # orbax logs every file it reads and writes at INFO
+
+
+def train() -> None:
+    """`train.py` / `umpjax-train`: `--config=configs/il_rl.py[:variant] --workdir=DIR`."""
+    import configs
+    from umpjax import confighelp
+    from umpjax.training import train_and_evaluate
+
+    default = os.path.join(os.path.dirname(os.path.abspath(configs.__file__)), "il_rl.py")
+    cli.define_config_file("config", default, "Training configuration (default: configs/il_rl.py).")
+    flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and plots.")
+    flags.DEFINE_bool(
+        "allow_config_change",
+        False,
+        "Let a rerun of a workdir change the fields that only set how often it logs "
+        "and checkpoints (umpjax.hparams.LOGGING_FIELDS).",
+    )
+    cli.define_distributed_flags()
+    flags.mark_flags_as_required(["workdir"])
+    _help(confighelp.training_help(), ["config", "workdir", "allow_config_change"])
+
+    def main(argv):
+        _one_process(argv)
+        train_and_evaluate(
+            flags.FLAGS.config,
+            flags.FLAGS.workdir,
+            allow_config_change=flags.FLAGS.allow_config_change,
+        )
+
+    cli.run(main)
+
+
+def evaluate() -> None:
+    """`evaluate.py` / `umpjax-evaluate`: `--config=configs/evaluate.py[:grid] --workdir=DIR`."""
+    from umpjax import confighelp, evaluation
+
+    cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
+    flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
+    cli.define_distributed_flags()
+    flags.mark_flags_as_required(["config", "workdir"])
+    _help(confighelp.evaluation_help(), ["config", "workdir"])
+
+    def main(argv):
+        _one_process(argv)
+        evaluation.evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
+
+    cli.run(main)
+
+
+def report() -> None:
+    """`umpjax-report`: `python -m umpjax.report`'s command (`make paper`)."""
+    from umpjax import report as command
+
+    flags.mark_flags_as_required(["workdir"])
+    _help(command.__doc__, ["workdir", "out", "num_sims", "grid_policy"])
+    cli.run(command.main)
+
+
+def export() -> None:
+    """`umpjax-export`: `python -m umpjax.export`'s command."""
+    from umpjax import export as command
+
+    flags.mark_flags_as_required(["workdir", "out"])
+    _help(command.__doc__, ["workdir", "out"])
+    app.run(command.main)
