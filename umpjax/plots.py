@@ -4,11 +4,17 @@ training curves (Fig. 2), and an animation of one rollout.
 Figures are built with matplotlib's object API on an Agg canvas (no pyplot, no display,
 no global figure state), so this module is safe in scripts, tests and threads.
 Inputs are NumPy arrays (or anything `np.asarray` takes); every function writes `path`.
+
+Policies are keyed by their names (`lsap`, `gnn_apg`, ...): every legend and panel title
+shows the paper's label (`LSAP`, `GNN (APG)`, `policy_names.paper_label`), and each policy
+has one colour in every figure (`policy_color`). Collision axes whose values span decades
+are drawn on a symmetric log scale (linear below one collision, so zeros stay on it).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -17,6 +23,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from umpjax import policy_names
 
 # (mean (T+1,), std (T+1,), 95 % interval of the mean (2, T+1)) of c(t) over simulations
 Curve = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -34,6 +43,52 @@ _COLORS = (
     "tab:olive",
     "tab:cyan",
 )
+
+
+# One colour per policy in every figure: the baselines and the learned stages fixed, any
+# other name (hop2, ...) a colour of its own from the rest of the palette.
+_POLICY_COLORS = {
+    "lsap": "tab:gray",
+    "capt": "tab:orange",
+    "hop0": "tab:red",
+    "hop1": "tab:purple",
+    "gnn_il": "tab:cyan",
+    "gnn_rl": "tab:blue",
+    "gnn_apg": "tab:green",
+    "gnn": "tab:olive",
+}
+_OTHER_COLORS = ("tab:brown", "tab:pink", "black", "gold", "navy")
+# A collision axis goes to a log scale when its largest count is this many times its
+# smallest (or than 1, for smaller ones).
+_DECADES = 100.0
+# Animations: the communication edges are drawn up to this many robots; above it a frame
+# would be mostly edges, and finding them costs O(N²) per frame.
+EDGES_MAX_N = 1000
+# Animations draw at most this many robot-frames (robots × frames): larger teams get a
+# larger stride, so that a GIF of 10,000 robots takes seconds, not minutes.
+MAX_ROBOT_FRAMES = 100_000
+
+
+def policy_label(name: str) -> str:
+    """The paper's label of a policy name ('gnn_apg' -> 'GNN (APG)'), else the name."""
+    return policy_names.paper_label(name) or ("GNN" if name == "gnn" else name)
+
+
+def policy_color(name: str) -> str:
+    """The colour of a policy, the same in every figure."""
+    if name in _POLICY_COLORS:
+        return _POLICY_COLORS[name]
+    return _OTHER_COLORS[sum(map(ord, name)) % len(_OTHER_COLORS)]
+
+
+def _log_scale_if_decades(ax, values) -> None:
+    """A symmetric log axis (linear below 1) when the non-negative counts `values` span
+    decades: the largest is `_DECADES` times the smallest (or times 1 for smaller ones)."""
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    if values.size and values.max() >= _DECADES * max(values.min(), 1.0):
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0)
 
 
 def _figure(width: float, height: float, layout: str | None = None) -> Figure:
@@ -54,13 +109,13 @@ def _grid_shape(count: int) -> tuple[int, int]:
     return math.ceil(count / cols), cols
 
 
-def _draw_curves(ax, curves: Mapping[str, Curve], dt: float):
+def _draw_curves(ax, curves: Mapping[str, Curve], dt: float, colors: Sequence[str]):
     """Each curve: the mean, a faint ±std band (the spread of the simulations) and a
     darker band, the 95 % interval of the mean."""
-    for color, (label, (mean, std, ci95)) in zip(_COLORS * 10, curves.items()):
+    for color, (name, (mean, std, ci95)) in zip(colors, curves.items()):
         mean, std, ci95 = (np.asarray(a, float) for a in (mean, std, ci95))
         time = dt * np.arange(mean.shape[-1])
-        ax.plot(time, mean, color=color, label=label, lw=1.6)
+        ax.plot(time, mean, color=color, label=name, lw=1.6)
         ax.fill_between(
             time, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=color, alpha=0.1, lw=0
         )
@@ -77,11 +132,16 @@ def plot_coverage(
 ) -> str:
     """Fig. 3: c(t) of several policies, mean line, ±std band and 95 % interval band each.
 
-    curves: {label: (mean (T+1,), std (T+1,), ci95 (2, T+1))}; dt: seconds per step.
+    curves: {policy name: (mean (T+1,), std (T+1,), ci95 (2, T+1))}; dt: seconds per step.
     """
     fig = _figure(6, 4)
     ax = fig.add_subplot()
-    _draw_curves(ax, curves, dt)
+    _draw_curves(
+        ax,
+        {policy_label(name): curve for name, curve in curves.items()},
+        dt,
+        map(policy_color, curves),
+    )
     ax.legend(loc="lower right")
     if title:
         ax.set_title(title)
@@ -97,14 +157,14 @@ def plot_coverage_by(
 ) -> str:
     """Figs. 4 and 5: one panel per policy, one c(t) curve per team size (or density).
 
-    panels: {panel title (policy): {curve label ("N=50"): (mean, std, ci95)}}.
+    panels: {policy name: {curve label ("N=50"): (mean, std, ci95)}}.
     """
     rows, cols = _grid_shape(len(panels))
     fig = _figure(4.2 * cols, 3.3 * rows)
     axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
     for ax, (name, curves) in zip(axes.flat, panels.items()):
-        _draw_curves(ax, curves, dt)
-        ax.set_title(name)
+        _draw_curves(ax, curves, dt, _COLORS * 10)
+        ax.set_title(policy_label(name))
         ax.legend(loc="lower right", fontsize="small", title=legend_title, title_fontsize="small")
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
@@ -125,7 +185,7 @@ def plot_heatmap(
 ) -> str:
     """Fig. 6: a value over team size N (columns) and density ρ (rows), cells annotated.
 
-    grid: (len(densities), len(ns)) array, or {panel title: such an array} for one panel
+    grid: (len(densities), len(ns)) array, or {policy name: such an array} for one panel
     each on a shared colour scale. NaN cells are left blank.
     """
     panels = dict(grid) if isinstance(grid, Mapping) else {title or "": grid}
@@ -158,7 +218,7 @@ def plot_heatmap(
         if index % cols == 0:
             ax.set_ylabel("density ρ (robots/m²)")
         if name:
-            ax.set_title(name)
+            ax.set_title(policy_label(name))
         middle = (vmin + vmax) / 2
         for (r, c), value in np.ndenumerate(values):
             if np.isfinite(value):
@@ -187,19 +247,23 @@ def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None 
     """
     fig = _figure(9, 3.6)
     axes = fig.subplots(1, 2)
-    for color, (name, cells) in zip(_COLORS * 10, rows.items()):
+    for name, cells in rows.items():
         delay = [r["comm_interval"] for r in cells]
         for ax, metric in zip(axes, ("discounted_coverage", "collisions")):
             mean = np.array([r[metric] for r in cells])
             std = np.array([r[metric + "_std"] for r in cells])
-            ax.errorbar(delay, mean, yerr=std, color=color, label=name, marker="o", capsize=3)
+            color = policy_color(name)
+            ax.errorbar(
+                delay, mean, yerr=std, color=color, label=policy_label(name), marker="o", capsize=3
+            )
             if all(metric + "_ci95" in r for r in cells):
                 ci95 = np.array([r[metric + "_ci95"] for r in cells])
                 ax.fill_between(delay, ci95[:, 0], ci95[:, 1], color=color, alpha=0.3, lw=0)
-    for ax, label in zip(axes, ("discounted coverage", "collisions per simulation")):
+    for ax, name in zip(axes, ("discounted coverage", "collisions per simulation")):
         ax.set_xlabel("communication interval Δ (s)")
-        ax.set_ylabel(label)
+        ax.set_ylabel(name)
         ax.grid(alpha=0.3)
+    _log_scale_if_decades(axes[1], [r["collisions"] for cells in rows.values() for r in cells])
     axes[0].legend(fontsize="small")
     if title:
         fig.suptitle(title)
@@ -266,6 +330,21 @@ def plot_training_curves(
     return save_figure(training_curves_figure(source, window, x, title), path)
 
 
+def training_title(csv_path) -> str | None:
+    """'GNN (APG) training, N = 50, ρ = 1' for a workdir's `logs/<stage>.csv` (the team
+    size and density from the workdir's config.json), None for another file."""
+    stage = os.path.splitext(os.path.basename(csv_path))[0]
+    config_path = os.path.join(os.path.dirname(os.path.dirname(csv_path)), "config.json")
+    name = f"gnn_{stage}"
+    if not (policy_names.is_learned(name) and os.path.exists(config_path)):
+        return None
+    with open(config_path) as f:
+        config = json.load(f)
+    world = config.get("world", {})
+    n_agents = config.get(stage, {}).get("n_agents") or world.get("n_agents")
+    return f"{policy_label(name)} training, N = {n_agents}, ρ = {world.get('density', 1.0):g}"
+
+
 def training_curves_figure(
     source, window: int = 9, x: str = "epoch", title: str | None = None
 ) -> Figure:
@@ -273,7 +352,9 @@ def training_curves_figure(
 
     source: a CSV path (header row, e.g. `epoch,loss,coverage,collisions,...`) or a dict
     {column: values}. Each subplot shows the raw values faintly and their `window`-epoch
-    trailing mean (the paper uses 9).
+    trailing mean (the paper uses 9). A column that never changes gets no panel, only a
+    note under the figure ("skipped = 0 throughout"); collisions that span decades are on
+    a log scale. title None: `training_title` of a workdir's log.
     """
     columns = (
         read_columns(source)
@@ -282,12 +363,19 @@ def training_curves_figure(
     )
     if not columns:
         raise ValueError(f"plot_training_curves: no numeric columns in {source!r}")
+    if title is None and isinstance(source, (str, os.PathLike)):
+        title = training_title(source)
     steps = columns.pop(x, None)
     if steps is None:
         steps = np.arange(len(next(iter(columns.values()))))
-    names = list(columns)
+    constant = {
+        name: values[np.isfinite(values)][0]
+        for name, values in columns.items()
+        if np.isfinite(values).any() and np.ptp(values[np.isfinite(values)]) == 0
+    }
+    names = [name for name in columns if name not in constant]
     if not names:
-        raise ValueError(f"plot_training_curves: only the x column {x!r} in {source!r}")
+        raise ValueError(f"plot_training_curves: no column of {source!r} changes over {x!r}")
     rows, cols = _grid_shape(len(names))
     fig = _figure(4.2 * cols, 2.8 * rows)
     axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
@@ -301,13 +389,20 @@ def training_curves_figure(
         ax.grid(alpha=0.3)
         if name == "loss" and np.all(values[np.isfinite(values)] > 0):
             ax.set_yscale("log")
-    for ax in list(axes.flat)[len(names) :]:
-        ax.set_visible(False)
+        elif "collisions" in name and np.all(values[np.isfinite(values)] >= 0):
+            _log_scale_if_decades(ax, values)
+    for index in range(len(names), rows * cols):  # the panel above an empty one has the x axis
+        axes.flat[index].set_visible(False)
+        axes.flat[index - cols].tick_params(labelbottom=True)
+        axes.flat[index - cols].set_xlabel(x)
     for ax in axes[-1]:
         ax.set_xlabel(x)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    if constant:
+        note = ", ".join(f"{name} = {value:g}" for name, value in constant.items())
+        fig.text(0.5, 0.0, f"{note} throughout (not drawn)", ha="center", va="top", fontsize=8)
     return fig
 
 
@@ -317,6 +412,61 @@ def _knn_segments(x: np.ndarray, k: int) -> np.ndarray:
     np.fill_diagonal(d, np.inf)
     neighbors = np.argsort(d, axis=1)[:, :k]
     return np.stack([np.repeat(x, k, axis=0), x[neighbors.reshape(-1)]], axis=1)
+
+
+def _within(a: np.ndarray, b: np.ndarray, radius: float, same: bool) -> np.ndarray:
+    """(len(a),) bool: some point of `b` is closer than `radius` to the point of `a`
+    (`same`: a is b, a point not counting itself). A hashed grid of cells of side
+    `radius`: each point is compared with the points of the 3 × 3 cells around it only,
+    so a frame of 10,000 robots costs milliseconds, not the seconds of all pairs."""
+    cells_a, cells_b = np.floor(a / radius).astype(np.int64), np.floor(b / radius).astype(np.int64)
+    lowest = np.minimum(cells_a.min(axis=0), cells_b.min(axis=0)) - 1
+    cells_a, cells_b = cells_a - lowest, cells_b - lowest
+    side = int(max(cells_a.max(), cells_b.max())) + 2
+    keys_b = cells_b[:, 0] * side + cells_b[:, 1]
+    order = np.argsort(keys_b, kind="stable")
+    sorted_keys = keys_b[order]
+    hit = np.zeros(len(a), bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            keys = (cells_a[:, 0] + dx) * side + cells_a[:, 1] + dy
+            low = np.searchsorted(sorted_keys, keys, "left")
+            counts = np.searchsorted(sorted_keys, keys, "right") - low
+            rows = np.repeat(np.arange(len(a)), counts)
+            offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+            cols = order[np.repeat(low, counts) + offsets]
+            close = np.sum((a[rows] - b[cols]) ** 2, axis=1) < radius**2
+            if same:
+                close &= rows != cols
+            hit[rows[close]] = True
+    return hit
+
+
+_ROBOT, _COLLIDING = [0.12, 0.47, 0.71, 1.0], [0.84, 0.15, 0.16, 1.0]
+_GOAL, _COVERED = [0.6, 0.6, 0.6, 1.0], [0.17, 0.63, 0.17, 1.0]
+
+
+def _gif_legend(fig, edges: bool) -> None:
+    def disk(color):
+        return Line2D([], [], ls="", marker="o", ms=5, mfc=color, mec="none")
+
+    def cross(color):
+        return Line2D([], [], ls="", marker="x", ms=5, mew=1.2, color=color)
+
+    handles = [disk(_ROBOT), disk(_COLLIDING), cross(_GOAL), cross(_COVERED)]
+    labels = ["robot", "colliding (< 2R)", "goal", "covered goal"]
+    if edges:
+        handles.append(Line2D([], [], color="0.5", lw=0.8))
+        labels.append("k-NN edges")
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 0.02),
+        ncol=len(handles),
+        fontsize=7,
+        frameon=False,
+    )
 
 
 def animate_rollout(
@@ -335,27 +485,38 @@ def animate_rollout(
 ) -> str:
     """A GIF of one simulation: robots as disks of radius R (at least a few pixels wide;
     red while closer than 2R to another), goals as crosses (green while covered), the kNN
-    communication edges of each frame as faint lines, and the time in the title.
+    communication edges of each frame as faint lines (up to `EDGES_MAX_N` robots), the
+    time in the title and a legend below.
 
     positions: (T+1, N, 2); goals: (N, 2). Every `stride`-th state is drawn (plus the
-    last), so a 200-step rollout is about 50 frames.
+    last), so a 200-step rollout is about 50 frames; a larger team gets a larger stride,
+    at most `MAX_ROBOT_FRAMES` robot-frames in all. What is left out is said under the
+    legend.
     """
     from matplotlib.animation import PillowWriter
 
     positions, goals = np.asarray(positions, float), np.asarray(goals, float)
-    frames = list(range(0, positions.shape[0], max(1, stride)))
+    n = goals.shape[0]
+    requested, stride = stride, max(1, stride, math.ceil(positions.shape[0] * n / MAX_ROBOT_FRAMES))
+    frames = list(range(0, positions.shape[0], stride))
     if frames[-1] != positions.shape[0] - 1:
         frames.append(positions.shape[0] - 1)
+    draw_edges = n <= EDGES_MAX_N
 
-    fig = _figure(5, 5)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.93)
+    fig = _figure(5, 5.3)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.09, top=0.93)
     ax = fig.add_subplot()
     ax.set_xlim(0, width)
     ax.set_ylim(0, width)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    n = goals.shape[0]
+    _gif_legend(fig, draw_edges)
+    left_out = [f"one frame every {stride} steps (N = {n})"] if stride > requested else []
+    if not draw_edges:
+        left_out.append(f"edges not drawn above N = {EDGES_MAX_N}")
+    if left_out:
+        fig.text(0.5, 0.005, "; ".join(left_out), ha="center", va="bottom", fontsize=6)
     # A robot of radius R is only a pixel or two wide in a 10 m square: draw it at least
     # _MIN_ROBOT_PIXELS across, so that it stays visible (collisions still use 2R).
     pixels_per_metre = 0.96 * 5 * dpi / width
@@ -382,20 +543,13 @@ def animate_rollout(
     with writer.saving(fig, path, dpi):
         for t in frames:
             x = positions[t]
-            d = np.linalg.norm(x[:, None] - x[None], axis=-1)
-            np.fill_diagonal(d, np.inf)
-            colliding = d.min(axis=1) < 2 * radius
-            covered = (
-                np.linalg.norm(goals[:, None] - x[None], axis=-1).min(axis=1) < coverage_radius
-            )
-            edges.set_segments(_knn_segments(x, k))
+            colliding = _within(x, x, 2 * radius, same=True)
+            covered = _within(goals, x, coverage_radius, same=False)
+            if draw_edges:
+                edges.set_segments(_knn_segments(x, k))
             robots.set_offsets(x)
-            robots.set_facecolors(
-                np.where(colliding[:, None], [[0.84, 0.15, 0.16, 1.0]], [[0.12, 0.47, 0.71, 1.0]])
-            )
-            goal_marks.set_color(
-                np.where(covered[:, None], [[0.17, 0.63, 0.17, 1.0]], [[0.6, 0.6, 0.6, 1.0]])
-            )
+            robots.set_facecolors(np.where(colliding[:, None], [_COLLIDING], [_ROBOT]))
+            goal_marks.set_color(np.where(covered[:, None], [_COVERED], [_GOAL]))
             ax.set_title(
                 f"{title + ' · ' if title else ''}t = {t * dt:.1f} s · "
                 f"covered {covered.mean():.0%} · colliding {colliding.sum()}",

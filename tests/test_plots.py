@@ -1,0 +1,111 @@
+"""Figures a reader understands (umpjax/plots.py): the paper's labels and one colour per
+policy in every legend, log-scale collision axes, titled training curves without constant
+panels, and a GIF with a legend that stays cheap for large teams."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from umpjax import plots, pretrained
+
+
+def _legend(fig):
+    (ax,) = [a for a in fig.axes if a.get_legend()]
+    return {t.get_text(): h.get_color() for t, h in zip(ax.get_legend().texts, ax.get_lines())}
+
+
+def _curve(value):
+    mean = np.full(11, value)
+    return mean, 0 * mean, np.stack([mean, mean])
+
+
+def test_legends_use_the_papers_labels_and_one_colour_per_policy(tmp_path, monkeypatch):
+    figures = []
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
+    plots.plot_coverage({"gnn_apg": _curve(0.7), "hop1": _curve(0.6)}, 0.1, "c.png")
+    plots.plot_coverage({"lsap": _curve(0.8), "gnn_apg": _curve(0.7)}, 0.1, "c2.png")
+    first, second = (_legend(fig) for fig in figures)
+    assert list(first) == ["GNN (APG)", "1-Hop"] and list(second) == ["LSAP", "GNN (APG)"]
+    assert first["GNN (APG)"] == second["GNN (APG)"] == plots.policy_color("gnn_apg")
+    assert len({plots.policy_color(n) for n in ("lsap", "capt", "hop0", "hop1", "gnn_il")}) == 5
+    assert plots.policy_label("hop2") == "hop2" and plots.policy_label("gnn") == "GNN"
+
+
+def _row(delay, coverage, collisions):
+    return {
+        "comm_interval": delay,
+        "discounted_coverage": coverage,
+        "discounted_coverage_std": 0.02,
+        "collisions": collisions,
+        "collisions_std": 0.1 * collisions,
+    }
+
+
+def test_collisions_that_span_decades_are_on_a_log_axis(monkeypatch):
+    figures = []
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
+    wide = {"gnn_apg": [_row(0, 0.71, 0.56), _row(1, 0.70, 33.4)], "hop0": [_row(0, 0.58, 1e4)]}
+    narrow = {"gnn_apg": [_row(0, 0.71, 200.0), _row(1, 0.70, 330.0)]}
+    plots.plot_delay(wide, "d.png")
+    plots.plot_delay(narrow, "d2.png")
+    assert [fig.axes[1].get_yscale() for fig in figures] == ["symlog", "linear"]
+    assert [t.get_text() for t in figures[0].axes[0].get_legend().texts] == ["GNN (APG)", "0-Hop"]
+
+
+def test_training_curves_have_a_title_and_no_constant_panel(tmp_path):
+    os.makedirs(tmp_path / "logs")
+    (tmp_path / "config.json").write_text(
+        json.dumps({"world": {"n_agents": 50, "density": 1.0}, "apg": {"n_agents": 0}})
+    )
+    (tmp_path / "logs" / "apg.csv").write_text(
+        "epoch,collisions,coverage,skipped\n"
+        + "".join(f"{e},{1000 / (e + 1) ** 3},{e / 20},0.0\n" for e in range(20))
+    )
+    fig = plots.training_curves_figure(str(tmp_path / "logs" / "apg.csv"))
+    assert fig._suptitle.get_text() == "GNN (APG) training, N = 50, ρ = 1"
+    shown = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    assert shown == ["collisions", "coverage"]
+    assert fig.axes[0].get_yscale() == "symlog"
+    assert any("skipped = 0 throughout" in t.get_text() for t in fig.texts)
+    shipped = os.path.join(pretrained.path("cpu"), "logs", "il.csv")
+    assert plots.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
+
+
+@pytest.mark.parametrize("radius,same", [(0.1, True), (0.3, False), (2.0, True)])
+def test_the_gifs_neighbour_test_is_all_pairs(radius, same):
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(-1, 6, (300, 2)), rng.uniform(0, 5, (300, 2))
+    a = b if same else a
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    if same:
+        np.fill_diagonal(d, np.inf)
+    np.testing.assert_array_equal(plots._within(a, b, radius, same), d.min(axis=1) < radius)
+
+
+def test_a_large_teams_gif_has_fewer_frames_no_edges_and_says_so(tmp_path, monkeypatch):
+    monkeypatch.setattr(plots, "EDGES_MAX_N", 50)
+    monkeypatch.setattr(plots, "MAX_ROBOT_FRAMES", 1000)
+    rng = np.random.default_rng(0)
+    texts = []
+    original = plots._gif_legend
+
+    def legend(fig, edges):
+        original(fig, edges)
+        texts.append((fig, edges))
+
+    monkeypatch.setattr(plots, "_gif_legend", legend)
+    positions = rng.uniform(0, 10, (201, 100, 2))
+    path = plots.animate_rollout(
+        positions, positions[0], 0.05, 0.2, 10.0, 3, str(tmp_path / "r.gif")
+    )
+    with Image.open(path) as gif:
+        assert gif.n_frames == 11  # every 21st of 201 states, and the last
+    ((fig, edges),) = texts
+    assert not edges
+    notes = " ".join(t.get_text() for t in fig.texts)
+    assert "one frame every 21 steps (N = 100)" in notes and "edges not drawn above N = 50" in notes
+    labels = [t.get_text() for t in fig.legends[0].texts]
+    assert labels == ["robot", "colliding (< 2R)", "goal", "covered goal"]
