@@ -224,7 +224,7 @@ def test_the_readmes_python_block_runs_and_prints_what_it_says(tmp_path, monkeyp
     printed, _ = _run_python_blocks(README, tmp_path, monkeypatch)
     shape, coverage = printed.splitlines()
     assert shape == "(2, 201, 200, 2)"
-    assert 0.70 < float(coverage) < 0.82  # "about 0.76" with 8 simulations
+    assert 0.70 < float(coverage) < 0.82  # 0.756 with 8 simulations
 
 
 @pytest.mark.slow
@@ -245,5 +245,6 @@ def test_the_quickstart_runs_as_written_with_fewer_simulations(tmp_path):
         [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=600
     )
     assert run.returncode == 0, run.stderr
-    for label in ("LSAP", "CAPT", "GNN (APG)", "0-Hop", "1-Hop"):
-        assert label in run.stdout, (label, run.stdout)
+    table = run.stdout[run.stdout.index("| policy |") :]
+    rows = [line.split(" | ")[0].lstrip("| ") for line in table.splitlines()[2:] if line]
+    assert rows == ["lsap", "capt", "gnn_apg", "hop0", "hop1"], table
