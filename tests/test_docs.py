@@ -246,5 +246,5 @@ def test_the_quickstart_runs_as_written_with_fewer_simulations(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     table = run.stdout[run.stdout.index("| policy |") :]
-    rows = [line.split(" | ")[0].lstrip("| ") for line in table.splitlines()[2:] if line]
+    rows = [line.split(" | ")[0].lstrip("| ") for line in table.splitlines()[2:] if line[:1] == "|"]
     assert rows == ["lsap", "capt", "gnn_apg", "hop0", "hop1"], table
