@@ -48,6 +48,7 @@ MEANINGS = {
     "network.mlp_layers": "layers L_MLP of each local MLP",
     "network.mlp_features": "hidden features G of the local MLPs",
     "network.aggregation": "sum: eq. 14; edge: each message a function of sender and offset",
+    "network.time_feature": "every robot also observes t / T (the authors' code)",
     # il
     "il.epochs": "epochs of imitation learning",
     "il.trajectories": "trajectories collected per epoch",
@@ -95,6 +96,7 @@ MEANINGS = {
     "apg.collision_weight": "weight of the hinge penalty on close robot pairs",
     "apg.safe_distance": "pairs closer than this (m) are penalized; > 2R",
     "apg.temperature": "temperature (m) of the softmin goal distance",
+    "apg.coverage_cost": "softmin: each goal's distance to the robots; assigned: to its LSAP goal",
     "apg.collision_gamma": "per-step discount of the collision term (1: every step alike)",
     "apg.n_agents": "team size of the APG rollouts (0: the world's)",
     # evaluation
