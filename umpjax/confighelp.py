@@ -102,6 +102,7 @@ MEANINGS = {
     # evaluation
     "policies": "policies evaluated, comma-separated (docs/design.md §6)",
     "checkpoint": "a train.py --workdir (or pretrained/cpu); needed by the gnn policies",
+    "reference": "a policy of the run: every other row gets its paired difference to it",
     "num_sims": "simulations per cell (paper: 50)",
     "chunk": "at most this many simulations per compiled call (bounds memory)",
     "gif": "animate one rollout of each policy in the first cell",

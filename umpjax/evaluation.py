@@ -337,6 +337,11 @@ def parse_config(config) -> Plan:
                         comm_interval=comm_interval,
                     )
     gif = bool(config["gif"])
+    if not isinstance(config["checkpoint"], str):
+        raise ValueError(
+            f"checkpoint={config['checkpoint']!r}: must be a path (a training or exported "
+            f"workdir) or '' for none"
+        )
     checkpoint = os.path.realpath(config["checkpoint"]) if config["checkpoint"] else ""
     stages = _learned_stages(names, checkpoint, world)
     seeds = len(seed_workdirs(checkpoint)) if stages else 1
