@@ -41,11 +41,11 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
         learning_rate_final=1e-5,
         # Without it the policy copies its observed velocity: at t = 0
         # (velocity 0) it started at half speed, mean cosine 0.5 with
-        # the expert's direction (README, "Imitation learning").
+        # the expert's direction (docs/experiments.md, imitation learning).
         action_noise=0.15,
         velocity_dropout=0.1,
         # Averaging epochs 53, 63 and 70 of one run gave 0.654 on the 50
-        # Table I simulations; the last epoch alone 0.646 (README).
+        # Table I simulations; the last epoch alone 0.646 (docs/experiments.md).
         average_epochs=20,
         # Same states, about 1 s less per epoch on 2 cores than 16 at once.
         rollout_group=8,

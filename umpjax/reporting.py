@@ -561,7 +561,7 @@ def write_gif(
         params.k,
         os.path.join(workdir, f"rollout_{name}.gif"),
         dt=params.dt,
-        title=f"{name} N={params.n_agents} ρ={params.density:g}",
+        title=f"{plots.policy_label(name)} · N={params.n_agents} · ρ={params.density:g}",
     )
 
 
