@@ -127,3 +127,28 @@ def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg):
     state, metrics = learner.train_chunk(state, 1)
     assert float(metrics["skipped"][0]) == 1.0  # every window of the epoch
     jax.tree.map(np.testing.assert_array_equal, before, state.actor)
+
+
+def test_densities_draw_each_trajectory_in_its_own_square(tiny_apg):
+    config, world, _ = tiny_apg
+    a = APGParams.from_config({**config.apg, "trajectories": 4, "densities": "0.25,4"})
+    states = apg.start_states(jax.random.PRNGKey(3), world, a)
+    reach = np.asarray(jnp.max(jnp.concatenate([states.positions, states.goals], 1), (1, 2)))
+    sides = np.sqrt(world.n_agents / np.array([0.25, 4.0, 0.25, 4.0]))
+    assert np.all(reach <= sides) and np.all(reach[[0, 2]] > sides[1])
+    plain = apg.start_states(jax.random.PRNGKey(3), world, APGParams(trajectories=4))
+    assert float(jnp.max(plain.positions)) <= world.width  # '': the world's density
+
+
+@pytest.mark.parametrize("value", ["0,1", "1,1", "a", "1,inf"])
+def test_densities_must_be_distinct_positive_numbers(value):
+    with pytest.raises(ValueError, match=r"apg.densities=.*: must be '' or distinct positive"):
+        APGParams(densities=value)
+
+
+def test_a_density_too_dense_to_sample_is_refused_before_training(tiny_apg):
+    config, world, _ = tiny_apg
+    config = config.copy_and_resolve_references()
+    config.apg.densities = "1,40"
+    with pytest.raises(ValueError, match=r"density=40.0: robots .* cannot be sampled"):
+        apg.make_apg(config, world)

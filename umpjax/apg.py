@@ -41,7 +41,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax import devices, gnn, policies
-from umpjax.hparams import APGParams, NetworkParams
+from umpjax.hparams import APGParams, NetworkParams, parse_densities
 from umpjax.imitation import cosine_schedule, tail_average
 from umpjax.neighbors import squared_distances
 from umpjax.rollout import evaluate_actor
@@ -147,6 +147,19 @@ def window_cost(
     )
 
 
+def start_states(key: jax.Array, world: WorldParams, apg: APGParams) -> State:
+    """The `apg.trajectories` start states of an epoch (fields (B, ...)): trajectory b in
+    the square of side sqrt(N / ρ_b), ρ_b the b-th density of `apg.densities` cyclically,
+    or the world's density when none is given."""
+    keys = jax.random.split(key, apg.trajectories)
+    densities = parse_densities("apg.densities", apg.densities)
+    if not densities:
+        return jax.vmap(lambda k: reset(k, world))(keys)
+    sides = [world.replace(density=d).width for d in densities]
+    widths = jnp.array(sides, jnp.float32)[jnp.arange(apg.trajectories) % len(densities)]
+    return jax.vmap(lambda k, w: reset(k, world, w))(keys, widths)
+
+
 def make_apg(config, world: WorldParams) -> APGLearner:
     """`config`: a training config; its `apg` block becomes `APGParams` (validated,
     ValueError in one line; the fields are documented there), `network` sizes the actor,
@@ -154,6 +167,8 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     apg = APGParams.from_config(config.apg)
     if apg.n_agents:
         world = world.replace(n_agents=apg.n_agents)
+    for density in parse_densities("apg.densities", apg.densities):
+        world.replace(density=density)  # each must be sampleable: WorldParams' error
     if apg.window < 1 or world.horizon % apg.window:
         raise ValueError(
             f"apg.window={apg.window!r}: must be a positive divisor of the "
@@ -211,7 +226,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
 
     def epoch(state: APGState, _):
         key, reset_key = jax.random.split(state.key)
-        worlds = jax.vmap(lambda k: reset(k, world))(jax.random.split(reset_key, apg.trajectories))
+        worlds = start_states(reset_key, world, apg)
         worlds = devices.split(worlds)  # the windows' simulations split over the devices
         expert = (
             jax.vmap(lambda s: policies.lsap_solve(s, None))(worlds)

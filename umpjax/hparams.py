@@ -309,6 +309,10 @@ class APGParams(Block):
     # Team size of the APG rollouts and of its held-out evaluation (0: the world's): the
     # GNN is size-free, so IL can train small and APG fine-tune at the size evaluated.
     n_agents: int = _field(0, _integer(0))
+    # Densities of the APG rollouts, comma-separated ('' : the world's): trajectory b of an
+    # epoch is drawn at the b-th of them, cyclically, in one compiled program (only the
+    # square's side changes); the held-out evaluation stays at the world's density.
+    densities: str = _field("", lambda name, value: parse_densities(name, value))
 
     def _check_fields(self):
         _require(
@@ -353,6 +357,24 @@ _BLOCKS = ("world", "network", *STAGE_PARAMS)
 # Fields that change how often a run logs and checkpoints, not what it computes: a rerun of a
 # workdir may change them when asked to (train.py --allow_config_change).
 LOGGING_FIELDS = ("epochs_per_chunk",)
+
+
+def parse_densities(name: str, value) -> tuple[float, ...]:
+    """The densities of a comma-separated string ('0.5,1,2'): positive, finite, distinct;
+    '' gives ()."""
+    items = [s.strip() for s in str(value).split(",")] if str(value).strip() else []
+    try:
+        densities = tuple(float(s) for s in items)
+    except ValueError:
+        densities = ()
+    _require(
+        len(densities) == len(items)
+        and all(math.isfinite(d) and d > 0 for d in densities)
+        and len(set(densities)) == len(densities),
+        f"{name}={value!r}: must be '' or distinct positive numbers, comma-separated "
+        f"(e.g. '0.5,1,2')",
+    )
+    return densities
 
 
 def parse_stages(value) -> tuple[str, ...]:
