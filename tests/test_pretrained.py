@@ -1,11 +1,13 @@
-"""The shipped policy (pretrained/cpu): it loads without training and evaluates."""
+"""The shipped policies (pretrained/cpu, pretrained/edge): they load without training and
+evaluate, and pretrained/edge reproduces the Table I worlds of its model card."""
 
+import json
 import os
 
 import jax
 import numpy as np
 
-from umpjax import checkpoints, trained
+from umpjax import checkpoints, evaluation, pretrained, trained
 from umpjax.rollout import rollout_batch, summarize
 from umpjax.world import WorldParams
 
@@ -25,3 +27,28 @@ def test_shipped_policy_loads_and_covers_goals_at_another_team_size():
     assert np.all(np.isfinite(np.asarray(scores["discounted_coverage"])))
     _, _, record = trained.load_actor_params(SHIPPED, "apg")
     assert record["epoch"] == 200
+
+
+def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
+    """pretrained/edge, evaluated as its model card says, scores the first worlds of Table I
+    as the card's stored evaluation does (a 4-simulation program, not the 50-simulation one:
+    equal to float tolerance, not bitwise)."""
+    shipped = pretrained.path("edge")
+    with open(os.path.join(shipped, "evaluation", "table1.json")) as f:
+        card = {row["policy"]: row for row in json.load(f)["rows"]}["gnn_apg"]
+    per_sim = card["per_simulation"]["discounted_coverage"]
+    assert card["num_sims"] == 50 and len(per_sim) == 50
+    assert np.isclose(np.mean(per_sim), card["discounted_coverage"], atol=1e-6)
+    # The model card's headline number is this stored row's.
+    with open(os.path.join(shipped, "README.md")) as f:
+        assert f"{card['discounted_coverage']:.3f}" in f.read()
+
+    config = evaluation.default_config()
+    config.policies, config.checkpoint = "gnn_apg", shipped
+    config.num_sims, config.gif = 4, False
+    rows = evaluation.evaluate(config, str(tmp_path), log=lambda *a: None)["rows"]
+    got = rows[0]["per_simulation"]
+    # The rollouts are chaotic: another batch shape rounds differently, and a world's
+    # trajectory drifts by ~1e-4 of coverage (the spread over worlds is 0.023).
+    np.testing.assert_allclose(got["discounted_coverage"], per_sim[:4], atol=1e-3)
+    np.testing.assert_allclose(got["collisions"], card["per_simulation"]["collisions"][:4], atol=1)
