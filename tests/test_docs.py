@@ -110,7 +110,8 @@ def test_the_readme_is_a_front_door_of_at_most_250_lines():
     assert len(text.splitlines()) <= 250
     # The quickstart is on the first screen: the shipped policy against the baselines.
     first_screen = "\n".join(text.splitlines()[:45])
-    assert "--config.checkpoint=pretrained/cpu" in first_screen
+    joined = " ".join(first_screen.replace("\\\n", " ").split())
+    assert "--config.checkpoint=pretrained/edge --config.reference=capt" in joined
     assert "lsap,capt,gnn_apg,hop0,hop1" in first_screen
 
 
