@@ -7,7 +7,7 @@
       --config.density=0.5,1 --config.num_sims=10 --workdir=runs/small_grid
 
 Writes DIR/results.json (docs/design.md §14), coverage.npz, table.md and figures (see
-umpjax/evaluation.py). `--help` lists the config's variants and every field. Installed,
+umpjax/evaluation/evaluation.py). `--help` lists the config's variants and every field. Installed,
 the same command is `umpjax-evaluate` (umpjax/commands.py).
 """
 

@@ -25,8 +25,8 @@ import optax
 from scipy.optimize import linear_sum_assignment
 
 from bench_rollout import lsap_trajectories, warm_solves
-from umpjax.assignment import auction
-from umpjax.world import WorldParams
+from umpjax.sim.world import WorldParams
+from umpjax.solver.assignment import auction
 
 
 def paper_instances(batch: int, n: int, seed: int = 0) -> np.ndarray:

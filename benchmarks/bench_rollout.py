@@ -21,10 +21,11 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from umpjax import assignment, policies
-from umpjax.neighbors import pairwise_distances
-from umpjax.rollout import rollout_batch, summarize
-from umpjax.world import WorldParams, reset
+from umpjax.policies import policies
+from umpjax.policies.rollout import rollout_batch, summarize
+from umpjax.sim.neighbors import pairwise_distances
+from umpjax.sim.world import WorldParams, reset
+from umpjax.solver import assignment
 
 
 def numpy_rollout(positions, goals, params: WorldParams):

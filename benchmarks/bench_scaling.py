@@ -28,8 +28,10 @@ import time
 import jax
 import numpy as np
 
-from umpjax import neighbors, policies, rollout, trained
-from umpjax.world import WorldParams, reset, sense
+from umpjax.policies import policies, rollout
+from umpjax.sim import neighbors
+from umpjax.sim.world import WorldParams, reset, sense
+from umpjax.storage import trained
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 SIZES = (100, 200, 500, 1000, 2000, 5000, 10000)

@@ -28,12 +28,12 @@ import numpy as np
 import optax
 
 from configs import il_rl
-from umpjax import apg, buffer, imitation, td3
-from umpjax.hparams import APGParams
-from umpjax.policies import learned
-from umpjax.rollout import evaluate_actor, rollout_batch
+from umpjax.learning import apg, buffer, imitation, td3
+from umpjax.learning.hparams import APGParams
+from umpjax.policies.policies import learned
+from umpjax.policies.rollout import evaluate_actor, rollout_batch
+from umpjax.sim.world import reset
 from umpjax.training import world_from_config
-from umpjax.world import reset
 
 
 def timed(fn, *args, repeats: int = 2) -> tuple[float, float]:

@@ -29,9 +29,10 @@ from bench_training import timed
 
 from bench_rollout import lsap_trajectories
 from configs import il_rl
-from umpjax import devices, imitation, td3
+from umpjax.learning import imitation, td3
+from umpjax.runtime import devices
+from umpjax.sim.world import WorldParams
 from umpjax.training import world_from_config
-from umpjax.world import WorldParams
 
 FULL = {
     "solver": [(64, 100), (512, 100), (64, 500), (512, 500)],  # (batch, n)

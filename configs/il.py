@@ -8,8 +8,8 @@ import dataclasses
 
 import ml_collections
 
-from umpjax.hparams import ILParams, NetworkParams, RunParams
-from umpjax.world import WorldParams
+from umpjax.learning.hparams import ILParams, NetworkParams, RunParams
+from umpjax.sim.world import WorldParams
 
 
 def world_config() -> ml_collections.ConfigDict:

@@ -7,7 +7,7 @@
 import ml_collections
 
 from configs import il
-from umpjax.hparams import APGParams, TD3Params
+from umpjax.learning.hparams import APGParams, TD3Params
 
 
 def rl_config() -> ml_collections.ConfigDict:

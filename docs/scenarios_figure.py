@@ -8,7 +8,9 @@ import argparse
 
 import jax
 
-from umpjax import evaluation, plots, world
+from umpjax.evaluation import evaluation
+from umpjax.reporting import plots
+from umpjax.sim import world
 
 SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines", "clusters_5", "clusters_25")
 

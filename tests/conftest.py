@@ -7,8 +7,9 @@ import jax
 import numpy as np
 import pytest
 
-from umpjax import cli, policies, rollout
-from umpjax.world import WorldParams
+from umpjax import cli
+from umpjax.policies import policies, rollout
+from umpjax.sim.world import WorldParams
 
 cli.enable_compile_cache(cli.default_compile_cache())
 

@@ -33,7 +33,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 
 from tiny_configs import tiny_config  # noqa: E402
-from umpjax import checkpoints, cli, devices, evaluation  # noqa: E402
+from umpjax import cli
+from umpjax.evaluation import evaluation  # noqa: E402
+from umpjax.runtime import devices
+from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate  # noqa: E402
 
 

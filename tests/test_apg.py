@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import apg, policies
-from umpjax.hparams import APGParams
-from umpjax.imitation import make_imitation
+from umpjax.learning import apg
+from umpjax.learning.hparams import APGParams
+from umpjax.learning.imitation import make_imitation
+from umpjax.policies import policies
+from umpjax.sim.world import WorldParams, reset
 from umpjax.training import world_from_config
-from umpjax.world import WorldParams, reset
 
 
 def test_coverage_cost_is_the_softmin_distance_of_each_goal():

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.optimize import linear_sum_assignment
 
-from umpjax.assignment import auction
+from umpjax.solver.assignment import auction
 
 REL_TOL = 1e-4
 auction_jit = jax.jit(auction, static_argnames=("max_iters",))

@@ -1,11 +1,11 @@
-"""Tests for umpjax.buffer."""
+"""Tests for umpjax.learning.buffer."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax import buffer
+from umpjax.learning import buffer
 
 
 def item_batch(start, b, n=4):

@@ -4,8 +4,6 @@ unreadable ones; with no intact step, or a garbage config.json, it is one line."
 import glob
 import os
 import shutil
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +11,7 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints, trained
+from umpjax.storage import checkpoints, trained
 
 STATE = {"a": jnp.arange(1000.0), "b": {"c": jnp.ones((30, 30))}}
 
@@ -100,7 +98,7 @@ def test_a_garbage_config_json_is_one_line_naming_the_file(tmp_path):
 
 
 def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
-    from umpjax.imitation import make_imitation
+    from umpjax.learning.imitation import make_imitation
     from umpjax.training import world_from_config
 
     config = tiny_config()
@@ -110,17 +108,3 @@ def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
     checkpoints.write_config(str(tmp_path), config)
     with pytest.raises(ValueError, match=r"il/1: the policy's parameters are not finite"):
         trained.load_actor_params(str(tmp_path), "il")
-
-
-def test_checkpoints_imports_no_stage_or_trainer():
-    """checkpoints.py is file I/O: the stages depend on it, never the other way round."""
-    code = (
-        "import sys, umpjax.checkpoints; print(sorted(m for m in sys.modules if m in "
-        "{'umpjax.training', 'umpjax.stages', 'umpjax.trained', 'umpjax.imitation', "
-        "'umpjax.td3', 'umpjax.apg'}))"
-    )
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    run = subprocess.run(
-        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
-    )
-    assert run.stdout.strip() == "[]"

@@ -17,7 +17,9 @@ from test_evaluation import BAD_EVALUATION_FIELDS, tiny_config as evaluation_con
 from test_hparams import BAD_TRAINING_FIELDS, with_field
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints, cli, evaluation
+from umpjax import cli
+from umpjax.evaluation import evaluation
+from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -6,7 +6,8 @@ import subprocess
 import sys
 
 from configs import il_rl
-from umpjax import confighelp, evaluation
+from umpjax import confighelp
+from umpjax.evaluation import evaluation
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax import gnn, policies, world
-from umpjax.world import State, WorldParams
+from umpjax.policies import gnn, policies
+from umpjax.sim import world
+from umpjax.sim.world import State, WorldParams
 
 N, T = 6, 12
 # Robot i receives from robot i+1 only (robot 5 from robot 4): robot 0 is h hops

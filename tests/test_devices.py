@@ -14,7 +14,9 @@ import jax
 import numpy as np
 import pytest
 
-from umpjax import checkpoints, devices, stages
+from umpjax.learning import stages
+from umpjax.runtime import devices
+from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate, world_from_config
 
 HERE = os.path.dirname(os.path.abspath(__file__))

@@ -185,7 +185,8 @@ def _config_file(line, default):
 
 
 def test_the_readmes_command_lines_name_configs_fields_and_targets_that_exist():
-    from umpjax import evaluation, hparams
+    from umpjax.evaluation import evaluation
+    from umpjax.learning import hparams
 
     commands = _command_lines(README)
     assert commands

@@ -1,4 +1,4 @@
-"""The environment API (umpjax.env, docs/design.md §18): a rollout driven through
+"""The environment API (umpjax.learning.env, docs/design.md §18): a rollout driven through
 `reset`/`step` is the rollout of `rollout_batch`, jitted and vmapped."""
 
 import os
@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from umpjax import metrics, policies, trained
-from umpjax.env import Env
-from umpjax.rollout import rollout_batch
-from umpjax.world import WorldParams, graphs_tuple
+from umpjax.learning.env import Env
+from umpjax.policies import policies
+from umpjax.policies.rollout import rollout_batch
+from umpjax.sim import metrics
+from umpjax.sim.world import WorldParams, graphs_tuple
+from umpjax.storage import trained
 
 WORLD = WorldParams(n_agents=6, density=1.0, horizon=12)
 ENV = Env(WORLD)

@@ -11,8 +11,10 @@ import ml_collections
 import numpy as np
 import pytest
 
-from umpjax import evaluation, plots, policies, policy_names, reporting
-from umpjax.world import WorldParams
+from umpjax.evaluation import evaluation
+from umpjax.policies import policies, policy_names
+from umpjax.reporting import plots, reporting
+from umpjax.sim.world import WorldParams
 
 
 def _load_config_module():
@@ -277,7 +279,7 @@ def test_policy_names_parse_label_and_map_stages():
 
 def test_the_report_and_the_evaluation_do_not_import_the_configs_package():
     code = (
-        "import sys, umpjax.report, umpjax.evaluation; "
+        "import sys, umpjax.report, umpjax.evaluation.evaluation; "
         "assert not [m for m in sys.modules if m.split('.')[0] == 'configs'], 'configs'"
     )
     subprocess.run(

@@ -21,7 +21,8 @@ import pytest
 from orbax.checkpoint._src.handlers import json_checkpoint_handler
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints, cli, trained, training, workdirs
+from umpjax import cli, training
+from umpjax.storage import checkpoints, trained, workdirs
 
 STATE = {"a": jnp.arange(6.0), "b": {"c": jnp.ones((2, 3))}}
 
@@ -230,7 +231,7 @@ def test_load_policy_inside_jit_is_one_line(exported):
     ],
 )
 def test_env_refuses_bad_parameters_in_one_line(field, value, allowed):
-    from umpjax.env import Env
+    from umpjax.learning.env import Env
 
     with pytest.raises(ValueError, match=f"^{re.escape(allowed)}$"):
         Env(**{field: value})
@@ -238,8 +239,8 @@ def test_env_refuses_bad_parameters_in_one_line(field, value, allowed):
 
 @pytest.fixture(scope="module")
 def env_step():
-    from umpjax.env import Env
-    from umpjax.world import WorldParams
+    from umpjax.learning.env import Env
+    from umpjax.sim.world import WorldParams
 
     env = Env(WorldParams(n_agents=6, density=1.0, horizon=8))
     _, state = env.reset(jax.random.PRNGKey(0))
@@ -274,7 +275,7 @@ def test_env_zeroes_and_flags_non_finite_actions(env_step):
 
 
 def test_the_gradient_through_a_step_is_finite_at_a_zero_action(env_step):
-    from umpjax import world
+    from umpjax.sim import world
 
     env, state, _ = env_step
 
@@ -286,7 +287,7 @@ def test_the_gradient_through_a_step_is_finite_at_a_zero_action(env_step):
 
 
 def test_clip_speed_is_bitwise_the_plain_norms_on_random_actions():
-    from umpjax import world
+    from umpjax.sim import world
 
     def plain(action, max_speed):
         speed = jnp.linalg.norm(action, axis=-1, keepdims=True)
@@ -313,7 +314,7 @@ def _free_port() -> int:
 def _meet(processes: list[tuple[int, int]], timeout_s: float = 3) -> list:
     """What `devices.rendezvous` returns or raises on each (num_processes, process_id),
     run side by side on one port (threads)."""
-    from umpjax import devices
+    from umpjax.runtime import devices
 
     port, results = _free_port(), {}
 
@@ -352,7 +353,7 @@ def test_a_mismatched_num_processes_stops_every_process_in_one_line():
 
 
 def test_a_foreign_listener_and_a_port_in_use_are_one_line():
-    from umpjax import devices
+    from umpjax.runtime import devices
 
     with socket.socket() as foreign:
         foreign.bind(("127.0.0.1", 0))

@@ -13,7 +13,8 @@ import pytest
 from test_evaluation import tiny_config
 
 from tiny_configs import tiny_config as training_config
-from umpjax import evaluation, memory, reporting
+from umpjax.evaluation import evaluation, memory
+from umpjax.reporting import reporting
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 

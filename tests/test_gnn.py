@@ -1,4 +1,4 @@
-"""Tests for umpjax.gnn (tiny sizes; every jitted function is compiled once per module)."""
+"""Tests for umpjax.policies.gnn (tiny sizes; every jitted function is compiled once per module)."""
 
 import chex
 import jax
@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from umpjax import gnn
+from umpjax.policies import gnn
 
 F_IN = 14
 SMALL = dict(features=16, filter_taps=3, num_layers=2, mlp_layers=2, mlp_features=32)

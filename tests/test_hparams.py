@@ -7,7 +7,8 @@ import pytest
 
 from configs import il, il_rl
 from tiny_configs import tiny_config
-from umpjax import checkpoints, hparams
+from umpjax.learning import hparams
+from umpjax.storage import checkpoints
 
 # (field, bad value, what the message must say). Each case is one line naming the field.
 BAD_TRAINING_FIELDS = [

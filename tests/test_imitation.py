@@ -10,8 +10,8 @@ import pytest
 
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
-from umpjax import buffer
-from umpjax.imitation import (
+from umpjax.learning import buffer
+from umpjax.learning.imitation import (
     Sample,
     collect,
     drop_velocity,
@@ -121,7 +121,7 @@ def test_imitation_loss_is_the_mean_squared_error_per_robot(setup):
     config, world, learner = setup
     state = learner.init(jax.random.PRNGKey(0))
     batch = buffer.sample(state.buffer, jax.random.PRNGKey(0), 2)
-    from umpjax.world import observe
+    from umpjax.sim.world import observe
 
     u = learner.actor.apply(
         state.actor.params, observe(batch.positions, batch.goals, batch.velocity, world)

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax import neighbors as nb
+from umpjax.sim import neighbors as nb
 
 K, RADII = 3, (0.1, 0.2, 0.5)
 

@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax import gnn, hparams
-from umpjax.world import WorldParams, graphs_tuple, reset, sense
+from umpjax.learning import hparams
+from umpjax.policies import gnn
+from umpjax.sim.world import WorldParams, graphs_tuple, reset, sense
 
 SMALL = dict(features=16, filter_taps=3, num_layers=2, mlp_layers=2, mlp_features=32)
 WORLD = WorldParams(n_agents=12, density=1.0, horizon=20)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from test_evaluation import tiny_config
 
-from umpjax import evaluation, reporting
-from umpjax.world import WorldParams
+from umpjax.evaluation import evaluation
+from umpjax.reporting import reporting
+from umpjax.sim.world import WorldParams
 
 SEED, SIMS = 3, 2  # the shapes test_evaluation.py compiled
 QUIET = dict(log=lambda *a: None)

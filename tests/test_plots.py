@@ -1,4 +1,4 @@
-"""Figures a reader understands (umpjax/plots.py): the paper's labels and one colour per
+"""Figures a reader understands (umpjax/reporting/plots.py): the paper's labels and one colour per
 policy in every legend, log-scale collision axes, titled training curves without constant
 panels, and a GIF with a legend that stays cheap for large teams."""
 
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from umpjax import plots, pretrained
+from umpjax.reporting import plots
+from umpjax.storage import pretrained
 
 
 def _legend(fig):

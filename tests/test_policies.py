@@ -1,5 +1,5 @@
-"""Specification of umpjax.policies (docs/design.md §6, paper §II): the LSAP expert, CAPT and the
-d-hop baselines.
+"""Specification of umpjax.policies.policies (docs/design.md §6, paper §II): the LSAP
+expert, CAPT and the d-hop baselines.
 
 Hand-made scenes check the decisions; short batched rollouts check the trajectories.
 Every jitted function is compiled once per module (module-scoped fixtures).
@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from umpjax import policies, rollout, world
-from umpjax.world import State, WorldParams
+from umpjax.policies import policies, rollout
+from umpjax.sim import world
+from umpjax.sim.world import State, WorldParams
 
 
 def make_state(positions, goals):

@@ -5,9 +5,9 @@ import os
 import jax
 import numpy as np
 
-from umpjax import checkpoints, trained
-from umpjax.rollout import rollout_batch, summarize
-from umpjax.world import WorldParams
+from umpjax.policies.rollout import rollout_batch, summarize
+from umpjax.sim.world import WorldParams
+from umpjax.storage import checkpoints, trained
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 

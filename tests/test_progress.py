@@ -1,10 +1,10 @@
-"""Progress (umpjax/progress.py): a bar on a terminal, the plain line elsewhere."""
+"""Progress (umpjax/runtime/progress.py): a bar on a terminal, the plain line elsewhere."""
 
 import io
 import re
 import sys
 
-from umpjax import progress
+from umpjax.runtime import progress
 
 
 def test_off_a_terminal_each_update_is_its_plain_line(capsys):

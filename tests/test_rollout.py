@@ -1,5 +1,5 @@
-"""Specification of umpjax.metrics and umpjax.rollout (docs/design.md §5, paper eqs. 7, 8,
-10, 17): the scores of a simulation and the compiled rollout that produces them."""
+"""Specification of umpjax.sim.metrics and umpjax.policies.rollout (docs/design.md §5,
+paper eqs. 7, 8, 10, 17): the scores of a simulation and the compiled rollout that produces them."""
 
 import chex
 import jax
@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax import metrics, policies, rollout, world
-from umpjax.world import WorldParams
+from umpjax.policies import policies, rollout
+from umpjax.sim import metrics, world
+from umpjax.sim.world import WorldParams
 
 # --------------------------------------------------------------------------------------
 # Metrics on hand-made scenes

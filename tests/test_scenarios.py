@@ -7,8 +7,9 @@ import jax
 import numpy as np
 import pytest
 
-from umpjax import policies, rollout, world
-from umpjax.world import WorldParams
+from umpjax.policies import policies, rollout
+from umpjax.sim import world
+from umpjax.sim.world import WorldParams
 
 N = 20
 # The uniform layout's tests are in test_world.py.

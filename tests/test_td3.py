@@ -11,8 +11,8 @@ import pytest
 from configs import il_rl
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
-from umpjax import td3
-from umpjax.imitation import make_imitation
+from umpjax.learning import td3
+from umpjax.learning.imitation import make_imitation
 from umpjax.training import world_from_config
 
 

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import checkpoints, hparams, stages, trained
-from umpjax.rollout import rollout_batch, summarize
+from umpjax.learning import hparams, stages
+from umpjax.policies.rollout import rollout_batch, summarize
+from umpjax.storage import checkpoints, trained
 from umpjax.training import stage_key, train_and_evaluate, world_from_config
 
 
@@ -336,7 +337,7 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path):
 
 
 def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
-    from umpjax.imitation import make_imitation
+    from umpjax.learning.imitation import make_imitation
 
     config = tiny_config()
     learner = make_imitation(config, world_from_config(config))

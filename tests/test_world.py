@@ -1,5 +1,5 @@
-"""Specification of umpjax.world (docs/design.md §3, §4, paper §II): the square, sampling, dynamics,
-observations and the kNN communication graph.
+"""Specification of umpjax.sim.world (docs/design.md §3, §4, paper §II): the square,
+sampling, dynamics, observations and the kNN communication graph.
 
 Tiny worlds only; every jitted function is compiled once per module (module fixtures).
 """
@@ -10,8 +10,8 @@ import jraph
 import numpy as np
 import pytest
 
-from umpjax import neighbors, world
-from umpjax.world import State, WorldParams
+from umpjax.sim import neighbors, world
+from umpjax.sim.world import State, WorldParams
 
 # ρ = 5 is Table II's densest column: the sampling tests run where separation is hardest.
 # (The packing fraction N·π(s/2)²/w² = ρ·π(s/2)² does not depend on N.)

@@ -135,9 +135,9 @@ def _flag_or_env(name: str, env: str, default: int) -> int:
 
 
 def initialize_distributed() -> None:
-    """Joins a multi-process run (`umpjax.devices.initialize`) when the flags of
+    """Joins a multi-process run (`umpjax.runtime.devices.initialize`) when the flags of
     `define_distributed_flags` or the environment name a coordinator; call it first."""
-    from umpjax import devices
+    from umpjax.runtime import devices
 
     devices.initialize(
         flags.FLAGS.coordinator_address or os.environ.get("JAX_COORDINATOR_ADDRESS", ""),
@@ -161,7 +161,7 @@ def run(main) -> None:
     """app.run(main) with one-line errors, the compile cache enabled first; SIGINT and
     SIGTERM stop it between two writes with one line and exit status 128 + the signal
     (130 for Ctrl-C), as a shell reports a process the signal killed."""
-    from umpjax import workdirs
+    from umpjax.storage import workdirs
 
     def checked(argv):
         workdirs.handle_interrupts()

@@ -43,7 +43,7 @@ def train() -> None:
         "allow_config_change",
         False,
         "Let a rerun of a workdir change the fields that only set how often it logs "
-        "and checkpoints (umpjax.hparams.LOGGING_FIELDS).",
+        "and checkpoints (umpjax.learning.hparams.LOGGING_FIELDS).",
     )
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["workdir"])
@@ -62,7 +62,8 @@ def train() -> None:
 
 def evaluate() -> None:
     """`evaluate.py` / `umpjax-evaluate`: `--config=configs/evaluate.py[:grid] --workdir=DIR`."""
-    from umpjax import confighelp, evaluation
+    from umpjax import confighelp
+    from umpjax.evaluation import evaluation
 
     cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
     flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")

@@ -143,8 +143,8 @@ def training_fields() -> list[tuple[str, object, str]]:
     """(qualified name, default, allowed values) of every field of a training config; the
     defaults are configs/il_rl.py's."""
     from configs import il_rl
-    from umpjax import hparams
-    from umpjax.world import WorldParams
+    from umpjax.learning import hparams
+    from umpjax.sim.world import WorldParams
 
     defaults = _flat(il_rl.get_config())
 
@@ -166,7 +166,7 @@ def training_fields() -> list[tuple[str, object, str]]:
 
 def evaluation_fields() -> list[tuple[str, object, str]]:
     """(name, default, allowed values) of every field of an evaluation config."""
-    from umpjax import evaluation
+    from umpjax.evaluation import evaluation
 
     default = evaluation.default_config()
 

@@ -3,7 +3,7 @@
     python -m umpjax.export --workdir=runs/cpu --out=pretrained/cpu
 
 The result holds config.json, each stage's exported policy parameters and record, and the
-training logs (no replay buffers or optimizer states; see `umpjax.trained`).
+training logs (no replay buffers or optimizer states; see `umpjax.storage.trained`).
 `evaluate.py --config.checkpoint=<out>`, `trained.load_policy(<out>)` and
 `make paper WORKDIR=<out>` work on it as on the training workdir.
 """
@@ -12,7 +12,8 @@ from __future__ import annotations
 
 from absl import flags
 
-from umpjax import cli, trained
+from umpjax import cli
+from umpjax.storage import trained
 
 flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
 flags.DEFINE_string("out", None, "The directory to create.")

@@ -9,7 +9,7 @@ animations), `grid/` (Table II, the discounted-coverage grid, Figs. 4–6), `sce
 communication interval), the training curves (Fig. 2) and `report.md` linking them all,
 under a summary line: the latest stage against the best baseline after the LSAP expert,
 by the paired difference on the same worlds (Table I's differences are to CAPT).
-Each evaluation is `umpjax.evaluation.evaluate`, the same code as evaluate.py.
+Each evaluation is `umpjax.evaluation.evaluation.evaluate`, the same code as evaluate.py.
 """
 
 from __future__ import annotations
@@ -20,7 +20,11 @@ import time
 
 from absl import flags
 
-from umpjax import checkpoints, cli, evaluation, policy_names, reporting
+from umpjax import cli
+from umpjax.evaluation import evaluation
+from umpjax.policies import policy_names
+from umpjax.reporting import reporting
+from umpjax.storage import checkpoints
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")

@@ -1,4 +1,4 @@
-"""The shipped policies: `umpjax.pretrained.path("cpu")` is the directory of the policy
+"""The shipped policies: `umpjax.storage.pretrained.path("cpu")` is the directory of the policy
 that `configs/il_rl.py:cpu` trains (stages il and apg), usable wherever a training workdir
 is (`evaluate.py --config.checkpoint=...`, `trained.load_policy`, `make paper WORKDIR=...`).
 
@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
+_PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # umpjax/
 # A wheel's package data first, then the checkout's folder.
-_ROOTS = (os.path.join(_HERE, "_shipped"), os.path.join(os.path.dirname(_HERE), "pretrained"))
+_ROOTS = (os.path.join(_PACKAGE, "_shipped"), os.path.join(os.path.dirname(_PACKAGE), "pretrained"))
 
 
 def _root() -> str:

@@ -1,12 +1,13 @@
 """Checkpoints with orbax: atomic saves of a training stage, resume, exported policies.
 
 This module reads and writes files only; what a stage's state looks like, and so how a
-workdir's policy is loaded, is `umpjax.trained`'s business (through `umpjax.stages`).
+workdir's policy is loaded, is `umpjax.storage.trained`'s business (through
+`umpjax.learning.stages`).
 
 Layout of a workdir: `config.json` (the training config, written once), and one orbax
 `CheckpointManager` directory per stage, `checkpoints/<stage>/<epoch>`, each step holding
 the stage's whole learner state (so a killed run resumes exactly) and a JSON record of the
-epoch. An exported workdir (`umpjax.trained.export_policies`, what `pretrained/` ships)
+epoch. An exported workdir (`umpjax.storage.trained.export_policies`, what `pretrained/` ships)
 holds instead, per stage, only the policy the stage exports, `policies/<stage>` (a few
 hundred kB, no replay buffer or optimizer state), and its record; it evaluates and
 analyses like a training workdir but cannot resume training.
@@ -31,8 +32,9 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from umpjax import devices, workdirs
-from umpjax.hparams import STAGE_PARAMS
+from umpjax.learning.hparams import STAGE_PARAMS
+from umpjax.runtime import devices
+from umpjax.storage import workdirs
 
 STAGES = tuple(STAGE_PARAMS)  # pipeline order
 # The JSON files of an orbax directory (besides *.json): a garbled one is named

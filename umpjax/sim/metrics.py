@@ -4,7 +4,7 @@ and the per-robot reward of eq. 17 that TD3 learns from."""
 import jax
 import jax.numpy as jnp
 
-from umpjax.neighbors import count_within
+from umpjax.sim.neighbors import count_within
 
 
 def coverage(positions: jax.Array, goals: jax.Array, coverage_radius: float) -> jax.Array:

@@ -25,7 +25,7 @@ from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from umpjax import policy_names
+from umpjax.policies import policy_names
 
 # (mean (T+1,), std (T+1,), 95 % interval of the mean (2, T+1)) of c(t) over simulations
 Curve = tuple[np.ndarray, np.ndarray, np.ndarray]

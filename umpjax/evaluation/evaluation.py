@@ -13,8 +13,9 @@ metrics, merged with the rows that earlier runs left in the workdir; with
 `config.reference` every other policy's row of a cell also holds the mean paired
 difference to that policy on the same worlds and its bootstrap interval. After every cell
 results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
-so a full disk or a kill leaves the workdir as the previous cell left it; `umpjax.reporting`
-writes the files (§12) and can redraw the figures from them alone.
+so a full disk or a kill leaves the workdir as the previous cell left it;
+`umpjax.reporting.reporting` writes the files (§12) and can redraw the figures from them
+alone.
 """
 
 from __future__ import annotations
@@ -32,19 +33,13 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from umpjax import (
-    devices,
-    hparams,
-    memory,
-    policies,
-    policy_names,
-    progress,
-    reporting,
-    rollout,
-    stats,
-    workdirs,
-)
-from umpjax.world import WorldParams
+from umpjax.evaluation import memory
+from umpjax.learning import hparams
+from umpjax.policies import policies, policy_names, rollout
+from umpjax.reporting import reporting, stats
+from umpjax.runtime import devices, progress
+from umpjax.sim.world import WorldParams
+from umpjax.storage import workdirs
 
 # The grid's axes: every combination is one cell. The world's other fields are one value.
 AXES = ("n_agents", "density", "scenario", "comm_interval")
@@ -250,7 +245,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
         )
     if not os.path.isdir(checkpoint):
         raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
-    from umpjax import checkpoints  # only learned policies need orbax
+    from umpjax.storage import checkpoints  # only learned policies need orbax
 
     try:
         trained = hparams.world_from_config(checkpoints.read_config(checkpoint).world)
@@ -283,7 +278,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
 def seed_workdirs(checkpoint: str) -> list[str]:
     """The one-seed workdirs of a training workdir: itself, or its `seed_<seed>` ones when
     it was trained with `num_seeds` > 1 (docs/design.md §19)."""
-    from umpjax import checkpoints
+    from umpjax.storage import checkpoints
 
     return checkpoints.seed_workdirs(checkpoint, checkpoints.read_config(checkpoint))
 
@@ -391,7 +386,7 @@ def load_learned(plan: Plan, log=None) -> dict:
     holds non-finite parameters, is refused before any work); `policies.delayed` makes
     the policy of a cell's comm_interval. A stage's newest finished step is loaded; `log`
     gets one line per policy saying which, and whether the checkpoint is still training."""
-    from umpjax import trained
+    from umpjax.storage import trained
 
     try:
         learned = {

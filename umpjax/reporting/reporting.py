@@ -3,7 +3,7 @@
 The files of an evaluation workdir (docs/design.md §12–§14): `results.json` (the rows and
 the config they were run with), `coverage.npz` (the c(t) curves), `table.md`, for grids
 `table2.{md,csv}` (collisions per 100 robots) and `coverage_grid.{md,csv}`, the figures
-(Figs. 3–6) and the animations. Nothing here runs a simulation: `umpjax.evaluation` runs
+(Figs. 3–6) and the animations. Nothing here runs a simulation: `umpjax.evaluation.evaluation` runs
 the cells and calls these writers, and `redraw_figures(workdir)` draws the figures again
 from the files alone.
 """
@@ -25,8 +25,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from umpjax import plots, stats
-from umpjax.world import WorldParams
+from umpjax.reporting import plots, stats
+from umpjax.sim.world import WorldParams
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
 PAPER_TABLE1 = {

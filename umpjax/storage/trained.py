@@ -3,7 +3,7 @@
 A stage's learner checkpoint restores into the abstract state of the stage's own `init`
 (`stages.abstract_state`); an exported policy (`policies/<stage>`, what `pretrained/`
 ships) into the abstract parameters of the actor alone (`stages.abstract_actor_params`).
-The files are `umpjax.checkpoints`' business.
+The files are `umpjax.storage.checkpoints`' business.
 """
 
 from __future__ import annotations
@@ -14,9 +14,11 @@ import shutil
 import jax
 import jax.numpy as jnp
 
-from umpjax import checkpoints, gnn, hparams, stages
-from umpjax.finite import nonfinite_leaves
-from umpjax.policies import Policy, delayed
+from umpjax.learning import hparams, stages
+from umpjax.policies import gnn
+from umpjax.policies.policies import Policy, delayed
+from umpjax.runtime.finite import nonfinite_leaves
+from umpjax.storage import checkpoints
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
@@ -61,7 +63,7 @@ def load_actor_params(workdir: str, stage: str | None = None):
 
 
 def load_policy(workdir: str, stage: str | None = None, comm_steps: int = 0) -> Policy:
-    """A trained GNN of `workdir` as a `umpjax.policies.Policy`, for a world of any N and ρ
+    """A trained GNN of `workdir` as a `umpjax.policies.policies.Policy`, for a world of any N and ρ
     with the sensing it was trained with (`stage` None: the latest trained stage);
     comm_steps > 0: messages cross one edge per round, a round every comm_steps steps
     (`policies.delayed`)."""

@@ -16,9 +16,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax import assignment, gnn, policy_names
-from umpjax.neighbors import pairwise_distances
-from umpjax.world import Sensing, State, WorldParams, clip_speed, graphs_tuple
+from umpjax.policies import gnn, policy_names
+from umpjax.sim.neighbors import pairwise_distances
+from umpjax.sim.world import Sensing, State, WorldParams, clip_speed, graphs_tuple
+from umpjax.solver import assignment
 
 BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
 

@@ -18,10 +18,12 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import buffer, devices, gnn, policies
-from umpjax.hparams import ILParams, NetworkParams
-from umpjax.rollout import evaluate_actor, unroll
-from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense
+from umpjax.learning import buffer
+from umpjax.learning.hparams import ILParams, NetworkParams
+from umpjax.policies import gnn, policies
+from umpjax.policies.rollout import evaluate_actor, unroll
+from umpjax.runtime import devices
+from umpjax.sim.world import WorldParams, graphs_tuple, observe, reset, sense
 
 
 class ILState(NamedTuple):

@@ -23,10 +23,13 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import buffer, devices, gnn, metrics, policies
-from umpjax.hparams import NetworkParams, TD3Params
-from umpjax.rollout import evaluate_actor, unroll
-from umpjax.world import State, WorldParams, clip_speed, observe, reset, step
+from umpjax.learning import buffer
+from umpjax.learning.hparams import NetworkParams, TD3Params
+from umpjax.policies import gnn, policies
+from umpjax.policies.rollout import evaluate_actor, unroll
+from umpjax.runtime import devices
+from umpjax.sim import metrics
+from umpjax.sim.world import State, WorldParams, clip_speed, observe, reset, step
 
 
 class TD3State(NamedTuple):

@@ -14,9 +14,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax import metrics
-from umpjax.policies import Policy, learned
-from umpjax.world import State, WorldParams, reset, sense, step
+from umpjax.policies.policies import Policy, learned
+from umpjax.sim import metrics
+from umpjax.sim.world import State, WorldParams, reset, sense, step
 
 
 class Trajectory(NamedTuple):

@@ -22,8 +22,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax import hparams, metrics, policies, rollout, world
-from umpjax.world import Sensing, WorldParams
+from umpjax.learning import hparams
+from umpjax.policies import policies, rollout
+from umpjax.sim import metrics, world
+from umpjax.sim.world import Sensing, WorldParams
 
 
 class Spec(NamedTuple):
@@ -65,7 +67,7 @@ class Env:
 
     def __post_init__(self):
         if not isinstance(self.params, WorldParams):
-            raise TypeError(f"params={self.params!r}: must be a umpjax.world.WorldParams")
+            raise TypeError(f"params={self.params!r}: must be a umpjax.sim.world.WorldParams")
         for name, low, strict in (("alpha", 0.0, False), ("beta", 0.0, True)):
             value = getattr(self, name)
             if not (

@@ -1,6 +1,6 @@
 """Graph neural network policy (actor) and per-robot critics (paper §III-A, docs/design.md §8).
 
-Graph convention (produced by ``umpjax.world``)
+Graph convention (produced by ``umpjax.sim.world``)
 -----------------------------------------------
 A ``jraph.GraphsTuple`` with
 
@@ -113,7 +113,7 @@ class GraphFilter(nn.Module):
     Call: ``(z (total_nodes, F), senders, receivers, received=None) -> (total_nodes,
     features)``. ``received``: ``(K-1, total_nodes, F)`` taps ``S^1 Z .. S^{K-1} Z`` to use
     instead of shifting ``z`` now: what the delayed policy has received
-    (``umpjax.policies.delayed``). The taps used are sown as ``intermediates/taps``
+    (``umpjax.policies.policies.delayed``). The taps used are sown as ``intermediates/taps``
     ``(K, total_nodes, F)``.
     """
 
@@ -179,7 +179,7 @@ class EdgeMessages(nn.Module):
 
 
 def edge_offsets(graph: jraph.GraphsTuple) -> Array:
-    """``(total_edges, 2)``: for each edge j -> i of a kNN graph of ``umpjax.world``, the
+    """``(total_edges, 2)``: for each edge j -> i of a kNN graph of ``umpjax.sim.world``, the
     sender's offset ``x_j − x_i``, read from the receiver's observation (its k nearest
     robots, nearest first, are its in-edges in the same order; docs/design.md §4)."""
     nodes, edges = graph.nodes.shape[0], graph.senders.shape[0]

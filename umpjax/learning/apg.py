@@ -40,12 +40,13 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import devices, gnn, policies
-from umpjax.hparams import APGParams, NetworkParams
-from umpjax.imitation import cosine_schedule, tail_average
-from umpjax.neighbors import squared_distances
-from umpjax.rollout import evaluate_actor
-from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, step
+from umpjax.learning.hparams import APGParams, NetworkParams
+from umpjax.learning.imitation import cosine_schedule, tail_average
+from umpjax.policies import gnn, policies
+from umpjax.policies.rollout import evaluate_actor
+from umpjax.runtime import devices
+from umpjax.sim.neighbors import squared_distances
+from umpjax.sim.world import State, WorldParams, graphs_tuple, reset, sense, step
 
 # Smooths the distance at 0 (m): sqrt(d² + ε²) keeps its gradient finite on a goal.
 _DISTANCE_EPS = 1e-3

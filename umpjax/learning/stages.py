@@ -1,7 +1,7 @@
 """The training stages behind one interface, and the registry that names them.
 
 A `Stage` is all that `training.run_stage` needs to train, checkpoint and resume a learner,
-and all that `umpjax.trained` needs to restore one. Adding a stage is one module with a
+and all that `umpjax.storage.trained` needs to restore one. Adding a stage is one module with a
 `make_<stage>(config, world)` factory (its learner has an `actor`, an
 `init(key, actor_params=None)` and a jitted `train_chunk(state, epochs)`; its state has
 `.epoch` and `.policy_params`), its config block in `hparams.STAGE_PARAMS`, and one line in
@@ -19,11 +19,12 @@ from typing import Any, NamedTuple
 
 import jax
 
-from umpjax import gnn, hparams
-from umpjax.apg import make_apg
-from umpjax.imitation import make_imitation
-from umpjax.td3 import make_td3
-from umpjax.world import WorldParams, observe, reset
+from umpjax.learning import hparams
+from umpjax.learning.apg import make_apg
+from umpjax.learning.imitation import make_imitation
+from umpjax.learning.td3 import make_td3
+from umpjax.policies import gnn
+from umpjax.sim.world import WorldParams, observe, reset
 
 
 class Stage(NamedTuple):

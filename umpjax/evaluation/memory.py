@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 
-from umpjax.stats import RESAMPLES
+from umpjax.reporting.stats import RESAMPLES
 
 PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation
 STATE_BYTES = 48  # per robot of a stored state: positions, goals, velocity, actions, reward
@@ -40,7 +40,7 @@ def rollout_bytes(n_agents: int, simulations: int, horizon: int, all_pairs: bool
     all_pairs False: the world's neighbour search is the cell list (N >=
     `neighbors.CELL_LIST_MIN_N`) and the policy needs no N × N matrix (not LSAP or CAPT):
     about `ROBOT_BYTES` per robot instead of `PAIR_BYTES` per pair."""
-    from umpjax import neighbors
+    from umpjax.sim import neighbors
 
     per_sim = (
         PAIR_BYTES * n_agents**2

@@ -21,8 +21,8 @@ import dataclasses
 import math
 from typing import ClassVar
 
-from umpjax.gnn import AGGREGATIONS
-from umpjax.world import WorldParams
+from umpjax.policies.gnn import AGGREGATIONS
+from umpjax.sim.world import WorldParams
 
 SEED_LIMIT = 2**32  # seeds are in [0, 2**32): jax.random.PRNGKey's range on every backend
 
@@ -189,7 +189,7 @@ class ILParams(Block):
     batch_size: int = _field(512, _COUNT)
     updates_per_epoch: int = _field(40, _COUNT)
     learning_rate: float = _field(5e-4, _RATE)
-    # != learning_rate: cosine decay to it over all updates (umpjax.imitation).
+    # != learning_rate: cosine decay to it over all updates (umpjax.learning.imitation).
     learning_rate_final: float = _field(5e-4, _RATE)
     weight_decay: float = _field(1e-8, _NONNEGATIVE)
     expert_prob: float = _field(0.5, _FRACTION)
@@ -262,7 +262,7 @@ class TD3Params(Block):
     explore_noise: float = _field(0.05, _NONNEGATIVE)
     target_noise: float = _field(0.1, _NONNEGATIVE)
     target_noise_clip: float = _field(0.25, _NONNEGATIVE)
-    # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/td3.py).
+    # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/learning/td3.py).
     bc_weight: float = _field(0.0, _NONNEGATIVE)
 
     def _check_fields(self):
@@ -284,7 +284,7 @@ class TD3Params(Block):
 
 @dataclasses.dataclass(frozen=True)
 class APGParams(Block):
-    """Fine-tuning by analytic policy gradients through the world (umpjax/apg.py; not in
+    """Fine-tuning by analytic policy gradients through the world (umpjax/learning/apg.py; not in
     the paper): Adam on the discounted smooth coverage + collision cost, truncated every
     `window` steps, the exported policy the mean of the last `average_epochs` iterates."""
 
@@ -332,7 +332,7 @@ class RunParams(Block):
     # Epochs per compiled call; Python logs and checkpoints between chunks.
     epochs_per_chunk: int = _field(1, _COUNT)
     # The expert re-solves states that the GNN visited: start each warm solve at ε = 0.01 m
-    # (see umpjax.policies.lsap_solve); the result is still ε_final-optimal.
+    # (see umpjax.policies.policies.lsap_solve); the result is still ε_final-optimal.
     expert_warm_eps_start: float = _field(0.01, _number(0.0, low_open=True))
     # Independent seeds seed, seed + 1, ... trained side by side in one compiled program
     # (vmap over a seed axis), each in its own `seed_<seed>` workdir (docs/design.md §19).

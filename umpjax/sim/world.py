@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import jraph
 
-from umpjax.neighbors import NEIGHBOR_CELLS, nearest, squared_distances, uses_grid
+from umpjax.sim.neighbors import NEIGHBOR_CELLS, nearest, squared_distances, uses_grid
 
 # Random sequential adsorption: each new point draws this many uniform candidates at once
 # and keeps the first one that respects the separation.

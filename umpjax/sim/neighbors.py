@@ -118,7 +118,7 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
 
 
 # The 3 × 3 cells around a cell. NumPy, not jnp: a jnp constant at import would start the
-# XLA backend before jax.distributed.initialize can run (umpjax.devices).
+# XLA backend before jax.distributed.initialize can run (umpjax.runtime.devices).
 NEIGHBOR_CELLS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)
 
 

@@ -1,0 +1,115 @@
+"""The package's layers (docs/design.md §2): each subpackage imports only from itself and the
+layers below it, the programs directly in umpjax/ from any layer, nothing imports in a cycle,
+and the module map of docs/design.md lists every module. Read from the source (ast), so that
+a lazy import inside a function counts too."""
+
+import ast
+import os
+import re
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PACKAGE = os.path.join(ROOT, "umpjax")
+# Bottom first; the modules directly in umpjax/ (the programs) sit above them all.
+LAYERS = ("runtime", "solver", "sim", "policies", "learning", "storage", "reporting", "evaluation")
+
+
+def _modules() -> dict[str, str]:
+    """Dotted name -> path of every module of the package."""
+    found = {}
+    for dirpath, _, names in os.walk(PACKAGE):
+        for name in names:
+            if name.endswith(".py"):
+                path = os.path.join(dirpath, name)
+                parts = os.path.relpath(path, ROOT)[: -len(".py")].split(os.sep)
+                found[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return found
+
+
+MODULES = _modules()
+
+
+def _imports(path: str) -> set[str]:
+    """The umpjax modules that `path` imports, at its top or inside a function."""
+    with open(path, encoding="utf-8") as f:
+        tree = ast.parse(f.read())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("umpjax")}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("umpjax"):
+            for a in node.names:  # `from umpjax.sim import world` imports umpjax.sim.world
+                name = f"{node.module}.{a.name}"
+                out.add(name if name in MODULES else node.module)
+    return out & set(MODULES)
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    return (
+        LAYERS.index(parts[1])
+        if len(parts) > 2 or parts[1:] and parts[1] in LAYERS
+        else len(LAYERS)
+    )
+
+
+GRAPH = {module: _imports(path) for module, path in MODULES.items()}
+
+
+def test_every_subpackage_is_a_layer():
+    packages = {
+        m.split(".")[1] for m, p in MODULES.items() if p.endswith("__init__.py") and "." in m
+    }
+    assert packages == set(LAYERS), "add a new subpackage to LAYERS and to docs/design.md §2"
+
+
+def test_imports_go_down_the_layers_only():
+    upward = [
+        f"{module} ({LAYERS[_layer(module)] if _layer(module) < len(LAYERS) else 'program'}) "
+        f"imports {imported}"
+        for module, imports in sorted(GRAPH.items())
+        for imported in sorted(imports)
+        if _layer(imported) > _layer(module)
+    ]
+    assert not upward, upward
+
+
+def test_no_module_imports_itself_through_others():
+    done, path = set(), []
+
+    def visit(module):
+        if module in path:
+            raise AssertionError(f"import cycle: {' -> '.join(path[path.index(module) :])}")
+        if module not in done:
+            path.append(module)
+            for imported in GRAPH[module]:
+                visit(imported)
+            path.pop()
+            done.add(module)
+
+    for module in sorted(GRAPH):
+        visit(module)
+
+
+def test_checkpoints_is_file_io_and_imports_no_stage_or_trainer():
+    """The stages depend on `storage.checkpoints`, never the other way round."""
+    reached, todo = set(), ["umpjax.storage.checkpoints"]
+    while todo:
+        module = todo.pop()
+        if module not in reached:
+            reached.add(module)
+            todo += GRAPH[module]
+    learners = {"umpjax.training", "umpjax.storage.trained"} | {
+        m for m in MODULES if m.startswith("umpjax.learning.") and m != "umpjax.learning.hparams"
+    }
+    assert not reached & learners, sorted(reached & learners)
+
+
+def test_the_module_map_of_docs_design_md_lists_every_module():
+    with open(os.path.join(ROOT, "docs", "design.md"), encoding="utf-8") as f:
+        text = f.read()
+    section = text[text.index("## 2. Module map") : text.index("## 3.")]
+    listed = set(re.findall(r"^\| \**`(umpjax/[a-z0-9_/]*(?:\.py)?)`", section, flags=re.M))
+    files = {os.path.relpath(p, ROOT).replace(os.sep, "/") for p in MODULES.values()}
+    files = {f.removesuffix("__init__.py") for f in files}  # a package: its folder
+    assert not files - listed, f"add to docs/design.md §2: {sorted(files - listed)}"
+    assert not listed - files, f"no such module, in docs/design.md §2: {sorted(listed - files)}"
