@@ -7,17 +7,7 @@
 import ml_collections
 
 from configs import il
-from umpjax.learning.hparams import APGParams, TD3Params
-
-
-def rl_config() -> ml_collections.ConfigDict:
-    """The paper's TD3 settings (`TD3Params`; the fields are documented there)."""
-    return ml_collections.ConfigDict(TD3Params().to_config_dict())
-
-
-def apg_config() -> ml_collections.ConfigDict:
-    """The APG stage's defaults (`APGParams`; the fields are documented there)."""
-    return ml_collections.ConfigDict(APGParams().to_config_dict())
+from umpjax.learning import stages
 
 
 def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -76,8 +66,11 @@ def edge(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
     config.stages = "il,rl"
-    config.rl = rl_config()
-    config.apg = apg_config()
+    # Every other registered stage's block at its defaults: the paper's TD3 settings
+    # (`TD3Params`), APG's (`APGParams`); the fields are documented there.
+    for name, spec in stages.REGISTRY.items():
+        if name not in config:
+            config[name] = ml_collections.ConfigDict(spec.params().to_config_dict())
     if variant == "quick":
         return quick(config)
     if variant == "cpu":

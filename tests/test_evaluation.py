@@ -263,8 +263,8 @@ def test_paper_numbers_go_beside_the_matching_cells():
 
 
 def test_policy_names_parse_label_and_map_stages():
-    assert policy_names.hops("hop0") == 0 and policy_names.hops("hop12") == 12
-    assert policy_names.hops("hop01") is policy_names.hops("hopx") is None
+    assert policy_names.is_baseline("hop0") and policy_names.is_baseline("hop12")
+    assert not (policy_names.is_baseline("hop01") or policy_names.is_baseline("hopx"))
     assert policy_names.is_baseline("capt") and not policy_names.is_baseline("gnn")
     assert policy_names.learned_name("apg") == "gnn_apg"
     with pytest.raises(ValueError, match="stage='foo'"):

@@ -7,8 +7,7 @@ import pytest
 
 from configs import il, il_rl
 from tiny_configs import tiny_config
-from umpjax.learning import hparams
-from umpjax.storage import checkpoints
+from umpjax.learning import hparams, stages
 
 # (field, bad value, what the message must say). Each case is one line naming the field.
 BAD_TRAINING_FIELDS = [
@@ -168,11 +167,12 @@ def test_a_block_from_an_older_version_takes_the_old_defaults():
     assert hparams.ILParams.from_config({**old, "epochs": 3.0}).epochs == 3  # JSON's 3.0
 
 
-def test_every_stage_has_a_validated_block():
-    assert tuple(hparams.STAGE_PARAMS) == checkpoints.STAGES
-    for stage, block in hparams.STAGE_PARAMS.items():
-        assert block.name == stage
-        assert block.starts_from is None or block.starts_from in checkpoints.STAGES
+def test_every_stage_has_a_validated_block_and_registers_in_pipeline_order():
+    # the order is that of the stages' PRNG keys (training.stage_key): it never changes
+    assert tuple(stages.REGISTRY)[:3] == ("il", "rl", "apg")
+    for name, spec in stages.REGISTRY.items():
+        assert spec.name == spec.params.name == name
+        assert spec.starts_from is None or spec.starts_from in stages.REGISTRY
 
 
 def test_differences_name_the_changed_fields_of_trained_stages_only():

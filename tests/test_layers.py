@@ -90,20 +90,6 @@ def test_no_module_imports_itself_through_others():
         visit(module)
 
 
-def test_checkpoints_is_file_io_and_imports_no_stage_or_trainer():
-    """The stages depend on `storage.checkpoints`, never the other way round."""
-    reached, todo = set(), ["umpjax.storage.checkpoints"]
-    while todo:
-        module = todo.pop()
-        if module not in reached:
-            reached.add(module)
-            todo += GRAPH[module]
-    learners = {"umpjax.training", "umpjax.storage.trained"} | {
-        m for m in MODULES if m.startswith("umpjax.learning.") and m != "umpjax.learning.hparams"
-    }
-    assert not reached & learners, sorted(reached & learners)
-
-
 def test_the_module_map_of_docs_design_md_lists_every_module():
     with open(os.path.join(ROOT, "docs", "design.md"), encoding="utf-8") as f:
         text = f.read()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from umpjax.policies import policies, rollout
+from umpjax.policies import policies, policy_names, rollout
 from umpjax.sim import world
 from umpjax.sim.world import State, WorldParams
 
@@ -362,7 +362,7 @@ def test_hopd_with_d_below_one_raises(hops):
 # baseline(name)
 # --------------------------------------------------------------------------------------
 def test_baseline_builds_every_named_policy():
-    for name in (*policies.BASELINES, "hop3"):
+    for name in (*policy_names.BASELINES, "hop1", "hop3"):
         policy = policies.baseline(name, P6)
         assert callable(policy.init) and callable(policy.act)
 

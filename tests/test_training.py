@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax.learning import hparams, stages
+from umpjax.learning import stages
 from umpjax.policies.rollout import rollout_batch, summarize
 from umpjax.storage import checkpoints, trained
 from umpjax.training import stage_key, train_and_evaluate, world_from_config
@@ -416,12 +416,12 @@ def test_report_refuses_a_bad_grid_policy_before_any_work(il_rl_run, tmp_path):
 
 
 def test_every_stage_keeps_the_contract():
-    """One factory per config block, in pipeline order; every learner state restores into
-    its stage's own `init` (no other stage built) and exports the actor's parameters."""
-    assert tuple(stages.FACTORIES) == tuple(hparams.STAGE_PARAMS) == checkpoints.STAGES
+    """Every learner state restores into its stage's own `init` (no other stage built) and
+    exports the actor's parameters; a fine-tuning stage needs the parameters it starts
+    from."""
     config = tiny_config()
     world = world_from_config(config)
-    for name in stages.FACTORIES:
+    for name in stages.REGISTRY:
         stage = stages.make_stage(config, name, world)
         assert (stage.name, stage.epochs) == (name, config[name].epochs)
         like = stages.abstract_state(stage, world)
@@ -429,14 +429,14 @@ def test_every_stage_keeps_the_contract():
         assert jax.tree.structure(like.policy_params) == jax.tree.structure(
             stages.abstract_actor_params(stage.actor, world)
         )
-        if hparams.STAGE_PARAMS[name].starts_from is not None:
+        if stages.REGISTRY[name].starts_from is not None:
             with pytest.raises(ValueError, match=f"{name} fine-tunes a trained actor"):
                 stage.init(jax.random.PRNGKey(0))
 
 
 def test_every_stage_starts_from_its_own_key():
-    keys = [np.asarray(stage_key(0, stage)) for stage in checkpoints.STAGES]
-    assert len({k.tobytes() for k in keys}) == len(checkpoints.STAGES)
+    keys = [np.asarray(stage_key(0, stage)) for stage in stages.REGISTRY]
+    assert len({k.tobytes() for k in keys}) == len(stages.REGISTRY)
     # and the seed still decides them
     assert not np.array_equal(np.asarray(stage_key(1, "il")), np.asarray(stage_key(0, "il")))
 

@@ -143,13 +143,13 @@ def training_fields() -> list[tuple[str, object, str]]:
     """(qualified name, default, allowed values) of every field of a training config; the
     defaults are configs/il_rl.py's."""
     from configs import il_rl
-    from umpjax.learning import hparams
+    from umpjax.learning import hparams, stages
     from umpjax.sim.world import WorldParams
 
     defaults = _flat(il_rl.get_config())
 
     blocks = [("", hparams.RunParams), ("network", hparams.NetworkParams)]
-    blocks += list(hparams.STAGE_PARAMS.items())
+    blocks += [(name, spec.params) for name, spec in stages.REGISTRY.items()]
     rows = []
     for block, params in blocks:
         for field in dataclasses.fields(params):

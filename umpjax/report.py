@@ -24,6 +24,7 @@ from umpjax import cli
 from umpjax.evaluation import evaluation
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
+from umpjax.sim import world
 from umpjax.storage import checkpoints
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
@@ -31,9 +32,9 @@ flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
 flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
 flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
 
-# The start layouts of the scenarios table (clusters of C where C divides N), and the
-# communication intervals (s) of the delay plot.
-SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines")
+# The scenarios table has every start layout (`world.LAYOUTS`), a sized one with each of
+# these sizes that divides N (clusters of C); the delay plot these communication
+# intervals (s).
 CLUSTER_SIZES = (1, 5, 10, 20, 25)
 COMM_INTERVALS = "0,0.1,0.2,0.5,1"
 
@@ -131,7 +132,13 @@ def write_report(
     )
     n_agents = int(table1.n_agents)
     scenarios = table1.copy_and_resolve_references()
-    layouts = [*SCENARIOS, *(f"clusters_{c}" for c in CLUSTER_SIZES if n_agents % c == 0)]
+    layouts = [
+        name
+        for kind, layout in world.LAYOUTS.items()
+        for name in (
+            [f"{kind}_{c}" for c in CLUSTER_SIZES if n_agents % c == 0] if layout.sized else [kind]
+        )
+    ]
     scenarios.update({"scenario": ",".join(layouts), "gif": False, **(scenarios_overrides or {})})
     delay = table1.copy_and_resolve_references()
     delay.update(

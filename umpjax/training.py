@@ -41,8 +41,8 @@ def world_from_config(config) -> WorldParams:
 
 def stage_key(seed: int, stage: str) -> jax.Array:
     """The PRNG key a stage starts from: the seed folded with the stage's index in
-    `checkpoints.STAGES`, so every stage draws its own numbers."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), checkpoints.STAGES.index(stage))
+    `stages.REGISTRY` (pipeline order), so every stage draws its own numbers."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), list(stages.REGISTRY).index(stage))
 
 
 def _print(*args, **kwargs) -> None:
@@ -95,7 +95,7 @@ def _stage_hparams(config, stage: str) -> dict:
     def visit(prefix, tree):
         for name, value in tree.items():
             if isinstance(value, dict):
-                if prefix or name not in checkpoints.STAGES or name == stage:
+                if prefix or name not in stages.REGISTRY or name == stage:
                     visit(f"{prefix}{name}.", value)
             else:
                 flat[prefix + name] = (
@@ -383,7 +383,7 @@ def _check_owned_config(
         ) from None
     trained = [
         stage
-        for stage in checkpoints.STAGES
+        for stage in stages.REGISTRY
         if any(
             checkpoints.has_policy(d, stage) for d in checkpoints.seed_workdirs(workdir, old_config)
         )
@@ -445,7 +445,7 @@ def train_and_evaluate(
             flush=True,
         )
         for stage in names:
-            upstream, actor_params = params.blocks[stage].starts_from, None
+            upstream, actor_params = stages.REGISTRY[stage].starts_from, None
             if upstream is not None:
                 loaded = [trained.load_actor_params(d, upstream) for d in dirs]
                 actor_params = [p for _, p, _ in loaded]

@@ -44,9 +44,6 @@ from umpjax.storage import workdirs
 # The grid's axes: every combination is one cell. The world's other fields are one value.
 AXES = ("n_agents", "density", "scenario", "comm_interval")
 _WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
-# Policies that exchange no messages, so that a communication delay leaves them unchanged
-# (the learned ones model it: `policies.delayed`).
-_DELAY_FREE = ("hop0",)
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
@@ -67,7 +64,7 @@ def default_config(variant: str | None = None) -> ml_collections.ConfigDict:
     # Every combination of these is one cell, one row of results.json.
     config.n_agents = "100"
     config.density = "1.0"
-    config.scenario = "uniform"  # start layouts (`world.SCENARIOS`), e.g. uniform,circle
+    config.scenario = "uniform"  # start layouts (`world.LAYOUTS`), e.g. uniform,circle
     config.comm_interval = "0"  # s between communication rounds; 0: every step
     config.num_sims = 50  # paper: 50 simulations per cell
     config.seed = 0  # initial conditions depend on (seed, N, ρ) only: paired across policies
@@ -231,6 +228,12 @@ def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams)
         steps[count] = interval
 
 
+def _delay_free(name: str) -> bool:
+    """A baseline that exchanges no messages, so that a communication delay leaves it
+    unchanged (the learned policies model one: `policies.delayed`)."""
+    return policy_names.baseline(name).delay_free
+
+
 def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -> dict:
     """Learned policy name -> its checkpoint stage; refuses a world whose sensing differs
     from the one the checkpoint was trained in."""
@@ -305,12 +308,13 @@ def parse_config(config) -> Plan:
     scenarios = tuple(_split("scenario", config["scenario"]))
     comm_intervals = parse_floats("comm_interval", config["comm_interval"], allow_zero=True)
     delayed = [c for c in comm_intervals if c > 0]
-    talking = [n for n in names if not (policy_names.is_learned(n) or n in _DELAY_FREE)]
+    talking = [n for n in names if not (policy_names.is_learned(n) or _delay_free(n))]
     if delayed and talking:
+        delay_free = [n for n in policy_names.BASELINES if _delay_free(n)]
         raise ValueError(
             f"comm_interval={config['comm_interval']!r}: {', '.join(talking)} do not model "
             f"a communication delay; evaluate them at comm_interval=0 (the gnn policies "
-            f"and {', '.join(_DELAY_FREE)} take any)"
+            f"and {', '.join(delay_free)} take any)"
         )
     num_sims = _positive_int("num_sims", config["num_sims"])
     chunk = _positive_int("chunk", config["chunk"])

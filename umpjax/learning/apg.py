@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
+from umpjax.learning import stages
 from umpjax.learning.hparams import APGParams, NetworkParams
 from umpjax.learning.imitation import cosine_schedule, tail_average
 from umpjax.policies import gnn, policies
@@ -155,11 +156,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     apg = APGParams.from_config(config.apg)
     if apg.n_agents:
         world = world.replace(n_agents=apg.n_agents)
-    if apg.window < 1 or world.horizon % apg.window:
-        raise ValueError(
-            f"apg.window={apg.window!r}: must be a positive divisor of the "
-            f"horizon T={world.horizon}"
-        )
+    apg.check_world(world)
     windows = world.horizon // apg.window
     actor = gnn.actor_from_config(
         NetworkParams.from_config(config.network), world.max_speed, world.horizon
@@ -236,3 +233,6 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     return APGLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
     )
+
+
+SPEC = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))

@@ -10,9 +10,10 @@ field missing from an older workdir's config.json takes its default here (the on
 that migrates old configs).
 
 Each field declares its check in its metadata (`_integer`, `_number`); checks between
-fields live in the block's `_check_fields`. A stage's block is registered in
-`STAGE_PARAMS` under the stage's name (the key of its block in the config): a new stage
-is validated by adding one `Block` subclass and one entry there.
+fields live in the block's `_check_fields`, checks against the world in its `check_world`.
+A stage's block is the `params` of its `stages.StageSpec`, under the stage's name (the key
+of its block in the config): a new stage's block is validated with the stage's own
+`Block` subclass and nothing here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import dataclasses
 import math
 from typing import ClassVar
 
+from umpjax.learning import stages
 from umpjax.policies.gnn import AGGREGATIONS
 from umpjax.sim.world import WorldParams
 
@@ -65,7 +67,9 @@ def _number(low: float, high: float = math.inf, low_open: bool = False, high_ope
     return check
 
 
-def _field(default, check):
+def field(default, check):
+    """A `Block` field: its default, and its check `(qualified name, value) -> None`
+    (ValueError in one line), e.g. `COUNT`."""
     return dataclasses.field(default=default, metadata={"check": check})
 
 
@@ -84,7 +88,7 @@ def _boolean(name, value):
         raise ValueError(f"{name}={value!r}: must be True or False")
 
 
-_COUNT = _integer(1)
+COUNT = _integer(1)  # an integer >= 1
 _RATE = _number(0.0, low_open=True)  # a learning rate: finite, > 0
 _NONNEGATIVE = _number(0.0)
 _FRACTION = _number(0.0, 1.0)
@@ -100,14 +104,11 @@ def _require(ok: bool, message: str) -> None:
 class Block:
     """A config block as a frozen, hashable dataclass (a valid static jit argument).
 
-    Subclasses declare fields with `_field(default, check)`, set `name` (the block's key in
-    the config, the prefix of its error messages) and, for a stage that fine-tunes another
-    stage's policy, `starts_from`.
+    Subclasses declare fields with `field(default, check)` and set `name` (the block's key
+    in the config, the prefix of its error messages).
     """
 
     name: ClassVar[str] = ""
-    # The stage whose exported policy a stage starts from (None: from scratch).
-    starts_from: ClassVar[str | None] = None
 
     def split_batches(self) -> dict[str, int]:
         """Qualified field -> size of each batch the stage splits over the devices
@@ -115,8 +116,8 @@ class Block:
         return {}
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
-            field.metadata["check"](self._qualified(field.name), getattr(self, field.name))
+        for f in dataclasses.fields(self):
+            f.metadata["check"](self._qualified(f.name), getattr(self, f.name))
         self._check_fields()
 
     def _qualified(self, field: str) -> str:
@@ -124,6 +125,9 @@ class Block:
 
     def _check_fields(self) -> None:
         """Checks between fields (each field alone is checked already)."""
+
+    def check_world(self, world: WorldParams) -> None:
+        """Checks against the world the stage trains in; ValueError in one line."""
 
     @classmethod
     def _migrate(cls, values: dict) -> dict:
@@ -163,17 +167,17 @@ class NetworkParams(Block):
     """Paper §IV-A: L=5 layers, K=3 filter taps, F=128, L_MLP=3, G=256 (actor and critics)."""
 
     name: ClassVar[str] = "network"
-    features: int = _field(128, _COUNT)
-    filter_taps: int = _field(3, _COUNT)
-    num_layers: int = _field(5, _COUNT)
-    mlp_layers: int = _field(3, _COUNT)
-    mlp_features: int = _field(256, _COUNT)
+    features: int = field(128, COUNT)
+    filter_taps: int = field(3, COUNT)
+    num_layers: int = field(5, COUNT)
+    mlp_layers: int = field(3, COUNT)
+    mlp_features: int = field(256, COUNT)
     # How a filter tap gathers the neighbours' features: "sum", eq. 14's S Z; "edge", each
     # message a function of the sender's features and offset (gnn.EdgeMessages; not in
     # the paper).
-    aggregation: str = _field("sum", _choice(AGGREGATIONS))
+    aggregation: str = field("sum", _choice(AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
-    time_feature: bool = _field(False, _boolean)
+    time_feature: bool = field(False, _boolean)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,26 +187,26 @@ class ILParams(Block):
     β(epoch) = 0.5·0.99^epoch (authors' code)."""
 
     name: ClassVar[str] = "il"
-    epochs: int = _field(161, _COUNT)
-    trajectories: int = _field(100, _COUNT)
-    buffer_size: int = _field(100_000, _COUNT)
-    batch_size: int = _field(512, _COUNT)
-    updates_per_epoch: int = _field(40, _COUNT)
-    learning_rate: float = _field(5e-4, _RATE)
+    epochs: int = field(161, COUNT)
+    trajectories: int = field(100, COUNT)
+    buffer_size: int = field(100_000, COUNT)
+    batch_size: int = field(512, COUNT)
+    updates_per_epoch: int = field(40, COUNT)
+    learning_rate: float = field(5e-4, _RATE)
     # != learning_rate: cosine decay to it over all updates (umpjax.learning.imitation).
-    learning_rate_final: float = _field(5e-4, _RATE)
-    weight_decay: float = _field(1e-8, _NONNEGATIVE)
-    expert_prob: float = _field(0.5, _FRACTION)
-    expert_decay: float = _field(0.99, _FRACTION)
+    learning_rate_final: float = field(5e-4, _RATE)
+    weight_decay: float = field(1e-8, _NONNEGATIVE)
+    expert_prob: float = field(0.5, _FRACTION)
+    expert_decay: float = field(0.99, _FRACTION)
     # σ of the noise on the driver's applied action (DART); 0 in the paper.
-    action_noise: float = _field(0.0, _NONNEGATIVE)
+    action_noise: float = field(0.0, _NONNEGATIVE)
     # Fraction of the sampled states whose observed velocity is zeroed; 0 in the paper.
-    velocity_dropout: float = _field(0.0, _FRACTION)
+    velocity_dropout: float = field(0.0, _FRACTION)
     # The exported policy averages the parameters after each of the last this many
     # epochs (stochastic weight averaging); 1 in the paper: the last epoch's.
-    average_epochs: int = _field(1, _COUNT)
+    average_epochs: int = field(1, COUNT)
     # Trajectories rolled out per batch, batches one after the other (0: all at once).
-    rollout_group: int = _field(0, _integer(0))
+    rollout_group: int = field(0, _integer(0))
 
     def _check_fields(self):
         _require(
@@ -242,28 +246,27 @@ class TD3Params(Block):
     exploration σ = 0.1·a_max, target smoothing σ = 0.2·a_max clipped at 0.5·a_max."""
 
     name: ClassVar[str] = "rl"
-    starts_from: ClassVar[str | None] = "il"
-    epochs: int = _field(500, _COUNT)
-    actor_frozen_epochs: int = _field(100, _integer(0))
-    ramp_epochs: int = _field(50, _COUNT)
-    critic_lr: float = _field(1e-4, _RATE)
-    critic_lr_final: float = _field(5e-5, _RATE)
-    actor_lr_final: float = _field(1e-5, _RATE)
-    trajectories: int = _field(100, _COUNT)
-    buffer_size: int = _field(100_000, _COUNT)
-    batch_size: int = _field(512, _COUNT)
-    updates_per_epoch: int = _field(40, _COUNT)
-    weight_decay: float = _field(1e-8, _NONNEGATIVE)
-    alpha: float = _field(30.0, _NONNEGATIVE)
-    beta: float = _field(0.1, _number(0.0, low_open=True))
-    gamma: float = _field(0.99, _number(0.0, 1.0, low_open=True))
-    tau: float = _field(0.005, _number(0.0, 1.0, low_open=True))
-    policy_delay: int = _field(2, _COUNT)
-    explore_noise: float = _field(0.05, _NONNEGATIVE)
-    target_noise: float = _field(0.1, _NONNEGATIVE)
-    target_noise_clip: float = _field(0.25, _NONNEGATIVE)
+    epochs: int = field(500, COUNT)
+    actor_frozen_epochs: int = field(100, _integer(0))
+    ramp_epochs: int = field(50, COUNT)
+    critic_lr: float = field(1e-4, _RATE)
+    critic_lr_final: float = field(5e-5, _RATE)
+    actor_lr_final: float = field(1e-5, _RATE)
+    trajectories: int = field(100, COUNT)
+    buffer_size: int = field(100_000, COUNT)
+    batch_size: int = field(512, COUNT)
+    updates_per_epoch: int = field(40, COUNT)
+    weight_decay: float = field(1e-8, _NONNEGATIVE)
+    alpha: float = field(30.0, _NONNEGATIVE)
+    beta: float = field(0.1, _number(0.0, low_open=True))
+    gamma: float = field(0.99, _number(0.0, 1.0, low_open=True))
+    tau: float = field(0.005, _number(0.0, 1.0, low_open=True))
+    policy_delay: int = field(2, COUNT)
+    explore_noise: float = field(0.05, _NONNEGATIVE)
+    target_noise: float = field(0.1, _NONNEGATIVE)
+    target_noise_clip: float = field(0.25, _NONNEGATIVE)
     # 0: the paper's plain TD3 actor objective; > 0: TD3+BC (see umpjax/learning/td3.py).
-    bc_weight: float = _field(0.0, _NONNEGATIVE)
+    bc_weight: float = field(0.0, _NONNEGATIVE)
 
     def _check_fields(self):
         _require(
@@ -289,32 +292,38 @@ class APGParams(Block):
     `window` steps, the exported policy the mean of the last `average_epochs` iterates."""
 
     name: ClassVar[str] = "apg"
-    starts_from: ClassVar[str | None] = "il"
-    epochs: int = _field(100, _COUNT)
-    trajectories: int = _field(16, _COUNT)
-    window: int = _field(25, _COUNT)  # steps per truncated window; divides the horizon
-    learning_rate: float = _field(1e-4, _RATE)
-    learning_rate_final: float = _field(1e-4, _RATE)  # cosine decay to it when it differs
-    max_grad_norm: float = _field(1.0, _number(0.0, low_open=True))
-    average_epochs: int = _field(1, _COUNT)
-    collision_weight: float = _field(1.0, _NONNEGATIVE)
-    safe_distance: float = _field(0.15, _number(0.0, low_open=True))  # m, > 2R
-    temperature: float = _field(0.25, _number(0.0, low_open=True))  # m, of the softmin
+    epochs: int = field(100, COUNT)
+    trajectories: int = field(16, COUNT)
+    window: int = field(25, COUNT)  # steps per truncated window; divides the horizon
+    learning_rate: float = field(1e-4, _RATE)
+    learning_rate_final: float = field(1e-4, _RATE)  # cosine decay to it when it differs
+    max_grad_norm: float = field(1.0, _number(0.0, low_open=True))
+    average_epochs: int = field(1, COUNT)
+    collision_weight: float = field(1.0, _NONNEGATIVE)
+    safe_distance: float = field(0.15, _number(0.0, low_open=True))  # m, > 2R
+    temperature: float = field(0.25, _number(0.0, low_open=True))  # m, of the softmin
     # The coverage term: "softmin", each goal's softmin distance to the robots; "assigned",
     # each robot's distance to its goal in the LSAP of the state (eq. 17's d_i).
-    coverage_cost: str = _field("softmin", _choice(("softmin", "assigned")))
+    coverage_cost: str = field("softmin", _choice(("softmin", "assigned")))
     # Per-step discount of the collision term: 0.99 discounts it like the coverage (eq. 10);
     # 1 weighs every step alike, as Table I counts collisions.
-    collision_gamma: float = _field(0.99, _FRACTION)
+    collision_gamma: float = field(0.99, _FRACTION)
     # Team size of the APG rollouts and of its held-out evaluation (0: the world's): the
     # GNN is size-free, so IL can train small and APG fine-tune at the size evaluated.
-    n_agents: int = _field(0, _integer(0))
+    n_agents: int = field(0, _integer(0))
 
     def _check_fields(self):
         _require(
             self.average_epochs <= self.epochs,
             f"apg.average_epochs={self.average_epochs!r}: must be between 1 (export the "
             f"last epoch's parameters) and apg.epochs={self.epochs}",
+        )
+
+    def check_world(self, world):
+        _require(
+            world.horizon % self.window == 0,
+            f"apg.window={self.window!r}: must be a positive divisor of the horizon "
+            f"T={world.horizon}",
         )
 
     def split_batches(self):
@@ -325,18 +334,18 @@ class APGParams(Block):
 class RunParams(Block):
     """The run-level fields of a training config."""
 
-    stages: str = _field("il", lambda name, value: parse_stages(value))  # 'il', 'il,rl'
-    seed: int = _field(0, check_seed)
-    eval_sims: int = _field(10, _COUNT)  # paper: 10 simulations after each epoch (Fig. 2)
-    eval_seed: int = _field(10_000, check_seed)  # held-out: training draws from `seed`
+    stages: str = field("il", lambda name, value: parse_stages(value))  # 'il', 'il,rl'
+    seed: int = field(0, check_seed)
+    eval_sims: int = field(10, COUNT)  # paper: 10 simulations after each epoch (Fig. 2)
+    eval_seed: int = field(10_000, check_seed)  # held-out: training draws from `seed`
     # Epochs per compiled call; Python logs and checkpoints between chunks.
-    epochs_per_chunk: int = _field(1, _COUNT)
+    epochs_per_chunk: int = field(1, COUNT)
     # The expert re-solves states that the GNN visited: start each warm solve at ε = 0.01 m
     # (see umpjax.policies.policies.lsap_solve); the result is still ε_final-optimal.
-    expert_warm_eps_start: float = _field(0.01, _number(0.0, low_open=True))
+    expert_warm_eps_start: float = field(0.01, _number(0.0, low_open=True))
     # Independent seeds seed, seed + 1, ... trained side by side in one compiled program
     # (vmap over a seed axis), each in its own `seed_<seed>` workdir (docs/design.md §19).
-    num_seeds: int = _field(1, _COUNT)
+    num_seeds: int = field(1, COUNT)
 
     def _check_fields(self):
         _require(
@@ -346,10 +355,6 @@ class RunParams(Block):
         )
 
 
-# Stage name (its key in the config and in checkpoints.STAGES) -> its block.
-STAGE_PARAMS: dict[str, type[Block]] = {"il": ILParams, "rl": TD3Params, "apg": APGParams}
-_BLOCKS = ("world", "network", *STAGE_PARAMS)
-
 # Fields that change how often a run logs and checkpoints, not what it computes: a rerun of a
 # workdir may change them when asked to (train.py --allow_config_change).
 LOGGING_FIELDS = ("epochs_per_chunk",)
@@ -357,17 +362,17 @@ LOGGING_FIELDS = ("epochs_per_chunk",)
 
 def parse_stages(value) -> tuple[str, ...]:
     """'il,rl' -> ('il', 'rl'); ValueError naming the value."""
-    stages = tuple(s.strip() for s in str(value).split(",") if s.strip())
-    allowed = ", ".join(STAGE_PARAMS)
-    for stage in stages:
+    names = tuple(s.strip() for s in str(value).split(",") if s.strip())
+    allowed = ", ".join(stages.REGISTRY)
+    for stage in names:
         _require(
-            stage in STAGE_PARAMS,
+            stage in stages.REGISTRY,
             f"stages={value!r}: unknown stage {stage!r}; "
             f"allowed: {allowed} (comma-separated, in order)",
         )
-    _require(bool(stages), f"stages={value!r}: name at least one of {allowed}")
-    _require(len(set(stages)) == len(stages), f"stages={value!r}: a stage appears twice")
-    return stages
+    _require(bool(names), f"stages={value!r}: name at least one of {allowed}")
+    _require(len(set(names)) == len(names), f"stages={value!r}: a stage appears twice")
+    return names
 
 
 def world_from_config(config) -> WorldParams:
@@ -403,10 +408,9 @@ class TrainingParams:
     def from_config(cls, config) -> TrainingParams:
         """Validates every field of `config`; raises ValueError with one line."""
         run_fields = {f.name for f in dataclasses.fields(RunParams)}
-        refuse_unknown("", config, run_fields | set(_BLOCKS))
+        refuse_unknown("", config, run_fields | {"world", "network", *stages.REGISTRY})
         run = RunParams.from_config({k: config[k] for k in run_fields if k in config})
-        stages = parse_stages(run.stages)
-        for stage in stages:
+        for stage in parse_stages(run.stages):
             _require(
                 stage in config,
                 f"stages={run.stages!r}: the config has no {stage!r} "
@@ -419,17 +423,13 @@ class TrainingParams:
             world=world_from_config(config["world"]),
             network=NetworkParams.from_config(config["network"]),
             blocks={
-                stage: params.from_config(config[stage])
-                for stage, params in STAGE_PARAMS.items()
+                stage: spec.params.from_config(config[stage])
+                for stage, spec in stages.REGISTRY.items()
                 if stage in config
             },
         )
-        if "apg" in stages:
-            window, horizon = params.blocks["apg"].window, params.world.horizon
-            _require(
-                horizon % window == 0,
-                f"apg.window={window!r}: must be a positive divisor of the horizon T={horizon}",
-            )
+        for stage in params.stages:
+            params.blocks[stage].check_world(params.world)
         return params
 
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax.learning import buffer
+from umpjax.learning import buffer, stages
 from umpjax.learning.hparams import ILParams, NetworkParams
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
@@ -218,3 +218,6 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     return ImitationLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
     )
+
+
+SPEC = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))

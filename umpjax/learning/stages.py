@@ -1,15 +1,17 @@
 """The training stages behind one interface, and the registry that names them.
 
-A `Stage` is all that `training.run_stage` needs to train, checkpoint and resume a learner,
-and all that `umpjax.storage.trained` needs to restore one. Adding a stage is one module with a
-`make_<stage>(config, world)` factory (its learner has an `actor`, an
-`init(key, actor_params=None)` and a jitted `train_chunk(state, epochs)`; its state has
-`.epoch` and `.policy_params`), its config block in `hparams.STAGE_PARAMS`, and one line in
-`FACTORIES`.
+A stage is one module that defines its learner and registers one `StageSpec` (its name, its
+config block's typed params, its learner's factory, the stage it starts from, its policy's
+label) with `register`; everything else derives from `REGISTRY`: the config blocks that
+`hparams.TrainingParams` validates, the checkpoint stages and their PRNG keys, the learned
+policy `gnn_<name>` that evaluation loads, `--help`. The built-in stages (`imitation`,
+`td3`, `apg`) register when `umpjax.learning` is imported.
 
-Learner states hold their networks as flax `TrainState`s; a learner checkpoint written
-before they did (IL, RL or APG) does not fit them and is refused in one line (train again
-in a new workdir). Exported policies, params only (`pretrained/`), are not affected.
+A learner (what the factory returns) has an `actor`, an `init(key, actor_params=None)` and a
+jitted `train_chunk(state, epochs)`; its state has `.epoch` and `.policy_params`. Learner
+states hold their networks as flax `TrainState`s; a learner checkpoint written before they
+did (IL, RL or APG) does not fit them and is refused in one line (train again in a new
+workdir). Exported policies, params only (`pretrained/`), are not affected.
 """
 
 from __future__ import annotations
@@ -19,16 +21,41 @@ from typing import Any, NamedTuple
 
 import jax
 
-from umpjax.learning import hparams
-from umpjax.learning.apg import make_apg
-from umpjax.learning.imitation import make_imitation
-from umpjax.learning.td3 import make_td3
-from umpjax.policies import gnn
+from umpjax.policies import gnn, policy_names
 from umpjax.sim.world import WorldParams, observe, reset
 
 
+class StageSpec(NamedTuple):
+    name: str  # its config block's key, its checkpoints/<name>, its policy gnn_<name>
+    params: type  # its config block's typed params (an `hparams.Block`, with `epochs`)
+    make: Callable[[Any, WorldParams], Any]  # (training config, world) -> its learner
+    # The stage whose exported policy it fine-tunes (None: it starts from scratch).
+    starts_from: str | None
+    label: str  # the paper's label of its policy ('GNN (IL)')
+
+
+# Stage name -> its spec, in pipeline order: the order the stages registered in. A stage's
+# index here is folded into its PRNG key (`training.stage_key`), so a new stage registers
+# after the built-in ones (`umpjax/learning/__init__.py` fixes their order).
+REGISTRY: dict[str, StageSpec] = {}
+
+
+def register(spec: StageSpec) -> StageSpec:
+    """Adds `spec` to `REGISTRY` and its learned policy `gnn_<name>` to `policy_names`."""
+    if spec.name in REGISTRY:
+        raise ValueError(f"stage {spec.name!r}: registered already")
+    if spec.starts_from is not None and spec.starts_from not in REGISTRY:
+        raise ValueError(
+            f"stage {spec.name!r}: starts from {spec.starts_from!r}, which is not registered "
+            f"before it"
+        )
+    policy_names.register_learned(spec.name, spec.label)
+    REGISTRY[spec.name] = spec
+    return spec
+
+
 class Stage(NamedTuple):
-    name: str  # its key in `FACTORIES`, in `hparams.STAGE_PARAMS` and in the config
+    name: str  # its key in `REGISTRY` and in the config
     actor: gnn.Actor  # the network of the policy the stage exports
     # (key, actor_params=None) -> learner state with `.epoch` and `.policy_params`; a
     # fine-tuning stage starts from `actor_params`, IL from fresh ones when None.
@@ -38,19 +65,12 @@ class Stage(NamedTuple):
     epochs: int  # the stage's last epoch
 
 
-# Stage name -> factory of its learner, in pipeline order (that of `hparams.STAGE_PARAMS`).
-FACTORIES: dict[str, Callable[[Any, WorldParams], Any]] = {
-    "il": make_imitation,
-    "rl": make_td3,
-    "apg": make_apg,
-}
-
-
 def make_stage(config, name: str, world: WorldParams) -> Stage:
     """The stage `name` of the training config `config` (its block validated: ValueError in
     one line)."""
-    learner = FACTORIES[name](config, world)
-    epochs = hparams.STAGE_PARAMS[name].from_config(config[name]).epochs
+    spec = REGISTRY[name]
+    learner = spec.make(config, world)
+    epochs = spec.params.from_config(config[name]).epochs
     return Stage(name, learner.actor, learner.init, learner.train_chunk, epochs)
 
 

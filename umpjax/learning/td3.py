@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax.learning import buffer
+from umpjax.learning import buffer, stages
 from umpjax.learning.hparams import NetworkParams, TD3Params
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
@@ -329,3 +329,6 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
 
     return TD3Learner(actor, critic, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+
+
+SPEC = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))

@@ -21,8 +21,6 @@ from umpjax.sim.neighbors import pairwise_distances
 from umpjax.sim.world import Sensing, State, WorldParams, clip_speed, graphs_tuple
 from umpjax.solver import assignment
 
-BASELINES = ("lsap", "capt", "hop0", "hop1", "hop2")
-
 
 class Policy(NamedTuple):
     init: Callable[[State, Sensing], Any]
@@ -167,20 +165,15 @@ def hop(params: WorldParams, hops: int) -> Policy:
 
 
 def baseline(name: str, params: WorldParams) -> Policy:
-    """The baseline policy called `name` ('lsap', 'capt', 'hop0', 'hopD' for D >= 1)."""
-    hops = policy_names.hops(name)
-    if name == "lsap":
-        return lsap(params)
-    if name == "capt":
-        return capt(params)
-    if hops == 0:
-        return hop0(params)
-    if hops is not None:
-        return hop(params, hops)
-    raise ValueError(
-        f"policy={name!r}: unknown baseline; allowed: "
-        f"{policy_names.BASELINES_ALLOWED}, or gnn with a checkpoint"
-    )
+    """The baseline policy called `name` ('lsap', 'capt', 'hop0', 'hopD' for D >= 1, or
+    any other of `policy_names.BASELINES`)."""
+    found = policy_names.baseline(name)
+    if found is None:
+        raise ValueError(
+            f"policy={name!r}: unknown baseline; allowed: "
+            f"{policy_names.baselines_allowed()}, or gnn with a checkpoint"
+        )
+    return found.make(params)
 
 
 def learned(apply_fn: Callable, actor_params) -> Policy:
@@ -264,3 +257,16 @@ def with_noise(policy: Policy, sigma: float, max_speed: float | None = None) -> 
         return carry, u if max_speed is None else clip_speed(u, max_speed), extras
 
     return Policy(policy.init, act)
+
+
+# The paper's baselines (Table I), by name: evaluate.py's `--config.policies`.
+policy_names.register_baseline("lsap", policy_names.Baseline(lsap, "LSAP"))
+policy_names.register_baseline("capt", policy_names.Baseline(capt, "CAPT"))
+policy_names.register_baseline("hop0", policy_names.Baseline(hop0, "0-Hop", delay_free=True))
+policy_names.register_family(
+    policy_names.Family(
+        r"hop([1-9][0-9]*)",
+        "hopD (D >= 1, e.g. hop1)",
+        lambda d: policy_names.Baseline(lambda params: hop(params, d), "1-Hop" if d == 1 else None),
+    )
+)

@@ -1,44 +1,90 @@
-"""The names of the policies that evaluate.py and the report run, in one place.
+"""The names of the policies that evaluate.py and the report run: one registry.
 
-A name is a baseline (`lsap`, `capt`, `hop0`, `hopD` for D >= 1, docs/design.md §6) or a
-learned policy (`gnn` loads the latest trained stage of a checkpoint, `gnn_<stage>` that
-stage's). This module parses names, words the one-line error for an unknown one, maps a
-learned name to its checkpoint stage and back, and gives the paper's label of each
-(`GNN (RL)`, `1-Hop`, ...). It imports nothing heavy: `policies.baseline` builds the
-baselines, `evaluation` loads the learned ones.
+A name is a baseline or a learned policy. A baseline is registered where it is defined
+(`register_baseline`; `umpjax.policies.policies` registers `lsap`, `capt`, `hop0` and the
+family `hopD` for D >= 1, docs/design.md §6). A learned policy is registered with its
+training stage (`umpjax.learning.stages.register`): `gnn_<stage>` loads that stage of a
+checkpoint, `gnn` the latest trained one. Everything else (the allowed list of the one-line
+error, the checkpoint stage of a name, the paper's labels, which policies take a
+communication delay) is read from here.
 """
 
 from __future__ import annotations
 
 import re
-
-# learned policy name -> its checkpoint stage (None: the latest trained one)
-LEARNED = {"gnn": None, "gnn_il": "il", "gnn_rl": "rl", "gnn_apg": "apg"}
-BASELINES_ALLOWED = "lsap, capt, hop0, hopD (D >= 1, e.g. hop1)"
-ALLOWED = f"{BASELINES_ALLOWED}, {', '.join(LEARNED)}"
-# The paper's labels of the baselines it reports (Table I).
-_BASELINE_LABELS = {"lsap": "LSAP", "capt": "CAPT", "hop0": "0-Hop", "hop1": "1-Hop"}
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 
-def hops(name: str) -> int | None:
-    """D of a d-hop name ('hop0' -> 0, 'hop12' -> 12), None for any other name."""
-    if name == "hop0":
-        return 0
-    match = re.fullmatch(r"hop([1-9][0-9]*)", name)
-    return int(match.group(1)) if match else None
+class Baseline(NamedTuple):
+    make: Callable[[Any], Any]  # (WorldParams) -> Policy
+    label: str | None = None  # the paper's label (Table I); None: the paper has none
+    # Needs no messages, so it takes any comm_interval; a baseline that exchanges them
+    # (and does not model a delay) is refused at comm_interval > 0.
+    delay_free: bool = False
+
+
+class Family(NamedTuple):
+    pattern: str  # a name of the family, with one group: its integer ('hop([1-9][0-9]*)')
+    allowed: str  # how the one-line error lists it ('hopD (D >= 1, e.g. hop1)')
+    member: Callable[[int], Baseline]  # (the integer) -> the baseline
+
+
+BASELINES: dict[str, Baseline] = {}
+FAMILIES: list[Family] = []
+# Learned policy name -> its checkpoint stage (None: the latest trained one), and each
+# stage's label, filled by `umpjax.learning.stages.register`.
+LEARNED: dict[str, str | None] = {"gnn": None}
+STAGE_LABELS: dict[str, str] = {}
+
+
+def register_baseline(name: str, baseline: Baseline) -> Baseline:
+    if name in BASELINES or name in LEARNED:
+        raise ValueError(f"policy {name!r}: registered already")
+    BASELINES[name] = baseline
+    return baseline
+
+
+def register_family(family: Family) -> Family:
+    FAMILIES.append(family)
+    return family
+
+
+def register_learned(stage: str, label: str) -> str:
+    """Registers `gnn_<stage>`, the learned policy of checkpoint stage `stage`; returns it."""
+    name = f"gnn_{stage}"
+    if name in BASELINES or name in LEARNED:
+        raise ValueError(f"policy {name!r}: registered already")
+    LEARNED[name], STAGE_LABELS[stage] = stage, label
+    return name
+
+
+def baseline(name: str) -> Baseline | None:
+    """The baseline called `name`, or None for any other name."""
+    if name in BASELINES:
+        return BASELINES[name]
+    for family in FAMILIES:
+        match = re.fullmatch(family.pattern, name)
+        if match:
+            return family.member(int(match.group(1)))
+    return None
 
 
 def is_baseline(name: str) -> bool:
-    return name in ("lsap", "capt") or hops(name) is not None
+    return baseline(name) is not None
 
 
 def is_learned(name: str) -> bool:
     return name in LEARNED
 
 
+def baselines_allowed() -> str:
+    return ", ".join([*BASELINES, *(family.allowed for family in FAMILIES)])
+
+
 def unknown(name: str) -> str:
     """The error text for a name that is neither a baseline nor a learned policy."""
-    return f"unknown policy {name!r}; allowed: {ALLOWED}"
+    return f"unknown policy {name!r}; allowed: {baselines_allowed()}, {', '.join(LEARNED)}"
 
 
 def learned_name(stage: str) -> str:
@@ -58,6 +104,6 @@ def paper_label(name: str, stage: str | None = None) -> str | None:
     stage: the checkpoint stage a learned policy loaded (it names `gnn` too).
     """
     if is_learned(name):
-        stage = stage or LEARNED[name]
-        return f"GNN ({stage.upper()})" if stage else None
-    return _BASELINE_LABELS.get(name)
+        return STAGE_LABELS.get(stage or LEARNED[name])
+    found = baseline(name)
+    return found.label if found else None

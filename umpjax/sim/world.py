@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -28,16 +29,50 @@ MAX_HORIZON = 100_000
 # Area fraction (of disks of diameter `min_separation`) above which sequential sampling
 # with that many candidates can run out of room; denser requests are refused up front.
 _MAX_PACKING_FRACTION = 0.2
-# Start layouts (docs/design.md §3): where robots and goals are sampled. `clusters_C`
-# takes its cluster size C after the underscore.
-SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines", "clusters_C")
-# Fraction of the square's area the robots' (and the goals') region covers, per scenario:
-# a region's packing fraction is the square's divided by it.
-_REGION_FRACTION = {
-    "uniform": (1.0, 1.0),
-    "circle": (math.pi * (5**2 - 3**2) / 16**2, 1.0),  # annulus 3w/16 .. 5w/16
-    "two_lines": (0.25, 0.25),  # strips of width w/4
-}
+
+
+class Layout(NamedTuple):
+    """A start layout (docs/design.md §3; Jumanji's `Generator`): where the robots and the
+    goals of a simulation are sampled. `WorldParams.scenario` names one of `LAYOUTS`."""
+
+    # (key, params, width, goals) -> (N, candidates, 2): the sampling candidates of the
+    # robots (goals=False) or of the goals in the square [0, width]².
+    candidates: Callable[..., jax.Array]
+    # Fractions of the square's area that the robots' and the goals' regions cover: a
+    # region's packing fraction is the square's divided by it, which bounds the layout's
+    # largest feasible density (`WorldParams`).
+    region: tuple[float, float] = (1.0, 1.0)
+    # A layout of groups names its group's size after an underscore (`clusters_C`): what
+    # the size is called ("cluster size"); None for a layout without one.
+    sized: str | None = None
+
+
+# Start layout name -> its `Layout`, filled by `register_layout` (the built-in ones at the
+# end of this module).
+LAYOUTS: dict[str, Layout] = {}
+
+
+def register_layout(name: str, layout: Layout) -> Layout:
+    if name in LAYOUTS:
+        raise ValueError(f"start layout {name!r}: registered already")
+    LAYOUTS[name] = layout
+    return layout
+
+
+def layouts_allowed() -> str:
+    """The start layouts, as the one-line error lists them."""
+    return ", ".join(
+        f"{name}_C (C the {layout.sized}, dividing n_agents)" if layout.sized else name
+        for name, layout in LAYOUTS.items()
+    )
+
+
+def _sized_layout(scenario: str) -> tuple[str, str] | None:
+    """(layout name, size text) of a name '<layout>_<size>' of a sized layout, else None."""
+    for name, layout in LAYOUTS.items():
+        if layout.sized and scenario.startswith(f"{name}_"):
+            return name, scenario[len(name) + 1 :]
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +121,7 @@ class WorldParams:
         )
         self._check_scenario()
         fraction = self.n_agents * math.pi * (self.min_separation / 2) ** 2 / self.width**2
-        region = _REGION_FRACTION.get(self.scenario, (1.0, 1.0))
+        region = self.layout.region
         if fraction / min(region) > _MAX_PACKING_FRACTION:
             max_density = (
                 _MAX_PACKING_FRACTION * min(region) / (math.pi * (self.min_separation / 2) ** 2)
@@ -105,24 +140,31 @@ class WorldParams:
 
     def _check_scenario(self):
         name = self.scenario
-        if isinstance(name, str) and name.startswith("clusters_"):
-            size = name[len("clusters_") :]
+        sized = _sized_layout(name) if isinstance(name, str) else None
+        if sized:
+            layout, size = sized
             _require(
                 size.isdigit() and int(size) >= 1 and self.n_agents % int(size) == 0,
-                f"scenario={name!r}: the cluster size after 'clusters_' must be an integer "
-                f">= 1 that divides n_agents={self.n_agents}",
+                f"scenario={name!r}: the {LAYOUTS[layout].sized} after '{layout}_' must be "
+                f"an integer >= 1 that divides n_agents={self.n_agents}",
             )
             return
         _require(
-            name in SCENARIOS[:-1],
-            f"scenario={name!r}: unknown; allowed: {', '.join(SCENARIOS)} (C the cluster "
-            f"size, dividing n_agents)",
+            name in LAYOUTS and not LAYOUTS[name].sized,
+            f"scenario={name!r}: unknown; allowed: {layouts_allowed()}",
         )
 
     @property
+    def layout(self) -> Layout:
+        """The `Layout` of `scenario`."""
+        sized = _sized_layout(self.scenario)
+        return LAYOUTS[sized[0] if sized else self.scenario]
+
+    @property
     def cluster_size(self) -> int | None:
-        """C of the scenario `clusters_C`, else None."""
-        return int(self.scenario[9:]) if self.scenario.startswith("clusters_") else None
+        """C of a sized scenario (`clusters_C`), else None."""
+        sized = _sized_layout(self.scenario)
+        return int(sized[1]) if sized else None
 
     @property
     def comm_steps(self) -> int:
@@ -303,28 +345,49 @@ def _cluster_radius(size: int, min_separation: float) -> float:
 def scenario_candidates(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
     """The sampling candidates (N, C, 2) of the robots (goals=False) or the goals of
     `params.scenario` in the square [0, width]² (docs/design.md §3)."""
-    n, s = params.n_agents, params.min_separation
-    shape = (n, _SAMPLING_CANDIDATES)
+    return params.layout.candidates(key, params, width, goals)
+
+
+def _candidates_shape(params: WorldParams) -> tuple[int, int]:
+    return (params.n_agents, _SAMPLING_CANDIDATES)
+
+
+def _uniform(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    return jax.random.uniform(key, _candidates_shape(params) + (2,), maxval=width)
+
+
+def _gaussian_uniform(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    """Robots normal about the centre (σ = s·sqrt(N) per coordinate), goals uniform."""
+    if goals:
+        return _uniform(key, params, width, goals)
+    spread = params.min_separation * math.sqrt(params.n_agents)
     center = jnp.full((2,), 0.5) * width
-    scenario = params.scenario
-    if params.cluster_size is not None:
-        center_key, offset_key = jax.random.split(key)
-        size = params.cluster_size
-        centers = jax.random.uniform(center_key, (n // size, 2), maxval=width)
-        offsets = _in_disk(offset_key, shape, 0.0, _cluster_radius(size, s))
-        return jnp.repeat(centers, size, axis=0)[:, None, :] + offsets
-    if scenario == "two_lines":
-        return (
-            _in_strip(key, shape, width, 0.75, 1.0)
-            if goals
-            else (_in_strip(key, shape, width, 0.0, 0.25))
-        )
-    if goals or scenario == "uniform":
-        return jax.random.uniform(key, shape + (2,), maxval=width)
-    if scenario == "gaussian_uniform":
-        return center + s * math.sqrt(n) * jax.random.normal(key, shape + (2,))
-    assert scenario == "circle", scenario
-    return center + _in_disk(key, shape, 3 * width / 16, 5 * width / 16)
+    return center + spread * jax.random.normal(key, _candidates_shape(params) + (2,))
+
+
+def _circle(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    """Robots in the annulus 3w/16 .. 5w/16 about the centre, goals uniform."""
+    if goals:
+        return _uniform(key, params, width, goals)
+    center = jnp.full((2,), 0.5) * width
+    return center + _in_disk(key, _candidates_shape(params), 3 * width / 16, 5 * width / 16)
+
+
+def _two_lines(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    """Robots in the strip of width w/4 on the left, goals in the one on the right."""
+    x0, x1 = (0.75, 1.0) if goals else (0.0, 0.25)
+    return _in_strip(key, _candidates_shape(params), width, x0, x1)
+
+
+def _clusters(key: jax.Array, params: WorldParams, width, goals: bool) -> jax.Array:
+    """N / C clusters of C robots (and of C goals), each a disk about a uniform centre."""
+    center_key, offset_key = jax.random.split(key)
+    size = params.cluster_size
+    centers = jax.random.uniform(center_key, (params.n_agents // size, 2), maxval=width)
+    offsets = _in_disk(
+        offset_key, _candidates_shape(params), 0.0, _cluster_radius(size, params.min_separation)
+    )
+    return jnp.repeat(centers, size, axis=0)[:, None, :] + offsets
 
 
 def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -> State:
@@ -428,3 +491,11 @@ def observe(
     states = State(*flat, t=steps, feasible=jnp.ones_like(steps, dtype=bool))
     sensing = jax.vmap(lambda s: sense(s, params))(states)
     return graphs_tuple(sensing.observation, sensing.neighbors, states.t)
+
+
+# The start layouts of docs/design.md §3, by name: evaluate.py's `--config.scenario`.
+register_layout("uniform", Layout(_uniform))
+register_layout("gaussian_uniform", Layout(_gaussian_uniform))
+register_layout("circle", Layout(_circle, (math.pi * (5**2 - 3**2) / 16**2, 1.0)))
+register_layout("two_lines", Layout(_two_lines, (0.25, 0.25)))
+register_layout("clusters", Layout(_clusters, sized="cluster size"))

@@ -32,11 +32,10 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from umpjax.learning.hparams import STAGE_PARAMS
+from umpjax.learning.stages import REGISTRY
 from umpjax.runtime import devices
 from umpjax.storage import workdirs
 
-STAGES = tuple(STAGE_PARAMS)  # pipeline order
 # The JSON files of an orbax directory (besides *.json): a garbled one is named
 JSON_FILES = ("_METADATA", "_CHECKPOINT_METADATA", "_sharding", "metadata", "process_0")
 
@@ -105,7 +104,7 @@ def trained_stages(workdir: str) -> list[str]:
     """The stages of `workdir` with a trained policy, in pipeline order (of a multi-seed
     top folder: those every seed has)."""
     dirs = seed_dirs(workdir) or [workdir]
-    return [stage for stage in STAGES if all(has_policy(d, stage) for d in dirs)]
+    return [stage for stage in REGISTRY if all(has_policy(d, stage) for d in dirs)]
 
 
 def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -345,12 +344,12 @@ def latest_stage(workdir: str) -> str:
     if not stages:
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: no checkpoint of any stage "
-            f"({', '.join(STAGES)}) under {stage_dir(workdir, '*')}"
+            f"({', '.join(REGISTRY)}) under {stage_dir(workdir, '*')}"
         )
     planned = str(read_config(workdir).get("stages", ""))
     final = planned.split(",")[-1].strip()
     exported = not os.path.isdir(os.path.join(workdir, "checkpoints"))
-    if exported and final in STAGES and final not in stages:  # not a training in progress
+    if exported and final in REGISTRY and final not in stages:  # not a training in progress
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: an exported workdir of stages {planned} without "
             f"{policy_dir(workdir, final)}: it is incomplete; export it again, or name "

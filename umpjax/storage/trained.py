@@ -77,7 +77,7 @@ def export_policies(workdir: str, out: str) -> list[str]:
     Returns the stages exported. `out` must not exist yet (nothing is overwritten), nor
     lie inside a workdir's checkpoints or policies; a failed export leaves nothing."""
     checkpoints.check_one_seed(workdir)
-    exported = [stage for stage in checkpoints.STAGES if checkpoints.has_checkpoint(workdir, stage)]
+    exported = [stage for stage in stages.REGISTRY if checkpoints.has_checkpoint(workdir, stage)]
     if not exported:
         checkpoints.latest_stage(workdir)  # raises the one-line error when there is no policy
         raise ValueError(
