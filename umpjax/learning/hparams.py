@@ -23,7 +23,7 @@ import math
 from typing import ClassVar
 
 from umpjax.learning import stages
-from umpjax.policies.gnn import AGGREGATIONS
+from umpjax.policies import gnn
 from umpjax.sim.world import WorldParams
 
 SEED_LIMIT = 2**32  # seeds are in [0, 2**32): jax.random.PRNGKey's range on every backend
@@ -164,18 +164,19 @@ def refuse_unknown(block: str, config, known) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class NetworkParams(Block):
-    """Paper §IV-A: L=5 layers, K=3 filter taps, F=128, L_MLP=3, G=256 (actor and critics)."""
+    """The network of the actor and the critics; the defaults, the paper's (§IV-A), are
+    `gnn.Network`'s."""
 
     name: ClassVar[str] = "network"
-    features: int = field(128, COUNT)
-    filter_taps: int = field(3, COUNT)
-    num_layers: int = field(5, COUNT)
-    mlp_layers: int = field(3, COUNT)
-    mlp_features: int = field(256, COUNT)
+    features: int = field(gnn.Network.features, COUNT)
+    filter_taps: int = field(gnn.Network.filter_taps, COUNT)
+    num_layers: int = field(gnn.Network.num_layers, COUNT)
+    mlp_layers: int = field(gnn.Network.mlp_layers, COUNT)
+    mlp_features: int = field(gnn.Network.mlp_features, COUNT)
     # How a filter tap gathers the neighbours' features: "sum", eq. 14's S Z; "edge", each
     # message a function of the sender's features and offset (gnn.EdgeMessages; not in
     # the paper).
-    aggregation: str = field("sum", _choice(AGGREGATIONS))
+    aggregation: str = field(gnn.Network.aggregation, _choice(gnn.AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
     time_feature: bool = field(False, _boolean)
 

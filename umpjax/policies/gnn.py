@@ -54,6 +54,7 @@ Choices where the paper is silent
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -239,8 +240,8 @@ class MLP(nn.Module):
 class GNNLayer(nn.Module):
     """One GNN layer: eq. 14 followed by the residual local MLP of eq. 15.
 
-    Call: ``(z (total_nodes, F), senders, receivers, received=None) -> (total_nodes, F)``
-    (``received``: see ``GraphFilter``).
+    Call: ``(z (total_nodes, F), senders, receivers, received, edge_offsets) ->
+    (total_nodes, F)`` (``received``, ``edge_offsets``: see ``GraphFilter``, or None).
     """
 
     features: int
@@ -252,14 +253,7 @@ class GNNLayer(nn.Module):
     aggregation: str = "sum"
 
     @nn.compact
-    def __call__(
-        self,
-        z: Array,
-        senders: Array,
-        receivers: Array,
-        received: Array | None = None,
-        edge_offsets: Array | None = None,
-    ) -> Array:
+    def __call__(self, z: Array, senders: Array, receivers: Array, received, edge_offsets) -> Array:
         # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
         z_hat = GraphFilter(
             self.features,
@@ -284,26 +278,38 @@ class GNNLayer(nn.Module):
 # --------------------------------------------------------------------------------------
 # GNN
 # --------------------------------------------------------------------------------------
-class GNN(nn.Module):
-    """Φ(O, S): read-in MLP -> ``num_layers`` × (eq. 14 + eq. 15) -> read-out MLP.
-
-    Paper defaults: L=5, K=3, F=128, L_MLP=3, G=256. Receptive field: ``L·(K−1)`` hops in
-    the receive direction (read-in/out are pointwise).
-
-    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), received=None) ->
-    (total_nodes, out_features)``; ``received``: ``(L, K-1, total_nodes, F)``, each
-    layer's received taps (``GraphFilter``).
-    """
+class Network(nn.Module):
+    """The sizes and options every GNN of this module shares, with the paper's defaults
+    (§IV-A): L=5 layers, K=3 filter taps, F=128, L_MLP=3, G=256; the typed config block
+    (`umpjax.learning.hparams.NetworkParams`) takes its defaults from here."""
 
     features: int = 128
     filter_taps: int = 3
     num_layers: int = 5
     mlp_layers: int = 3
     mlp_features: int = 256
-    out_features: int = 2
     activation: Activation = default_activation
-    readout_init_scale: float = 1e-2
     aggregation: str = "sum"
+
+    def sizes(self) -> dict[str, Any]:
+        """The fields above, as keyword arguments of another `Network`."""
+        own = dataclasses.fields(Network)
+        return {f.name: getattr(self, f.name) for f in own if f.name not in ("parent", "name")}
+
+
+class GNN(Network):
+    """Φ(O, S): read-in MLP -> ``num_layers`` × (eq. 14 + eq. 15) -> read-out MLP.
+
+    Receptive field: ``L·(K−1)`` hops in the receive direction (read-in/out are
+    pointwise).
+
+    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), received=None) ->
+    (total_nodes, out_features)``; ``received``: ``(L, K-1, total_nodes, F)``, each
+    layer's received taps (``GraphFilter``).
+    """
+
+    out_features: int = 2
+    readout_init_scale: float = 1e-2
 
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
@@ -350,21 +356,14 @@ def radial_squash(v: Array, max_speed: float) -> Array:
     return v * (max_speed * ratio)
 
 
-class Actor(nn.Module):
+class Actor(Network):
     """Decentralized policy U = Φ(O, S): a ``GNN`` (out 2) followed by ``radial_squash``.
 
     Call: ``(graph, received=None) -> (total_nodes, 2)`` velocities with norm <
     ``max_speed`` (``received``: see ``GNN``).
     """
 
-    features: int = 128
-    filter_taps: int = 3
-    num_layers: int = 5
-    mlp_layers: int = 3
-    mlp_features: int = 256
     max_speed: float = 0.5
-    activation: Activation = default_activation
-    aggregation: str = "sum"
     time_feature: bool = False  # observe t / T (``with_time``), T = ``horizon``
     horizon: int = 200
 
@@ -372,34 +371,17 @@ class Actor(nn.Module):
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
         if self.time_feature:
             graph = with_time(graph, self.horizon)
-        v = GNN(
-            self.features,
-            self.filter_taps,
-            self.num_layers,
-            self.mlp_layers,
-            self.mlp_features,
-            out_features=2,
-            activation=self.activation,
-            aggregation=self.aggregation,
-            name="gnn",
-        )(graph, received)
+        v = GNN(**self.sizes(), out_features=2, name="gnn")(graph, received)
         return radial_squash(v, self.max_speed)
 
 
-class Critic(nn.Module):
+class Critic(Network):
     """Per-robot Q = Ψ(O, U, S): the same GNN on ``concat[obs, action]``, out 1.
 
     Call: ``(graph, actions (total_nodes, 2)) -> (total_nodes,)``.
     """
 
-    features: int = 128
-    filter_taps: int = 3
-    num_layers: int = 5
-    mlp_layers: int = 3
-    mlp_features: int = 256
-    activation: Activation = default_activation
     readout_init_scale: float = 1.0  # Q-values are not small; default LeCun read-out
-    aggregation: str = "sum"
     time_feature: bool = False
     horizon: int = 200
 
@@ -409,21 +391,15 @@ class Critic(nn.Module):
             graph = with_time(graph, self.horizon)
         x = jnp.concatenate([graph.nodes, actions.astype(graph.nodes.dtype)], axis=-1)
         q = GNN(
-            self.features,
-            self.filter_taps,
-            self.num_layers,
-            self.mlp_layers,
-            self.mlp_features,
+            **self.sizes(),
             out_features=1,
-            activation=self.activation,
             readout_init_scale=self.readout_init_scale,
-            aggregation=self.aggregation,
             name="gnn",
         )(graph._replace(nodes=x))
         return q[..., 0]
 
 
-class TwinCritic(nn.Module):
+class TwinCritic(Network):
     """Two independent ``Critic``s (TD3), vmapped over a leading parameter axis of size 2.
 
     Params have a leading axis 2 (``params['critics'][...]`` leaves are ``(2, …)``), each
@@ -431,15 +407,8 @@ class TwinCritic(nn.Module):
     (2, total_nodes)``.
     """
 
-    features: int = 128
-    filter_taps: int = 3
-    num_layers: int = 5
-    mlp_layers: int = 3
-    mlp_features: int = 256
-    activation: Activation = default_activation
     readout_init_scale: float = 1.0
     num_critics: int = 2
-    aggregation: str = "sum"
     time_feature: bool = False
     horizon: int = 200
 
@@ -454,14 +423,8 @@ class TwinCritic(nn.Module):
             axis_size=self.num_critics,
         )
         return vmapped(
-            features=self.features,
-            filter_taps=self.filter_taps,
-            num_layers=self.num_layers,
-            mlp_layers=self.mlp_layers,
-            mlp_features=self.mlp_features,
-            activation=self.activation,
+            **self.sizes(),
             readout_init_scale=self.readout_init_scale,
-            aggregation=self.aggregation,
             time_feature=self.time_feature,
             horizon=self.horizon,
             name="critics",

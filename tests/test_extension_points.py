@@ -1,0 +1,143 @@
+"""Each extension point is one registration (docs/design.md §2): a training stage, a
+baseline and a start layout, each defined and registered here, in this file alone, are
+trained and evaluated by the package's own loop, evaluation and command-line checks."""
+
+import dataclasses
+import json
+import os
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import pytest
+
+from tiny_configs import tiny_config
+from umpjax import training
+from umpjax.evaluation import evaluation
+from umpjax.learning import hparams, stages
+from umpjax.policies import gnn, policy_names
+from umpjax.policies.policies import Policy
+from umpjax.sim import world
+from umpjax.storage import checkpoints
+
+
+# ------------------------------------------------------------------ a stage, in one module
+@dataclasses.dataclass(frozen=True)
+class ToyParams(hparams.Block):
+    """A stage that keeps the actor it starts with: all a stage needs, and nothing else."""
+
+    name = "toy"
+    epochs: int = hparams.field(2, hparams.COUNT)
+
+
+class ToyState(NamedTuple):
+    policy_params: Any
+    epoch: jax.Array
+
+
+class ToyLearner(NamedTuple):
+    actor: gnn.Actor
+    init: Any
+    train_chunk: Any
+
+
+def make_toy(config, params: world.WorldParams) -> ToyLearner:
+    ToyParams.from_config(config.toy)
+    network = hparams.NetworkParams.from_config(config.network)
+    actor = gnn.actor_from_config(network, params.max_speed, params.horizon)
+
+    def init(key, actor_params=None):
+        if actor_params is None:  # zero weights: the actor stays where it is
+            shapes = stages.abstract_actor_params(actor, params)
+            actor_params = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        return ToyState(jax.tree.map(jnp.copy, actor_params), jnp.array(0, jnp.int32))
+
+    def train_chunk(state, epochs: int):
+        epoch = state.epoch + 1 + jnp.arange(epochs)
+        return state._replace(epoch=state.epoch + epochs), {"loss": 1.0 / epoch}
+
+    return ToyLearner(actor, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+
+
+# ---------------------------------------------------- a baseline and a start layout, likewise
+def stay(params: world.WorldParams) -> Policy:
+    """Every robot stays where it starts."""
+    return Policy(
+        lambda state, sensing: (),
+        lambda carry, state, sensing, key: (carry, jnp.zeros_like(state.positions), {}),
+    )
+
+
+def corner(key, params: world.WorldParams, width, goals: bool):
+    """Robots in the lower left quarter of the square, goals anywhere."""
+    side = width if goals else width / 2
+    return jax.random.uniform(key, (params.n_agents, 128, 2), maxval=side)
+
+
+@pytest.fixture
+def registered():
+    """The toy stage, baseline and layout registered for one test, then gone again."""
+    registries = (
+        stages.REGISTRY,
+        policy_names.LEARNED,
+        policy_names.STAGE_LABELS,
+        policy_names.BASELINES,
+        world.LAYOUTS,
+    )
+    saved = [dict(registry) for registry in registries]
+    stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
+    policy_names.register_baseline("stay", policy_names.Baseline(stay, "Stay", delay_free=True))
+    world.register_layout("corner", world.Layout(corner, region=(0.25, 1.0)))
+    yield
+    for registry, before in zip(registries, saved):
+        registry.clear()
+        registry.update(before)
+
+
+def test_a_registered_stage_baseline_and_layout_train_and_evaluate(registered, tmp_path):
+    config = tiny_config()
+    config.stages = "toy"
+    config.toy = ml_collections.ConfigDict(ToyParams().to_config_dict())
+    workdir = str(tmp_path / "train")
+    training.train_and_evaluate(config, workdir)
+    assert checkpoints.trained_stages(workdir) == ["toy"]
+
+    plan = evaluation.default_config()
+    plan.update(
+        policies="stay,gnn_toy",
+        checkpoint=workdir,
+        n_agents="6",
+        scenario="corner",
+        horizon=config.world.horizon,
+        num_sims=2,
+        gif=False,
+    )
+    evaluation.evaluate(plan, str(tmp_path / "eval"), log=lambda *a: None)
+    with open(tmp_path / "eval" / "results.json") as f:
+        results = json.load(f)
+    rows = {r["policy"]: r for r in results["rows"]}
+    assert {(r["policy"], r["scenario"]) for r in rows.values()} == {
+        ("stay", "corner"),
+        ("gnn_toy", "corner"),
+    }
+    assert results["config"]["stages"] == {"gnn_toy": "toy"}
+    # zero weights and staying put are one policy: on the same worlds, the same numbers
+    assert rows["stay"]["discounted_coverage"] == rows["gnn_toy"]["discounted_coverage"]
+    assert rows["stay"]["discounted_coverage_std"] > 0  # two different corner worlds
+    assert policy_names.paper_label("gnn_toy") == "GNN (toy)"
+    assert os.path.exists(os.path.join(workdir, "training_toy.png"))
+
+
+def test_registrations_are_checked_and_the_lists_derive_from_them(registered):
+    assert "toy" in hparams.parse_stages("il,toy")
+    assert "stay" in policy_names.unknown("nope") and "gnn_toy" in policy_names.unknown("nope")
+    assert "corner" in world.layouts_allowed()
+    # the corner's region is a quarter of the square: a quarter of the uniform density fits
+    uniform = world.WorldParams(n_agents=20, density=6.0)
+    with pytest.raises(ValueError, match="in the scenario 'corner'"):
+        uniform.replace(scenario="corner")
+    with pytest.raises(ValueError, match="stage 'toy': registered already"):
+        stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
+    with pytest.raises(ValueError, match="starts from 'nothing'"):
+        stages.register(stages.StageSpec("late", ToyParams, make_toy, "nothing", "late"))
