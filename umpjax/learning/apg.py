@@ -235,4 +235,4 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     )
 
 
-SPEC = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))
+STAGE = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))

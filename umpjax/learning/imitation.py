@@ -220,4 +220,4 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     )
 
 
-SPEC = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))
+STAGE = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))

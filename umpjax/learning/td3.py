@@ -331,4 +331,4 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     return TD3Learner(actor, critic, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
 
 
-SPEC = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))
+STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))
