@@ -7,9 +7,10 @@ import os
 import jax
 import numpy as np
 
-from umpjax import checkpoints, evaluation, pretrained, trained
-from umpjax.rollout import rollout_batch, summarize
-from umpjax.world import WorldParams
+from umpjax.evaluation import evaluation
+from umpjax.policies.rollout import rollout_batch, summarize
+from umpjax.sim.world import WorldParams
+from umpjax.storage import checkpoints, pretrained, trained
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 

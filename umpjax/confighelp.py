@@ -144,13 +144,13 @@ def training_fields() -> list[tuple[str, object, str]]:
     """(qualified name, default, allowed values) of every field of a training config; the
     defaults are configs/il_rl.py's."""
     from configs import il_rl
-    from umpjax import hparams
-    from umpjax.world import WorldParams
+    from umpjax.learning import hparams, stages
+    from umpjax.sim.world import WorldParams
 
     defaults = _flat(il_rl.get_config())
 
     blocks = [("", hparams.RunParams), ("network", hparams.NetworkParams)]
-    blocks += list(hparams.STAGE_PARAMS.items())
+    blocks += [(name, spec.params) for name, spec in stages.REGISTRY.items()]
     rows = []
     for block, params in blocks:
         for field in dataclasses.fields(params):
@@ -167,7 +167,7 @@ def training_fields() -> list[tuple[str, object, str]]:
 
 def evaluation_fields() -> list[tuple[str, object, str]]:
     """(name, default, allowed values) of every field of an evaluation config."""
-    from umpjax import evaluation
+    from umpjax.evaluation import evaluation
 
     default = evaluation.default_config()
 

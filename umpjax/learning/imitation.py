@@ -18,10 +18,12 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import buffer, devices, gnn, policies
-from umpjax.hparams import ILParams, NetworkParams
-from umpjax.rollout import evaluate_actor, unroll
-from umpjax.world import WorldParams, graphs_tuple, observe, reset, sense
+from umpjax.learning import buffer, stages
+from umpjax.learning.hparams import ILParams, NetworkParams
+from umpjax.policies import gnn, policies
+from umpjax.policies.rollout import evaluate_actor, unroll
+from umpjax.runtime import devices
+from umpjax.sim.world import WorldParams, graphs_tuple, observe, reset, sense
 
 
 class ILState(NamedTuple):
@@ -216,3 +218,6 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
     return ImitationLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
     )
+
+
+STAGE = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))

@@ -40,12 +40,14 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from umpjax import devices, gnn, policies
-from umpjax.hparams import APGParams, NetworkParams, parse_densities
-from umpjax.imitation import cosine_schedule, tail_average
-from umpjax.neighbors import squared_distances
-from umpjax.rollout import evaluate_actor
-from umpjax.world import State, WorldParams, graphs_tuple, reset, sense, step
+from umpjax.learning import stages
+from umpjax.learning.hparams import APGParams, NetworkParams, parse_densities
+from umpjax.learning.imitation import cosine_schedule, tail_average
+from umpjax.policies import gnn, policies
+from umpjax.policies.rollout import evaluate_actor
+from umpjax.runtime import devices
+from umpjax.sim.neighbors import squared_distances
+from umpjax.sim.world import State, WorldParams, graphs_tuple, reset, sense, step
 
 # Smooths the distance at 0 (m): sqrt(d² + ε²) keeps its gradient finite on a goal.
 _DISTANCE_EPS = 1e-3
@@ -167,13 +169,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     apg = APGParams.from_config(config.apg)
     if apg.n_agents:
         world = world.replace(n_agents=apg.n_agents)
-    for density in parse_densities("apg.densities", apg.densities):
-        world.replace(density=density)  # each must be sampleable: WorldParams' error
-    if apg.window < 1 or world.horizon % apg.window:
-        raise ValueError(
-            f"apg.window={apg.window!r}: must be a positive divisor of the "
-            f"horizon T={world.horizon}"
-        )
+    apg.check_world(world)
     windows = world.horizon // apg.window
     actor = gnn.actor_from_config(
         NetworkParams.from_config(config.network), world.max_speed, world.horizon
@@ -250,3 +246,6 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     return APGLearner(
         actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
     )
+
+
+STAGE = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))
