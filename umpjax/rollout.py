@@ -93,11 +93,13 @@ def rollout(
     params: WorldParams,
     record_positions: bool = False,
     width: jax.Array | None = None,
+    start: State | None = None,
 ) -> Trajectory:
     """Runs `policy` for T = params.horizon steps from a fresh sample of the world
-    (of side `width` if given, see `world.reset`)."""
+    (of side `width` if given, see `world.reset`); start: that sample, if drawn
+    already."""
     reset_key, act_key = jax.random.split(key)
-    state = reset(reset_key, params, width)
+    state = reset(reset_key, params, width) if start is None else start
 
     def record(memory, state, action, extras, next_state):
         return memory, (
@@ -124,8 +126,16 @@ def rollout_batch(
     record_positions: bool = False,
     width: jax.Array | None = None,
 ) -> Trajectory:
-    """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B."""
-    return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
+    """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B.
+
+    A batch of one samples its start unbatched (the same numbers): under vmap the start
+    sampler's scatters run about 6 times slower, minutes at N = 10⁶."""
+    if keys.shape[0] != 1:
+        return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
+    start = reset(jax.random.split(keys[0])[0], params, width)
+    return jax.vmap(lambda k, s: rollout(policy, k, params, record_positions, width, s))(
+        keys, jax.tree.map(lambda x: x[None], start)
+    )
 
 
 def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Array]:

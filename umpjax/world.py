@@ -22,6 +22,9 @@ from umpjax.neighbors import NEIGHBOR_CELLS, nearest, squared_distances, uses_gr
 _SAMPLING_CANDIDATES = 128
 # Placed points one bucket of the sampler's hashed grid holds (`_place_separated_hashed`).
 _BUCKET_SLOTS = 8
+# Candidates the hashed sampler checks before all of them (at the paper's densities the
+# first is clear about 95 % of the time).
+_FIRST_CANDIDATES = 8
 # Longest rollout accepted (500 times the paper's T = 200): per-step outputs of longer ones
 # fill memory without a word.
 MAX_HORIZON = 100_000
@@ -227,12 +230,17 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
     choices are equal; if a bucket ever overflows, the simulation is sampled again on all
     pairs (a `while_loop` that does not run when none overflows). The slots are two flat
     coordinate arrays: under vmap XLA's CPU gathers and scatters of that shape run about
-    six times faster than on a (buckets, slots, 2) table."""
+    six times faster than on a (buckets, slots, 2) table. A point that finds its bucket
+    full is written to one spare slot past the last bucket (never read): an
+    out-of-bounds write dropped by `mode="drop"` made XLA rewrite the whole table at
+    every point, and so did a table of counts per bucket: O(N²) in all (62 s at N = 64,000
+    against 18 s at 32,000)."""
     n, per_point = candidates.shape[:2]
     size = hash_grid_size(n)
     cell = min_separation * (1 + 1e-3)
     slots = jnp.arange(_BUCKET_SLOTS)
-    empty = size * size * _BUCKET_SLOTS  # one past the last slot: a write there is dropped
+    first_few = min(_FIRST_CANDIDATES, per_point)
+    empty = size * size * _BUCKET_SLOTS  # the spare slot past the last bucket's
 
     def cell_of(points):  # (..., 2) -> (..., 2) int32 cells of the unbounded plane
         return jnp.floor(points / cell).astype(jnp.int32)
@@ -241,34 +249,46 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
         return jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)
 
     def place(i, carry):
-        slot_x, slot_y, counts, points, ok = carry
+        slot_x, slot_y, full, points, ok = carry
         options = candidates[i]  # (C, 2)
-        around = bucket(cell_of(options)[:, None, :] + NEIGHBOR_CELLS[None])  # (C, 9)
-        near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(per_point, -1)
-        dx = options[:, 0:1] - slot_x[near]
-        dy = options[:, 1:2] - slot_y[near]
-        good = jnp.all(dx * dx + dy * dy >= min_separation**2, axis=1)
+
+        def clear(options):  # (c, 2) -> (c,) bool: no placed point closer than s
+            around = bucket(cell_of(options)[:, None, :] + NEIGHBOR_CELLS[None])  # (c, 9)
+            near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(len(options), -1)
+            dx = options[:, 0:1] - slot_x[near]
+            dy = options[:, 1:2] - slot_y[near]
+            return jnp.all(dx * dx + dy * dy >= min_separation**2, axis=1)
+
+        # The first candidates first: where one of them is clear, the first clear one is
+        # the choice of all C; else all C are checked (a loop of at most one iteration,
+        # which under vmap runs only if some simulation needs it).
+        first = clear(options[:first_few])
+        good = jnp.concatenate([first, jnp.zeros(per_point - first_few, bool)])
+        good = jax.lax.while_loop(
+            lambda c: c[0], lambda c: (jnp.array(False), clear(options)), (~jnp.any(first), good)
+        )[1]
         choice = jnp.argmax(good)
         point = options[choice]
         home = bucket(cell_of(point))
-        taken = counts[home]
+        # A bucket fills its slots in order: the points it holds are its finite slots.
+        taken = jnp.sum(jnp.isfinite(slot_x[home * _BUCKET_SLOTS + slots]))
         at = jnp.where(taken < _BUCKET_SLOTS, home * _BUCKET_SLOTS + taken, empty)
         return (
-            slot_x.at[at].set(point[0], mode="drop"),
-            slot_y.at[at].set(point[1], mode="drop"),
-            counts.at[home].add(1),
+            slot_x.at[at].set(point[0], mode="promise_in_bounds"),
+            slot_y.at[at].set(point[1], mode="promise_in_bounds"),
+            full | (taken >= _BUCKET_SLOTS),
             points.at[i].set(point),
             ok & good[choice],
         )
 
     init = (
-        jnp.full(empty, jnp.inf, jnp.float32),
-        jnp.full(empty, jnp.inf, jnp.float32),
-        jnp.zeros(size * size, jnp.int32),
+        jnp.full(empty + 1, jnp.inf, jnp.float32),
+        jnp.full(empty + 1, jnp.inf, jnp.float32),
+        jnp.array(False),
         jnp.zeros((n, 2), jnp.float32),
         jnp.array(True),
     )
-    _, _, counts, points, ok = jax.lax.fori_loop(0, n, place, init)
+    _, _, overflow, points, ok = jax.lax.fori_loop(0, n, place, init)
 
     def again(state):
         # Its trip count is in the carry: XLA would otherwise hoist the loop-invariant
@@ -276,7 +296,7 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
         points, ok = _place_separated_all_pairs(candidates, min_separation, state[2])
         return points, ok, jnp.zeros_like(state[2])
 
-    redo = jnp.where(jnp.max(counts) > _BUCKET_SLOTS, n, 0)
+    redo = jnp.where(overflow, n, 0)
     points, ok, _ = jax.lax.while_loop(lambda s: s[2] > 0, again, (points, ok, redo))
     return points, ok
 
