@@ -53,10 +53,15 @@ test: lint
 test-fast: lint
 	$(PY) -m pytest -q -m "not slow"
 
-# Solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
+# Simulator peers, solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
 # benchmarks/results/.
+# PEERS_PYTHON: an interpreter with the optional extra `peers` (jaxmarl, vmas, lapx), in a
+# venv of its own: `python3 -m venv ../peers-venv && ../peers-venv/bin/pip install
+# torch==2.13.0 -e '.[peers]'`; without them the peers' columns say so in one line.
+PEERS_PYTHON ?= $(PY)
 bench: $(STAMP)
-	$(PY) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
+	$(PY) benchmarks/bench_peers.py --python $(PEERS_PYTHON) --out benchmarks/results/peers.json
+	$(PEERS_PYTHON) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
 	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
 	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
 	$(PY) benchmarks/bench_scaling.py --out benchmarks/results/scaling.json

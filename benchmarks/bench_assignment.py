@@ -55,11 +55,31 @@ def make_scipy(costs):
     return lambda: [linear_sum_assignment(c) for c in costs]
 
 
+def make_lapx(costs):
+    import lap  # lapx, the optional extra `peers`
+
+    return lambda: [lap.lapjv(c, return_cost=False) for c in costs]
+
+
+def make_lapx_batch(costs):
+    import lap
+
+    threads = len(os.sched_getaffinity(0))
+    return lambda: lap.lapjvx_batch(costs, return_cost=False, n_threads=threads)
+
+
 SOLVERS = {
     "auction (cold)": make_auction,
     "optax hungarian": make_hungarian,
     "scipy loop": make_scipy,
+    "lapx loop": make_lapx,
+    "lapx batch": make_lapx_batch,
 }
+try:  # lapx (`pip install -e '.[peers]'`): without it, one line and the other solvers
+    import lap  # noqa: F401
+except ImportError as error:
+    print(f"lapx: not installed ({error}); its columns are left out")
+    del SOLVERS["lapx loop"], SOLVERS["lapx batch"]
 
 
 def bench_solver(make, costs, *, repeats: int, budget_s: float, estimate_ms=None):
@@ -81,16 +101,20 @@ def bench_solver(make, costs, *, repeats: int, budget_s: float, estimate_ms=None
     first = time.perf_counter() - t0
     if first > budget_s:
         return {"ms_per_problem": None, "status": f"skipped (budget: first call {first:.1f} s)"}
-    times = []
+    times, cpu = [], []
     deadline = time.perf_counter() + budget_s
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         run()
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         if time.perf_counter() > deadline:
             break
     ms = 1e3 * float(np.median(times)) / costs.shape[0]
-    return {"ms_per_problem": ms, "status": f"median of {len(times)}"}
+    # On a shared machine the CPU time of this process is the work done; wall time also
+    # counts the waiting for the cores.
+    cpu_ms = 1e3 * float(np.median(cpu)) / costs.shape[0]
+    return {"ms_per_problem": ms, "cpu_ms_per_problem": cpu_ms, "status": f"median of {len(times)}"}
 
 
 WARM = "auction (warm, rollout)"

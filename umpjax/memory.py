@@ -15,12 +15,22 @@ import os
 
 from umpjax.stats import RESAMPLES
 
-PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation
+PAIR_BYTES = 32  # ≈ 8 float32 N × N arrays alive at once per simulation (a training batch)
+# per robot pair of a compiled rollout with N × N arrays (all-pairs sensing, the LSAP
+# expert's and CAPT's auction), on top of `ROBOT_BYTES` per robot: fitted on XLA's
+# numbers of LSAP's compiled evaluation call, 11.0 MB at N = 800 and 31.4 MB at 1600
+# (7.4 bytes a pair, 7.8 KB a robot; XLA fuses most N × N temporaries away).
+ROLLOUT_PAIR_BYTES = 8
 STATE_BYTES = 48  # per robot of a stored state: positions, goals, velocity, actions, reward
 STEP_BYTES = 16  # per simulation and time step kept: coverage, collisions, ...
-# per robot of a rollout without N × N arrays: the GNN's activations (hidden widths up to
-# 256, a few layers alive at once), its delayed taps, the sampling candidates
-ROBOT_BYTES = 64 * 1024
+# per robot of a rollout without N × N arrays (the cell list and a policy without an
+# N × N matrix): the GNN's activations, the cell list's sort and slots, the sampler's 128
+# candidates and hashed table. Fitted on XLA's own numbers: the compiled evaluation call
+# of the shipped GNN (one simulation, T = 200; `memory_analysis()`: arguments + outputs +
+# temporaries) holds 6.7 KB per robot at N = 1000, 4000 and 10⁵ (672 MB); with 20 % headroom.
+# The process adds about 0.5 GB of its own (JAX, the compiled code), counted already in
+# what `available_bytes` reads when the gate runs.
+ROBOT_BYTES = 8 * 1024
 # per simulation of an evaluation, on the host: the bootstrap's resample indices and
 # counts (int64 and float64 per resample), the key, c(t) in a few copies (float32 off the
 # device, float64, pooled), and its per-simulation metrics in results.json (a Python float
@@ -37,16 +47,14 @@ FRAME_STRIDE = 4
 def rollout_bytes(n_agents: int, simulations: int, horizon: int, all_pairs: bool = True) -> int:
     """`simulations` rollouts of N robots over `horizon` steps vmapped in one call.
 
-    all_pairs False: the world's neighbour search is the cell list (N >=
-    `neighbors.CELL_LIST_MIN_N`) and the policy needs no N × N matrix (not LSAP or CAPT):
-    about `ROBOT_BYTES` per robot instead of `PAIR_BYTES` per pair."""
+    `ROBOT_BYTES` per robot, and `ROLLOUT_PAIR_BYTES` per pair unless all_pairs is False
+    and the world's neighbour search is the cell list (N >= `neighbors.CELL_LIST_MIN_N`):
+    a policy without an N × N matrix (not LSAP or CAPT). Within a factor of 2 of XLA's
+    own numbers (tests/test_memory.py)."""
     from umpjax import neighbors
 
-    per_sim = (
-        PAIR_BYTES * n_agents**2
-        if all_pairs or not neighbors.uses_grid(n_agents)
-        else ROBOT_BYTES * n_agents
-    )
+    pairs = all_pairs or not neighbors.uses_grid(n_agents)
+    per_sim = ROBOT_BYTES * n_agents + (ROLLOUT_PAIR_BYTES * n_agents**2 if pairs else 0)
     return simulations * (per_sim + STEP_BYTES * (horizon + 1))
 
 
