@@ -208,8 +208,8 @@ BAD_EVALUATION_FIELDS = [
     (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
     (dict(horizon=100_000_000), "horizon=100000000: must be an integer between 1 and 100000"),
     (
-        dict(n_agents="1000000"),
-        "n_agents=1000000, horizon=10: a compiled call of 2 simulations: needs about",
+        dict(n_agents="10000000"),
+        "n_agents=10000000, horizon=10: a compiled call of 2 simulations: needs about",
     ),
     (
         dict(policies="lsap", n_agents="100000"),
