@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
+from umpjax.evaluation import memory
 from umpjax.learning import apg
 from umpjax.learning.hparams import APGParams
 from umpjax.learning.imitation import make_imitation
@@ -153,3 +154,27 @@ def test_a_density_too_dense_to_sample_is_refused_before_training(tiny_apg):
     config.apg.densities = "1,40"
     with pytest.raises(ValueError, match=r"density=40.0: robots .* cannot be sampled"):
         apg.make_apg(config, world)
+
+
+def test_team_sizes_run_every_size_in_turn_each_epoch(tiny_apg):
+    config, world, actor_params = tiny_apg
+    config = config.copy_and_resolve_references()
+    config.apg.team_sizes = "4,6"
+    learner = apg.make_apg(config, world)
+    state, metrics = learner.train_chunk(learner.init(jax.random.PRNGKey(1), actor_params), 1)
+    windows = world.horizon // config.apg.window
+    assert int(state.actor.step) == 2 * windows  # one Adam step per window of each size
+    assert all(np.all(np.isfinite(v)) for v in metrics.values())
+
+
+@pytest.mark.parametrize("value", ["0,6", "4,4", "a", "2.5"])
+def test_team_sizes_must_be_distinct_positive_integers(value):
+    with pytest.raises(ValueError, match=r"apg.team_sizes=.*: must be '' or distinct positive"):
+        APGParams(team_sizes=value)
+
+
+def test_the_memory_estimate_counts_the_largest_team_size(tiny_apg):
+    _, world, _ = tiny_apg
+    plain, sized = APGParams(), APGParams(team_sizes=f"{world.n_agents},2000")
+    assert sized.sizes(world) == (world.n_agents, 2000)
+    assert memory.stage_bytes(world, sized, 2) > memory.stage_bytes(world, plain, 2)

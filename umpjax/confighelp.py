@@ -99,6 +99,7 @@ MEANINGS = {
     "apg.coverage_cost": "softmin: each goal's distance to the robots; assigned: to its LSAP goal",
     "apg.collision_gamma": "per-step discount of the collision term (1: every step alike)",
     "apg.n_agents": "team size of the APG rollouts (0: the world's)",
+    "apg.team_sizes": "APG rollout team sizes, each in turn every epoch, e.g. 20,50,100",
     "apg.densities": "densities of the APG rollouts, cyclically, e.g. 0.5,1,2,5 ('': the world's)",
     # evaluation
     "policies": "policies evaluated, comma-separated (docs/design.md §6)",

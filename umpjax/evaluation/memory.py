@@ -78,8 +78,12 @@ def evaluation_bytes(n_agents: int, simulations: int, horizon: int, rows: int, g
 def stage_bytes(world, block, eval_sims: int) -> int:
     """One training stage: its replay buffer, an epoch's collected states, and the largest
     of its rollouts (collection, evaluation) and update batches. `block` is a stage's
-    params; fields it lacks (a stage without a buffer) count as 0."""
-    n, horizon = world.n_agents, world.horizon
+    params; fields it lacks (a stage without a buffer) count as 0; a stage whose rollouts
+    have team sizes of their own (`sizes(world)`) counts its largest."""
+    n, horizon = (
+        max(block.sizes(world)) if hasattr(block, "sizes") else world.n_agents,
+        world.horizon,
+    )
     trajectories = getattr(block, "trajectories", 0)
     at_once = getattr(block, "rollout_group", 0) or trajectories
     stored = (getattr(block, "buffer_size", 0) + trajectories * horizon) * n * STATE_BYTES

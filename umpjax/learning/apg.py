@@ -29,10 +29,13 @@ learning rate decaying (cosine) to `learning_rate_final`. The next window starts
 last one ended. The exported policy is the mean of the iterates after each of the last
 `average_epochs` epochs (as in IL: single APG iterates score unevenly from epoch to
 epoch). `train_chunk` scans a chunk of epochs into one compiled call, evaluation included.
+With `apg.team_sizes` (e.g. '20,50,100') an epoch runs its trajectories at each size in
+turn, each size its own scan of windows within the one program.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -167,9 +170,10 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     ValueError in one line; the fields are documented there), `network` sizes the actor,
     `eval_sims` and `eval_seed` set the held-out evaluation after each epoch."""
     apg = APGParams.from_config(config.apg)
-    if apg.n_agents:
-        world = world.replace(n_agents=apg.n_agents)
     apg.check_world(world)
+    if apg.n_agents:
+        world = world.replace(n_agents=apg.n_agents)  # the held-out evaluation's
+    rollout_worlds = [world.replace(n_agents=n) for n in apg.sizes(world)]
     windows = world.horizon // apg.window
     actor = gnn.actor_from_config(
         NetworkParams.from_config(config.network), world.max_speed, world.horizon
@@ -177,7 +181,11 @@ def make_apg(config, world: WorldParams) -> APGLearner:
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(
-            cosine_schedule(apg.learning_rate, apg.learning_rate_final, apg.epochs * windows)
+            cosine_schedule(
+                apg.learning_rate,
+                apg.learning_rate_final,
+                apg.epochs * windows * len(rollout_worlds),
+            )
         ),
     )
     eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
@@ -197,15 +205,14 @@ def make_apg(config, world: WorldParams) -> APGLearner:
             jnp.array(0, jnp.int32),
         )
 
-    cost_and_grad = jax.value_and_grad(
-        lambda params, state, expert: window_cost(
-            actor, params, state, expert, world, apg, apg.window, config.expert_warm_eps_start
-        ),
-        has_aux=True,
-    )
-
-    def update(carry, _):
+    def update(carry, _, world: WorldParams):
         train_state, state, expert = carry
+        cost_and_grad = jax.value_and_grad(
+            lambda params, state, expert: window_cost(
+                actor, params, state, expert, world, apg, apg.window, config.expert_warm_eps_start
+            ),
+            has_aux=True,
+        )
         (cost, (state, expert, terms)), grads = cost_and_grad(train_state.params, state, expert)
         # Gradients through time can blow up (a window's norm reached 490, then inf): such a
         # window is skipped, parameters, optimizer state and step unchanged, and counted.
@@ -221,17 +228,24 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         ), terms
 
     def epoch(state: APGState, _):
-        key, reset_key = jax.random.split(state.key)
-        worlds = start_states(reset_key, world, apg)
-        worlds = devices.split(worlds)  # the windows' simulations split over the devices
-        expert = (
-            jax.vmap(lambda s: policies.lsap_solve(s, None))(worlds)
-            if apg.coverage_cost == "assigned"
-            else None
-        )
-        (train_state, _, _), terms = jax.lax.scan(
-            update, (state.actor, worlds, expert), None, length=windows
-        )
+        key, *reset_keys = jax.random.split(state.key, 1 + len(rollout_worlds))
+        train_state, terms = state.actor, []
+        for rollout_world, reset_key in zip(rollout_worlds, reset_keys):  # each size in turn
+            worlds = start_states(reset_key, rollout_world, apg)
+            worlds = devices.split(worlds)  # the windows' simulations split over the devices
+            expert = (
+                jax.vmap(lambda s: policies.lsap_solve(s, None))(worlds)
+                if apg.coverage_cost == "assigned"
+                else None
+            )
+            (train_state, _, _), size_terms = jax.lax.scan(
+                functools.partial(update, world=rollout_world),
+                (train_state, worlds, expert),
+                None,
+                length=windows,
+            )
+            terms.append(size_terms)
+        terms = jax.tree.map(lambda *t: jnp.concatenate(t), *terms)
         policy_params = tail_average(
             state.policy_params, train_state.params, state.epoch + 1, apg.epochs, apg.average_epochs
         )

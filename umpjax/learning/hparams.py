@@ -316,6 +316,11 @@ class APGParams(Block):
     # epoch is drawn at the b-th of them, cyclically, in one compiled program (only the
     # square's side changes); the held-out evaluation stays at the world's density.
     densities: str = field("", lambda name, value: parse_densities(name, value))
+    # Team sizes of the APG rollouts, comma-separated ('': apg.n_agents, or the world's):
+    # each epoch runs its trajectories at every size in turn, one Adam step per window
+    # (each size its own scan of the epoch's compiled program); the held-out evaluation
+    # stays at apg.n_agents or the world's N.
+    team_sizes: str = field("", lambda name, value: parse_team_sizes(name, value))
 
     def _check_fields(self):
         _require(
@@ -330,8 +335,16 @@ class APGParams(Block):
             f"apg.window={self.window!r}: must be a positive divisor of the horizon "
             f"T={world.horizon}",
         )
-        for density in parse_densities("apg.densities", self.densities):
-            world.replace(density=density)  # each must be sampleable: WorldParams' error
+        for n_agents in self.sizes(world):  # each world must be sampleable: WorldParams' error
+            sized = world.replace(n_agents=n_agents)
+            for density in parse_densities("apg.densities", self.densities):
+                sized.replace(density=density)
+
+    def sizes(self, world) -> tuple[int, ...]:
+        """The team sizes of the training rollouts, in the order an epoch runs them."""
+        return parse_team_sizes("apg.team_sizes", self.team_sizes) or (
+            self.n_agents or world.n_agents,
+        )
 
     def split_batches(self):
         return {"apg.trajectories": self.trajectories}
@@ -383,6 +396,19 @@ def parse_densities(name: str, value) -> tuple[float, ...]:
         f"(e.g. '0.5,1,2')",
     )
     return densities
+
+
+def parse_team_sizes(name: str, value) -> tuple[int, ...]:
+    """The team sizes of a comma-separated string ('20,50,100'): distinct integers >= 1;
+    '' gives ()."""
+    items = [s.strip() for s in str(value).split(",")] if str(value).strip() else []
+    sizes = tuple(int(s) for s in items if s.isdigit())
+    _require(
+        len(sizes) == len(items) and all(n >= 1 for n in sizes) and len(set(sizes)) == len(sizes),
+        f"{name}={value!r}: must be '' or distinct positive integers, comma-separated "
+        f"(e.g. '20,50,100')",
+    )
+    return sizes
 
 
 def parse_stages(value) -> tuple[str, ...]:
