@@ -10,6 +10,7 @@ import re
 import shutil
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -334,8 +335,12 @@ def _meet(processes: list[tuple[int, int]], timeout_s: float = 3) -> list:
     return [results[i] for i in range(len(processes))]
 
 
-def test_processes_that_all_meet_go_on():
-    assert _meet([(3, 0), (3, 2), (3, 1)]) == [None, None, None]
+def test_processes_that_all_meet_go_on_connected():
+    met = _meet([(3, 0), (3, 2), (3, 1)])
+    assert [sorted(connections) for connections in met] == [[1, 2], [0], [0]]  # the lifelines
+    for connections in met:
+        for connection in connections.values():
+            connection.close()
 
 
 def test_process_0_alone_is_one_line_within_the_timeout():
@@ -372,3 +377,95 @@ def test_a_foreign_listener_and_a_port_in_use_are_one_line():
         server.join()
         with pytest.raises(ValueError, match=f"cannot serve on port {port} .*pick a free port"):
             devices.initialize(f"localhost:{port}", 2, 0, 5)
+
+
+def _lifeline(start_timeout_s=None):
+    """Process 0's `devices.Lifelines` to a process 1 (the other end of a socket pair,
+    returned), with what it stops with recorded instead of exiting."""
+    from umpjax.runtime import devices
+
+    ours, theirs = socket.socketpair()
+    stops, stopped = [], threading.Event()
+
+    def on_stop(line):
+        stops.append(line)
+        stopped.set()
+
+    lifelines = devices.Lifelines("coordinator_address=h:1", 2, 0, {1: ours}, on_stop=on_stop)
+    lifelines.start(start_timeout_s)
+    if start_timeout_s is None:
+        lifelines.started()
+    return theirs, stops, stopped
+
+
+@pytest.mark.parametrize(
+    "end, said",
+    [
+        (b"", "process 1 of 2 stopped (its connection to process 0 closed before the run ended"),
+        (b"stopped error: workdir='w': is a file\n", "process 1 of 2 stopped (error: workdir="),
+    ],
+)
+def test_a_process_that_stops_after_the_meeting_stops_the_others_in_one_line(end, said):
+    theirs, stops, stopped = _lifeline()
+    theirs.sendall(end)
+    theirs.close()
+    assert stopped.wait(10)
+    (line,) = stops
+    assert line.startswith(f"error: coordinator_address=h:1: {said}") and "\n" not in line
+    assert line.endswith("stopping process 0 too: run every process's command again to resume")
+
+
+def test_a_process_that_says_bye_is_done_not_dead():
+    theirs, stops, stopped = _lifeline()
+    theirs.sendall(b"bye\n")
+    theirs.close()
+    assert not stopped.wait(0.5) and stops == []
+
+
+def test_a_jax_distributed_start_that_never_ends_is_one_line():
+    theirs, stops, stopped = _lifeline(start_timeout_s=0.2)
+    assert stopped.wait(10)
+    assert stops == [
+        "error: coordinator_address=h:1: jax.distributed did not start the 2 processes within "
+        "0.2 s of their meeting (a process stopped, or the network blocks the port); stopping "
+        "process 0"
+    ]
+    theirs.close()
+
+
+def test_train_py_stops_in_one_line_when_its_peer_dies_after_the_meeting(tmp_path):
+    """Process 1 meets process 0 (train.py), then dies before jax.distributed connects:
+    jaxlib would abort process 0 at its timeout with a C++ stack."""
+    from umpjax.runtime import devices
+
+    port = _free_port()
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            os.path.join(root, "train.py"),
+            "--config=" + os.path.join(root, "tests", "tiny_configs.py"),
+            f"--workdir={tmp_path / 'w'}",
+            f"--coordinator_address=localhost:{port}",
+            "--num_processes=2",
+            "--process_id=0",
+            "--distributed_timeout=30",
+            "--compile_cache=off",
+        ],
+        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        (connection,) = devices.rendezvous("localhost", port, 2, 1, 60).values()
+        connection.close()  # dies without a word
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode == 1, stderr[-2000:]
+    assert stderr.splitlines() == [
+        f"error: coordinator_address=localhost:{port}: process 1 of 2 stopped (its connection "
+        f"to process 0 closed before the run ended: killed or crashed, see its output); "
+        f"stopping process 0 too: run every process's command again to resume"
+    ]

@@ -161,6 +161,7 @@ def run(main) -> None:
     """app.run(main) with one-line errors, the compile cache enabled first; SIGINT and
     SIGTERM stop it between two writes with one line and exit status 128 + the signal
     (130 for Ctrl-C), as a shell reports a process the signal killed."""
+    from umpjax.runtime import devices
     from umpjax.storage import workdirs
 
     def checked(argv):
@@ -170,8 +171,12 @@ def run(main) -> None:
             main(argv)
         except workdirs.Interrupted as interrupt:
             print(interrupt, file=sys.stderr, flush=True)
+            devices.stopping(str(interrupt), 128 + interrupt.signum)  # the others stop too
             sys.exit(128 + interrupt.signum)
         except ERRORS as error:
-            sys.exit(f"error: {_last_line(error)}")
+            line = f"error: {_last_line(error)}"
+            print(line, file=sys.stderr, flush=True)
+            devices.stopping(line, 1)
+            sys.exit(1)
 
     app.run(checked, flags_parser=parse_flags)
