@@ -74,6 +74,47 @@ def test_sigint_during_a_save_finishes_the_step_and_stops_in_one_line(interrupte
     assert _leftovers(workdir) == []
 
 
+@pytest.fixture
+def own_compile_cache(tmp_path):
+    """The persistent compile cache in `tmp_path` while the test runs."""
+    from jax._src import compilation_cache
+
+    previous = jax.config.jax_compilation_cache_dir
+    assert cli.enable_compile_cache(str(tmp_path)) == str(tmp_path)
+    yield tmp_path
+    jax.config.update("jax_compilation_cache_dir", previous)
+    compilation_cache.reset_cache()
+
+
+def test_a_swapped_compile_cache_entry_is_skipped_with_a_warning(own_compile_cache, capsys):
+    x = np.arange(3.0, dtype=np.float32)
+
+    def compiled(fn):  # a new jit: compiled again, or loaded from the disk cache
+        result = jax.jit(fn)(x)
+        return result, set(os.listdir(own_compile_cache))
+
+    _, first = compiled(lambda x: x + 1.0)
+    (plus_one,) = first
+    for other in (lambda x: x * 2.0, lambda x: (x.sum(), x[:2])):  # same outputs, others
+        _, files = compiled(other)
+        (swapped,) = files - first
+        shutil.copy(own_compile_cache / swapped, own_compile_cache / plus_one)
+        result, _ = compiled(lambda x: x + 1.0)
+        np.testing.assert_array_equal(result, x + 1.0)  # JAX alone: x * 2, or AssertionError
+        assert capsys.readouterr().err == (
+            f"warning: compile cache entry {own_compile_cache / plus_one}: holds the program "
+            f"filed under {swapped.removesuffix('-umpjax-cache')} (a swapped or copied "
+            f"entry); removed, compiling the program again\n"
+        )
+        np.testing.assert_array_equal(compiled(lambda x: x + 1.0)[0], x + 1.0)  # filed again
+        assert capsys.readouterr().err == ""
+        os.remove(own_compile_cache / swapped)
+    with open(own_compile_cache / plus_one, "r+b") as f:
+        f.truncate(100)
+    np.testing.assert_array_equal(compiled(lambda x: x + 1.0)[0], x + 1.0)
+    assert "is damaged or not an entry of umpjax; removed" in capsys.readouterr().err
+
+
 def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
     def main(argv):
         os.kill(os.getpid(), signal.SIGINT)

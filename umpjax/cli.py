@@ -6,6 +6,8 @@ compilation cache, on by default (docs/design.md §17).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 import re
 import sys
@@ -13,6 +15,10 @@ import tempfile
 
 import jax
 from absl import app, flags
+
+# jax has no public hook for its cache: `CheckedCache` wraps the one it opens.
+from jax._src import compilation_cache as jax_cache, lru_cache
+from jax._src.compilation_cache_interface import CacheInterface
 from ml_collections import config_flags
 
 # The compile cache's directory comes from --compile_cache, else from this variable, else
@@ -63,7 +69,69 @@ def enable_compile_cache(path: str) -> str | None:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    jax_cache.get_file_cache = _checked_file_cache
+    jax_cache.reset_cache()  # the next compile opens `path`, checked
     return path
+
+
+class CheckedCache(CacheInterface):
+    """JAX's persistent compilation cache with every entry checked before JAX loads it.
+
+    JAX files an executable under a hash of its program, shapes, compile options and
+    versions (`<key>-cache`), and loads whatever file bears the name: a valid entry of
+    another program put in its place (copied, swapped, restored from elsewhere) runs as
+    that program: a wrong answer, or an AssertionError deep in JAX where its outputs
+    differ. Here an entry is `<key>-umpjax-cache` and starts with a line naming its key
+    and the SHA-256 of the rest; one whose line does not match (another key's, truncated,
+    not ours) is removed with one warning line on stderr, and the program compiles as on
+    a miss and is filed again. JAX's own entries, of other programs or of umpjax before
+    the check, are not read."""
+
+    SUFFIX = "-umpjax"
+    MAGIC = b"umpjax-compile-cache-entry"
+
+    def __init__(self, base: CacheInterface):
+        self._base = base
+        self._path = base._path
+
+    def _header(self, key: str, value: bytes) -> bytes:
+        return b"%s %s %s" % (self.MAGIC, key.encode(), hashlib.sha256(value).hexdigest().encode())
+
+    def get(self, key: str) -> bytes | None:
+        stored = self._base.get(key + self.SUFFIX)
+        if stored is None:
+            return None
+        header, _, value = stored.partition(b"\n")
+        if header == self._header(key, value):
+            return value
+        words = header.split()
+        filed = words[1].decode(errors="replace") if len(words) == 3 else None
+        why = (
+            f"holds the program filed under {filed} (a swapped or copied entry)"
+            if words[:1] == [self.MAGIC] and filed not in (None, key)
+            else "is damaged or not an entry of umpjax"
+        )
+        path = os.path.join(str(self._path), f"{key}{self.SUFFIX}{lru_cache._CACHE_SUFFIX}")
+        print(
+            f"warning: compile cache entry {path}: {why}; removed, compiling the program again",
+            file=sys.stderr,
+            flush=True,
+        )
+        with contextlib.suppress(OSError):
+            os.remove(path)
+        return None
+
+    def put(self, key: str, value: bytes) -> None:
+        self._base.put(key + self.SUFFIX, self._header(key, value) + b"\n" + value)
+
+
+_jax_file_cache = jax_cache.get_file_cache
+
+
+def _checked_file_cache(path: str):
+    """jax's `get_file_cache`, its cache wrapped in a `CheckedCache`."""
+    found = _jax_file_cache(path)
+    return None if found is None else (CheckedCache(found[0]), found[1])
 
 
 flags.DEFINE_string(
