@@ -161,6 +161,53 @@ def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_pa
     assert os.listdir(tmp_path) == ["results.json"]
 
 
+def test_a_gif_that_fails_while_drawn_leaves_the_earlier_one_whole(tmp_path, monkeypatch):
+    from matplotlib.animation import PillowWriter
+
+    from umpjax.reporting import plots
+
+    positions = np.linspace([[1.0, 1.0], [3.0, 1.0]], [[3.0, 3.0], [1.0, 3.0]], 13)  # (13, 2, 2)
+    path = str(tmp_path / "rollout_x.gif")
+    draw = (positions, positions[-1], 0.1, 0.3, 4.0, 1, path)
+    plots.animate_rollout(*draw)
+    before = open(path, "rb").read()
+    grab_frame, frames = PillowWriter.grab_frame, []
+
+    def full_at_the_second_frame(self, **kwargs):
+        frames.append(1)
+        if len(frames) == 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        grab_frame(self, **kwargs)
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", full_at_the_second_frame)
+    with pytest.raises(OSError, match="No space left on device"):
+        plots.animate_rollout(*draw)
+    assert open(path, "rb").read() == before  # not a GIF of the one frame drawn
+    assert os.listdir(tmp_path) == ["rollout_x.gif"]
+
+
+# The one atomic write (`workdirs.staged`): no other module moves files into place or makes
+# temporaries of its own; `reporting.set_aside` renames a damaged file, it writes none.
+_MOVES = re.compile(
+    r"\b(os\.replace|os\.rename|shutil\.move|tempfile\.mkdtemp|tempfile\.mkstemp)\("
+)
+_MOVES_ALLOWED = {
+    "umpjax/storage/workdirs.py": ["tempfile.mkdtemp", "os.replace"],  # staged
+    "umpjax/reporting/reporting.py": ["os.replace"],  # set_aside
+}
+
+
+def test_files_are_moved_into_place_by_the_one_atomic_write_only():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    found = {}
+    for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
+        with open(path, encoding="utf-8") as f:
+            calls = _MOVES.findall(f.read())
+        if calls:
+            found[os.path.relpath(path, root).replace(os.sep, "/")] = calls
+    assert found == _MOVES_ALLOWED, "write through workdirs.staged"
+
+
 @pytest.fixture(scope="module")
 def exported(interrupted_run, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("exports") / "out")

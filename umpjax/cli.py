@@ -21,6 +21,8 @@ from jax._src import compilation_cache as jax_cache, lru_cache
 from jax._src.compilation_cache_interface import CacheInterface
 from ml_collections import config_flags
 
+from umpjax.storage import workdirs
+
 # The compile cache's directory comes from --compile_cache, else from this variable, else
 # the user's cache directory; one of OFF disables it.
 COMPILE_CACHE_ENV = "UMPJAX_COMPILE_CACHE"
@@ -70,7 +72,8 @@ def enable_compile_cache(path: str) -> str | None:
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     jax_cache.get_file_cache = _checked_file_cache
-    jax_cache.reset_cache()  # the next compile opens `path`, checked
+    if jax_cache._cache is not None:  # opened already (by an earlier compile): reopen
+        jax_cache.reset_cache()  # the next compile opens `path`, checked
     return path
 
 
@@ -94,6 +97,9 @@ class CheckedCache(CacheInterface):
         self._base = base
         self._path = base._path
 
+    def _file(self, key: str) -> str:
+        return os.path.join(str(self._path), f"{key}{self.SUFFIX}{lru_cache._CACHE_SUFFIX}")
+
     def _header(self, key: str, value: bytes) -> bytes:
         return b"%s %s %s" % (self.MAGIC, key.encode(), hashlib.sha256(value).hexdigest().encode())
 
@@ -111,7 +117,7 @@ class CheckedCache(CacheInterface):
             if words[:1] == [self.MAGIC] and filed not in (None, key)
             else "is damaged or not an entry of umpjax"
         )
-        path = os.path.join(str(self._path), f"{key}{self.SUFFIX}{lru_cache._CACHE_SUFFIX}")
+        path = self._file(key)
         print(
             f"warning: compile cache entry {path}: {why}; removed, compiling the program again",
             file=sys.stderr,
@@ -122,7 +128,14 @@ class CheckedCache(CacheInterface):
         return None
 
     def put(self, key: str, value: bytes) -> None:
-        self._base.put(key + self.SUFFIX, self._header(key, value) + b"\n" + value)
+        entry = self._header(key, value) + b"\n" + value
+        if getattr(self._base, "eviction_enabled", True):  # jax's size bookkeeping
+            self._base.put(key + self.SUFFIX, entry)
+            return
+        path = self._file(key)
+        if not os.path.exists(path):  # whole or absent: another process may read it now
+            with workdirs.atomic_write(path, "wb") as f:
+                f.write(entry)
 
 
 _jax_file_cache = jax_cache.get_file_cache
@@ -230,7 +243,6 @@ def run(main) -> None:
     SIGTERM stop it between two writes with one line and exit status 128 + the signal
     (130 for Ctrl-C), as a shell reports a process the signal killed."""
     from umpjax.runtime import devices
-    from umpjax.storage import workdirs
 
     def checked(argv):
         workdirs.handle_interrupts()

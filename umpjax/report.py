@@ -25,7 +25,7 @@ from umpjax.evaluation import evaluation
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
-from umpjax.storage import checkpoints
+from umpjax.storage import checkpoints, workdirs
 
 flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
 flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
@@ -169,7 +169,9 @@ def write_report(
     for stage in stages:
         src = os.path.join(workdir, f"training_{stage}.png")
         if os.path.exists(src):
-            curves.append(shutil.copy(src, os.path.join(out, f"training_{stage}.png")))
+            with workdirs.staged(out) as staging:  # copied whole, or not at all
+                shutil.copy(src, staging)
+            curves.append(os.path.join(out, f"training_{stage}.png"))
 
     def read(*parts):
         with open(os.path.join(out, *parts)) as f:
@@ -242,7 +244,7 @@ def write_report(
         *(["## Animations\n", *animations] if animations else []),
     ]
     path = os.path.join(out, "report.md")
-    with open(path, "w") as f:
+    with workdirs.atomic_write(path) as f:
         f.write("\n".join(sections))
     log(f"wrote {path}")
     return path

@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from umpjax.policies import policy_names
+from umpjax.storage import workdirs
 
 # (mean (T+1,), std (T+1,), 95 % interval of the mean (2, T+1)) of c(t) over simulations
 Curve = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -98,9 +99,10 @@ def _figure(width: float, height: float, layout: str | None = None) -> Figure:
 
 
 def save_figure(fig: Figure, path: str, dpi: int = 120) -> str:
-    """Writes `fig` to `path` (its folder created if missing); returns `path`."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    """Writes `fig` to `path` (its folder created if missing), atomically
+    (`workdirs.staged`); returns `path`."""
+    with workdirs.staged(os.path.dirname(os.path.abspath(path))) as staging:
+        fig.savefig(os.path.join(staging, os.path.basename(path)), dpi=dpi, bbox_inches="tight")
     return path
 
 
@@ -539,8 +541,12 @@ def animate_rollout(
     ax.add_collection(robots)
 
     writer = PillowWriter(fps=fps)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with writer.saving(fig, path, dpi):
+    # Drawn beside `path` and moved there whole: a failure or an interrupt while the frames
+    # are drawn or written leaves no truncated GIF (and an earlier one as it was).
+    with (
+        workdirs.staged(os.path.dirname(os.path.abspath(path))) as staging,
+        writer.saving(fig, os.path.join(staging, os.path.basename(path)), dpi),
+    ):
         for t in frames:
             x = positions[t]
             colliding = _within(x, x, 2 * radius, same=True)

@@ -13,12 +13,9 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import glob
 import json
 import math
 import os
-import shutil
-import tempfile
 import time
 import zipfile
 from collections.abc import Sequence
@@ -27,6 +24,7 @@ import numpy as np
 
 from umpjax.reporting import plots, stats
 from umpjax.sim.world import WorldParams
+from umpjax.storage import workdirs
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
 PAPER_TABLE1 = {
@@ -568,10 +566,9 @@ def write_gif(
 # --------------------------------------------------------------------------- files
 
 RESULTS, CURVES = "results.json", "coverage.npz"
-_STAGING = ".staging-"
-# What a killed run may leave: the folder of an unfinished `transaction`, and the
-# temporaries of older versions (results.json.tmp<pid>, coverage.npz.tmp).
-_TEMPORARIES = (_STAGING + "*", RESULTS + ".tmp*", CURVES + ".tmp*")
+# What a killed run of an older version may leave besides `workdirs.clean_temporaries`'
+# own: coverage.npz.tmp.
+_TEMPORARIES = (RESULTS + ".tmp*", CURVES + ".tmp*")
 # The fields of every row that the tables and figures read (older rows may lack the
 # axes, `per_simulation` and the paired fields, docs/design.md §14).
 REQUIRED_FIELDS = (
@@ -598,17 +595,13 @@ class DamagedError(ValueError):
 @contextlib.contextmanager
 def transaction(workdir: str, what: str):
     """A folder for the files of one commit, which replace `workdir`'s together when the
-    block ends (results.json last, so that whoever reads it finds its coverage.npz). If
-    the block fails (a full disk), nothing in `workdir` changes, the folder is removed,
-    and an OSError becomes one line naming `what` and the workdir."""
+    block ends (`workdirs.staged`: uninterrupted, results.json last, so that whoever reads
+    it finds its coverage.npz). If the block fails (a full disk), nothing in `workdir`
+    changes, the folder is removed, and an OSError becomes one line naming `what` and the
+    workdir."""
     try:
-        staging = tempfile.mkdtemp(prefix=_STAGING, dir=workdir)
-        try:
+        with workdirs.staged(workdir, last=(RESULTS,)) as staging:
             yield staging
-            for name in sorted(os.listdir(staging), key=lambda name: name == RESULTS):
-                os.replace(os.path.join(staging, name), os.path.join(workdir, name))
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
     except OSError as error:
         raise OSError(
             error.errno,
@@ -618,17 +611,10 @@ def transaction(workdir: str, what: str):
 
 
 def clean_temporaries(workdir: str) -> list[str]:
-    """Removes what killed runs left in `workdir` (call it holding the workdir's lock);
-    returns the paths removed."""
-    removed = []
-    for pattern in _TEMPORARIES:
-        for path in sorted(glob.glob(os.path.join(glob.escape(workdir), pattern))):
-            if os.path.isdir(path):
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                os.remove(path)
-            removed.append(path)
-    return removed
+    """Removes what killed runs left in `workdir` (call it holding the workdir's lock):
+    `workdirs.clean_temporaries`, and the temporaries of older versions; returns the paths
+    removed."""
+    return workdirs.clean_temporaries(workdir, _TEMPORARIES)
 
 
 def set_aside(workdir: str) -> list[str]:

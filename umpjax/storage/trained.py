@@ -18,7 +18,7 @@ from umpjax.learning import hparams, stages
 from umpjax.policies import gnn
 from umpjax.policies.policies import Policy, delayed
 from umpjax.runtime.finite import nonfinite_leaves
-from umpjax.storage import checkpoints
+from umpjax.storage import checkpoints, workdirs
 
 
 def load_actor_params(workdir: str, stage: str | None = None):
@@ -91,9 +91,10 @@ def export_policies(workdir: str, out: str) -> list[str]:
         raise ValueError(
             f"out={out!r}: is inside {inside}, a workdir's own checkpoints; export elsewhere"
         )
-    tmp = out.rstrip("/") + ".export-tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+    out = os.path.abspath(out)
+    # Written whole beside `out`, then moved there (`workdirs.staged`).
+    with workdirs.staged(os.path.dirname(out)) as staging:
+        tmp = os.path.join(staging, os.path.basename(out))
         os.makedirs(tmp)
         shutil.copy(os.path.join(workdir, "config.json"), tmp)
         for stage in exported:
@@ -103,10 +104,6 @@ def export_policies(workdir: str, out: str) -> list[str]:
                 if os.path.exists(os.path.join(workdir, extra)):
                     os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
                     shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return exported
 
 

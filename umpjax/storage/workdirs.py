@@ -3,8 +3,13 @@ names the owner's pid, for the duration of a training or evaluation run.
 
 A second run on a locked workdir is refused in one line naming the owner; a lock whose
 owner is no longer running (a killed run) is stale, and is taken over with a warning.
-Every file a run writes goes through `atomic_write` (JSON through `write_json_atomic`), so
-a reader never sees half a file and a failed write (a full disk) leaves no temporary.
+
+Every file or folder a run writes goes through `staged`, the one atomic write: it is
+written into a temporary folder beside its target and moved into place when it is whole
+(`atomic_write` for one file opened for writing, `write_json_atomic` for JSON; the
+evaluation's files of one commit, a figure, a GIF, an exported policy's folder). A reader
+never sees half a file, a failed write (a full disk) leaves the target as it was and no
+temporary, and what a killed run left (`clean_temporaries`) is removed by the next run.
 
 SIGINT and SIGTERM (`handle_interrupts`, which the command lines install) raise
 `Interrupted` between two writes, never inside an `uninterrupted` block (an
@@ -15,10 +20,14 @@ resumes.
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
+import shutil
 import signal
 import sys
+import tempfile
+from collections.abc import Iterator, Sequence
 
 LOCK = ".lock"
 
@@ -141,23 +150,75 @@ def lock(workdir: str, hold: bool = True):
         os.remove(path)
 
 
+STAGING = ".staging-"  # the prefix of `staged`'s temporary folders
+
+
+@contextlib.contextmanager
+def staged(folder: str, last: Sequence[str] = ()) -> Iterator[str]:
+    """The one atomic write: yields a new temporary folder inside `folder` (created if
+    missing), for the block to write files or folders into; when the block ends, each
+    replaces the entry of the same name in `folder` (`os.replace`, atomic on one
+    filesystem), uninterrupted, the names in `last` last in that order (results.json after
+    its coverage.npz). If the block (or the disk) fails, or an interrupt arrives while it
+    writes, `folder` is left as it was. The temporary folder is always removed; one that a
+    killed run left behind, `clean_temporaries` removes."""
+    os.makedirs(folder, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=STAGING, dir=folder)
+    try:
+        yield staging
+        with uninterrupted():
+            names = sorted(
+                os.listdir(staging),
+                key=lambda name: (name in last, name in last and last.index(name)),
+            )
+            for name in names:
+                os.replace(os.path.join(staging, name), os.path.join(folder, name))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def atomic_write(path: str, mode: str = "w", **kwargs):
-    """`open(path, mode)` for writing, atomically: the block writes a temporary beside
-    `path` that replaces it when the block ends, uninterrupted; if the block (or the disk)
-    fails, `path` is left as it was and the temporary is removed."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with uninterrupted():
-        try:
-            with open(tmp, mode, **kwargs) as f:
-                yield f
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.remove(tmp)
-            raise
+    """`open(path, mode)` for writing, atomically (`staged`): the file replaces `path` when
+    the block ends; if the block (or the disk) fails, `path` is left as it was."""
+    with staged(os.path.dirname(os.path.abspath(path))) as staging:
+        with open(os.path.join(staging, os.path.basename(path)), mode, **kwargs) as f:
+            yield f
 
 
 def write_json_atomic(path: str, data) -> None:
     with atomic_write(path) as f:
         json.dump(data, f, indent=1)
+
+
+# What killed runs of earlier versions left: atomic_write's `<name>.tmp<pid>`.
+_OLD_TEMPORARIES = ("*.tmp[0-9]*",)
+
+
+def clean_temporaries(workdir: str, patterns: Sequence[str] = ()) -> list[str]:
+    """Removes what killed runs left under `workdir` (call it holding the workdir's lock):
+    the folders of unfinished `staged` writes, the temporaries of earlier versions, and
+    what matches the extra glob `patterns` in `workdir` itself; returns the paths removed.
+    Not looked into: `checkpoints/` (orbax's own temporaries are orbax's) and a folder
+    locked by another run (an evaluation workdir inside a training's)."""
+    found = set()
+    for root, folders, _ in os.walk(workdir):
+        found |= {os.path.join(root, name) for name in folders if name.startswith(STAGING)}
+        folders[:] = [
+            name
+            for name in folders
+            if not name.startswith(STAGING)
+            and name != "checkpoints"
+            and not os.path.exists(os.path.join(root, name, LOCK))
+        ]
+        for pattern in _OLD_TEMPORARIES:
+            found |= set(glob.glob(os.path.join(glob.escape(root), pattern)))
+    for pattern in patterns:
+        found |= set(glob.glob(os.path.join(glob.escape(workdir), pattern)))
+    for path in sorted(found):
+        if os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
+    return sorted(found)
