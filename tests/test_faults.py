@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from orbax.checkpoint._src.handlers import json_checkpoint_handler
+from PIL import Image
 
 from tiny_configs import tiny_config
 from umpjax import cli, training
@@ -130,6 +131,56 @@ def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
             signal.signal(s, handler)
     assert done.value.code == 130
     assert capsys.readouterr().err == "interrupted; the same command resumes\n"
+
+
+def test_sigterm_during_a_stage_s_final_logging_stops_in_one_line_and_resumes(
+    interrupted_run, tmp_path, monkeypatch, capsys
+):
+    """The run of `interrupted_run` stopped after its last checkpoint, before the stage's
+    final logging: rerun, it logs the stage's end; interrupted there again (SIGTERM while
+    the GIF is drawn), it stops in one line with nothing half-written, and the same
+    command then finishes it."""
+    from matplotlib.animation import PillowWriter
+
+    workdir = str(tmp_path / "w")
+    shutil.copytree(interrupted_run[0], workdir)
+    os.makedirs(os.path.join(workdir, "logs", ".staging-killed"))  # a killed run's
+    csv_before = open(os.path.join(workdir, "logs", "il.csv")).read()
+    grab_frame, frames = PillowWriter.grab_frame, []
+
+    def grab_then_signal(self, **kwargs):
+        frames.append(1)
+        if len(frames) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        grab_frame(self, **kwargs)
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", grab_then_signal)
+    config = tiny_config()
+    config.stages = "il"
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    workdirs.handle_interrupts()
+    try:
+        with pytest.raises(workdirs.Interrupted) as interrupt:
+            training.train_and_evaluate(config, workdir)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    monkeypatch.undo()
+    assert str(interrupt.value) == "interrupted at il epoch 2; the same command resumes"
+    assert interrupt.value.signum == signal.SIGTERM
+    gif = os.path.join(workdir, "logs", "il", "rollout_il.gif")
+    assert not os.path.exists(gif) and not os.path.exists(os.path.join(workdir, "training_il.png"))
+    assert _leftovers(workdir) == [] and not glob.glob(f"{workdir}/**/.staging-*", recursive=True)
+    out = capsys.readouterr().out
+    assert f"removed {workdir}/logs/.staging-killed, left by a run that was killed" in out
+    assert "[il] complete (2/2 epochs); logging its end" in out
+
+    training.train_and_evaluate(config, workdir)  # the same command
+    assert "[il] complete (2/2 epochs); logging its end" in capsys.readouterr().out
+    assert os.path.exists(os.path.join(workdir, "training_il.png"))
+    assert Image.open(gif).n_frames > 2  # every frame
+    assert checkpoints.manager(workdir, "il").all_steps() == [1, 2]
+    assert open(os.path.join(workdir, "logs", "il.csv")).read() == csv_before
 
 
 def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_steps(tmp_path, monkeypatch):

@@ -125,10 +125,11 @@ def _log_stage_end(
 
     `simulate` is `_stage_rollout`'s; `policy_params` are on the host (one seed's): the
     rollout runs on this process's default device alone, so process 0 logs without the
-    other processes."""
+    other processes. Each file is written atomically, and `training_<stage>.png` last: it
+    marks the stage's logging done (`_stage_logged`), so a run interrupted here writes it
+    all again when resumed."""
     epoch = history[-1]["epoch"]
     figure = plots.training_curves_figure(csv_path)
-    plots.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
     writer.add_figure("training_curves", figure, epoch, close=False)
     trajectory = jax.device_get(simulate(policy_params, jax.random.PRNGKey(config.eval_seed)))
     path = reporting.write_gif(stage, world, trajectory.positions, trajectory.goals, writer.logdir)
@@ -146,6 +147,13 @@ def _log_stage_end(
         name="hparams",
         global_step=epoch,
     )
+    writer.flush()
+    plots.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
+
+
+def _stage_logged(workdir: str, stage: str) -> bool:
+    """Whether the end of `stage` was logged in `workdir` (`_log_stage_end` ran to its end)."""
+    return os.path.exists(os.path.join(workdir, f"training_{stage}.png"))
 
 
 def _divergence(stage: str, epoch: int, metrics: dict, state) -> str | None:
@@ -253,7 +261,10 @@ def run_stage(
         if write and history:  # a run killed between a checkpoint and its CSV row loses no row
             _write_csv(path, history)
     epoch = int(np.min(state.epoch))
-    if epoch >= total:
+    # A stage interrupted (or failed) in its final logging is complete but not logged: the
+    # logging runs again (process 0's).
+    unlogged = [d for d in dirs if not _stage_logged(d, stage)] if write else []
+    if epoch >= total and not unlogged:
         _print(f"[{stage}] already complete ({epoch}/{total} epochs)", flush=True)
         return state.policy_params
 
@@ -272,7 +283,9 @@ def run_stage(
         chunk = config.epochs_per_chunk
         started, done_here = time.time(), 0
         label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
-        with progress.Bar(f"[{label}]", total, epoch, "epochs", enabled=write) as bar:
+        with progress.Bar(
+            f"[{label}]", total, epoch, "epochs", enabled=write and epoch < total
+        ) as bar:
             while epoch < total:
                 epochs = min(chunk, total - epoch)
                 state, metrics = train_chunk(state, epochs)
@@ -329,7 +342,10 @@ def run_stage(
                     status=shown,
                 )
         _print(
-            f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}",
+            f"[{stage}] finished {done_here} epochs in {_format_duration(time.time() - started)}"
+            if done_here
+            else f"[{stage}] complete ({epoch}/{total} epochs); logging its end, which an "
+            f"interrupted or failed run left undone",
             flush=True,
         )
         # The exported policies, to the host on process 0: each seed's GIF rollout runs there alone.
@@ -338,6 +354,8 @@ def run_stage(
         for i, (s, d, csv_path, history, writer) in enumerate(
             zip(index, dirs, csv_paths, histories, writers)
         ):
+            if not done_here and d not in unlogged:  # a seed whose end was logged already
+                continue
             _log_stage_end(
                 writer,
                 seed_configs[i],
@@ -431,6 +449,9 @@ def train_and_evaluate(
     memory.check(seeds * per_seed, f"num_seeds={seeds}", "num_seeds")
     with workdirs.lock(workdir, hold=devices.is_writer()):
         _check_owned_config(workdir, params, allow_config_change)
+        if devices.is_writer():  # the lock is ours: nobody writes these
+            for path in workdirs.clean_temporaries(workdir):
+                _print(f"removed {path}, left by a run that was killed", flush=True)
         dirs = checkpoints.seed_workdirs(workdir, config)
         if devices.is_writer():
             checkpoints.write_config(workdir, config)
