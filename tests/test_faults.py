@@ -259,6 +259,27 @@ def test_files_are_moved_into_place_by_the_one_atomic_write_only():
     assert found == _MOVES_ALLOWED, "write through workdirs.staged"
 
 
+def test_lock_owner_names_a_running_owner_only(tmp_path):
+    with open("/proc/sys/kernel/pid_max") as f:
+        gone = int(f.read()) + 1  # no process has it
+    assert workdirs.lock_owner(str(tmp_path)) is None  # no lock
+    for text, owner in ((f"{os.getpid()}\n", os.getpid()), (f"{gone}\n", None), ("x", None)):
+        (tmp_path / workdirs.LOCK).write_text(text)
+        assert workdirs.lock_owner(str(tmp_path)) == owner
+    with workdirs.lock(str(tmp_path / "held")):
+        assert workdirs.lock_owner(str(tmp_path / "held")) == os.getpid()
+
+
+def test_no_module_uses_the_private_functions_of_another():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    private = re.compile(r"\b(workdirs|checkpoints|trained|devices|reporting)\._[a-z]\w*")
+    found = []
+    for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
+        with open(path, encoding="utf-8") as f:
+            found += [f"{os.path.relpath(path, root)}: {m[0]}" for m in private.finditer(f.read())]
+    assert found == []
+
+
 @pytest.fixture(scope="module")
 def exported(interrupted_run, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("exports") / "out")

@@ -404,8 +404,8 @@ def load_learned(plan: Plan, log=None) -> dict:
         }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
-    owner = workdirs._owner(os.path.join(plan.checkpoint, workdirs.LOCK)) if learned else None
-    training = owner is not None and workdirs._running(owner)
+    owner = workdirs.lock_owner(plan.checkpoint) if learned else None
+    training = owner is not None
     for name, seeds in learned.items() if log else ():
         log(
             f"{name}: {plan.stages[name]} epoch "

@@ -2,7 +2,8 @@
 names the owner's pid, for the duration of a training or evaluation run.
 
 A second run on a locked workdir is refused in one line naming the owner; a lock whose
-owner is no longer running (a killed run) is stale, and is taken over with a warning.
+owner is no longer running (a killed run) is stale, and is taken over with a warning
+(`lock_owner` says who holds a workdir now).
 
 Every file or folder a run writes goes through `staged`, the one atomic write: it is
 written into a temporary folder beside its target and moved into place when it is whole
@@ -95,6 +96,13 @@ def _owner(path: str) -> int | None:
             return int(f.read().split()[0])
     except (OSError, ValueError, IndexError):
         return None
+
+
+def lock_owner(workdir: str) -> int | None:
+    """The pid of the running process that holds `workdir`'s lock (a training or an
+    evaluation writing there now), or None: no lock, or a stale one of a killed run."""
+    owner = _owner(os.path.join(workdir, LOCK))
+    return owner if owner is not None and _running(owner) else None
 
 
 def _running(pid: int) -> bool:
