@@ -26,8 +26,9 @@ def _help(text: str, names) -> None:
 def _one_process(argv) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {' '.join(argv[1:])}")
+    # orbax logs every file it reads and writes at INFO, jax.distributed its start
+    logging.set_verbosity(logging.ERROR)
     cli.initialize_distributed()  # several processes: one run (docs/design.md §19)
-    logging.set_verbosity(logging.ERROR)  # orbax logs every file it reads and writes at INFO
 
 
 def train() -> None:
