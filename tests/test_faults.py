@@ -10,6 +10,7 @@ import re
 import shutil
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -19,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from orbax.checkpoint._src.handlers import json_checkpoint_handler
+from PIL import Image
 
 from tiny_configs import tiny_config
 from umpjax import cli, training
@@ -73,6 +75,47 @@ def test_sigint_during_a_save_finishes_the_step_and_stops_in_one_line(interrupte
     assert _leftovers(workdir) == []
 
 
+@pytest.fixture
+def own_compile_cache(tmp_path):
+    """The persistent compile cache in `tmp_path` while the test runs."""
+    from jax._src import compilation_cache
+
+    previous = jax.config.jax_compilation_cache_dir
+    assert cli.enable_compile_cache(str(tmp_path)) == str(tmp_path)
+    yield tmp_path
+    jax.config.update("jax_compilation_cache_dir", previous)
+    compilation_cache.reset_cache()
+
+
+def test_a_swapped_compile_cache_entry_is_skipped_with_a_warning(own_compile_cache, capsys):
+    x = np.arange(3.0, dtype=np.float32)
+
+    def compiled(fn):  # a new jit: compiled again, or loaded from the disk cache
+        result = jax.jit(fn)(x)
+        return result, set(os.listdir(own_compile_cache))
+
+    _, first = compiled(lambda x: x + 1.0)
+    (plus_one,) = first
+    for other in (lambda x: x * 2.0, lambda x: (x.sum(), x[:2])):  # same outputs, others
+        _, files = compiled(other)
+        (swapped,) = files - first
+        shutil.copy(own_compile_cache / swapped, own_compile_cache / plus_one)
+        result, _ = compiled(lambda x: x + 1.0)
+        np.testing.assert_array_equal(result, x + 1.0)  # JAX alone: x * 2, or AssertionError
+        assert capsys.readouterr().err == (
+            f"warning: compile cache entry {own_compile_cache / plus_one}: holds the program "
+            f"filed under {swapped.removesuffix('-umpjax-cache')} (a swapped or copied "
+            f"entry); removed, compiling the program again\n"
+        )
+        np.testing.assert_array_equal(compiled(lambda x: x + 1.0)[0], x + 1.0)  # filed again
+        assert capsys.readouterr().err == ""
+        os.remove(own_compile_cache / swapped)
+    with open(own_compile_cache / plus_one, "r+b") as f:
+        f.truncate(100)
+    np.testing.assert_array_equal(compiled(lambda x: x + 1.0)[0], x + 1.0)
+    assert "is damaged or not an entry of umpjax; removed" in capsys.readouterr().err
+
+
 def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
     def main(argv):
         os.kill(os.getpid(), signal.SIGINT)
@@ -88,6 +131,56 @@ def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
             signal.signal(s, handler)
     assert done.value.code == 130
     assert capsys.readouterr().err == "interrupted; the same command resumes\n"
+
+
+def test_sigterm_during_a_stage_s_final_logging_stops_in_one_line_and_resumes(
+    interrupted_run, tmp_path, monkeypatch, capsys
+):
+    """The run of `interrupted_run` stopped after its last checkpoint, before the stage's
+    final logging: rerun, it logs the stage's end; interrupted there again (SIGTERM while
+    the GIF is drawn), it stops in one line with nothing half-written, and the same
+    command then finishes it."""
+    from matplotlib.animation import PillowWriter
+
+    workdir = str(tmp_path / "w")
+    shutil.copytree(interrupted_run[0], workdir)
+    os.makedirs(os.path.join(workdir, "logs", ".staging-killed"))  # a killed run's
+    csv_before = open(os.path.join(workdir, "logs", "il.csv")).read()
+    grab_frame, frames = PillowWriter.grab_frame, []
+
+    def grab_then_signal(self, **kwargs):
+        frames.append(1)
+        if len(frames) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        grab_frame(self, **kwargs)
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", grab_then_signal)
+    config = tiny_config()
+    config.stages = "il"
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    workdirs.handle_interrupts()
+    try:
+        with pytest.raises(workdirs.Interrupted) as interrupt:
+            training.train_and_evaluate(config, workdir)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    monkeypatch.undo()
+    assert str(interrupt.value) == "interrupted at il epoch 2; the same command resumes"
+    assert interrupt.value.signum == signal.SIGTERM
+    gif = os.path.join(workdir, "logs", "il", "rollout_il.gif")
+    assert not os.path.exists(gif) and not os.path.exists(os.path.join(workdir, "training_il.png"))
+    assert _leftovers(workdir) == [] and not glob.glob(f"{workdir}/**/.staging-*", recursive=True)
+    out = capsys.readouterr().out
+    assert f"removed {workdir}/logs/.staging-killed, left by a run that was killed" in out
+    assert "[il] complete (2/2 epochs); logging its end" in out
+
+    training.train_and_evaluate(config, workdir)  # the same command
+    assert "[il] complete (2/2 epochs); logging its end" in capsys.readouterr().out
+    assert os.path.exists(os.path.join(workdir, "training_il.png"))
+    assert Image.open(gif).n_frames > 2  # every frame
+    assert checkpoints.manager(workdir, "il").all_steps() == [1, 2]
+    assert open(os.path.join(workdir, "logs", "il.csv")).read() == csv_before
 
 
 def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_steps(tmp_path, monkeypatch):
@@ -117,6 +210,74 @@ def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_pa
         workdirs.write_json_atomic(path, {"rows": [object()]})  # fails halfway through
     assert json.load(open(path)) == {"rows": [1]}
     assert os.listdir(tmp_path) == ["results.json"]
+
+
+def test_a_gif_that_fails_while_drawn_leaves_the_earlier_one_whole(tmp_path, monkeypatch):
+    from matplotlib.animation import PillowWriter
+
+    from umpjax.reporting import plots
+
+    positions = np.linspace([[1.0, 1.0], [3.0, 1.0]], [[3.0, 3.0], [1.0, 3.0]], 13)  # (13, 2, 2)
+    path = str(tmp_path / "rollout_x.gif")
+    draw = (positions, positions[-1], 0.1, 0.3, 4.0, 1, path)
+    plots.animate_rollout(*draw)
+    before = open(path, "rb").read()
+    grab_frame, frames = PillowWriter.grab_frame, []
+
+    def full_at_the_second_frame(self, **kwargs):
+        frames.append(1)
+        if len(frames) == 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        grab_frame(self, **kwargs)
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", full_at_the_second_frame)
+    with pytest.raises(OSError, match="No space left on device"):
+        plots.animate_rollout(*draw)
+    assert open(path, "rb").read() == before  # not a GIF of the one frame drawn
+    assert os.listdir(tmp_path) == ["rollout_x.gif"]
+
+
+# The one atomic write (`workdirs.staged`): no other module moves files into place or makes
+# temporaries of its own; `reporting.set_aside` renames a damaged file, it writes none.
+_MOVES = re.compile(
+    r"\b(os\.replace|os\.rename|shutil\.move|tempfile\.mkdtemp|tempfile\.mkstemp)\("
+)
+_MOVES_ALLOWED = {
+    "umpjax/storage/workdirs.py": ["tempfile.mkdtemp", "os.replace"],  # staged
+    "umpjax/reporting/reporting.py": ["os.replace"],  # set_aside
+}
+
+
+def test_files_are_moved_into_place_by_the_one_atomic_write_only():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    found = {}
+    for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
+        with open(path, encoding="utf-8") as f:
+            calls = _MOVES.findall(f.read())
+        if calls:
+            found[os.path.relpath(path, root).replace(os.sep, "/")] = calls
+    assert found == _MOVES_ALLOWED, "write through workdirs.staged"
+
+
+def test_lock_owner_names_a_running_owner_only(tmp_path):
+    with open("/proc/sys/kernel/pid_max") as f:
+        gone = int(f.read()) + 1  # no process has it
+    assert workdirs.lock_owner(str(tmp_path)) is None  # no lock
+    for text, owner in ((f"{os.getpid()}\n", os.getpid()), (f"{gone}\n", None), ("x", None)):
+        (tmp_path / workdirs.LOCK).write_text(text)
+        assert workdirs.lock_owner(str(tmp_path)) == owner
+    with workdirs.lock(str(tmp_path / "held")):
+        assert workdirs.lock_owner(str(tmp_path / "held")) == os.getpid()
+
+
+def test_no_module_uses_the_private_functions_of_another():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    private = re.compile(r"\b(workdirs|checkpoints|trained|devices|reporting)\._[a-z]\w*")
+    found = []
+    for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
+        with open(path, encoding="utf-8") as f:
+            found += [f"{os.path.relpath(path, root)}: {m[0]}" for m in private.finditer(f.read())]
+    assert found == []
 
 
 @pytest.fixture(scope="module")
@@ -334,8 +495,12 @@ def _meet(processes: list[tuple[int, int]], timeout_s: float = 3) -> list:
     return [results[i] for i in range(len(processes))]
 
 
-def test_processes_that_all_meet_go_on():
-    assert _meet([(3, 0), (3, 2), (3, 1)]) == [None, None, None]
+def test_processes_that_all_meet_go_on_connected():
+    met = _meet([(3, 0), (3, 2), (3, 1)])
+    assert [sorted(connections) for connections in met] == [[1, 2], [0], [0]]  # the lifelines
+    for connections in met:
+        for connection in connections.values():
+            connection.close()
 
 
 def test_process_0_alone_is_one_line_within_the_timeout():
@@ -372,3 +537,95 @@ def test_a_foreign_listener_and_a_port_in_use_are_one_line():
         server.join()
         with pytest.raises(ValueError, match=f"cannot serve on port {port} .*pick a free port"):
             devices.initialize(f"localhost:{port}", 2, 0, 5)
+
+
+def _lifeline(start_timeout_s=None):
+    """Process 0's `devices.Lifelines` to a process 1 (the other end of a socket pair,
+    returned), with what it stops with recorded instead of exiting."""
+    from umpjax.runtime import devices
+
+    ours, theirs = socket.socketpair()
+    stops, stopped = [], threading.Event()
+
+    def on_stop(line):
+        stops.append(line)
+        stopped.set()
+
+    lifelines = devices.Lifelines("coordinator_address=h:1", 2, 0, {1: ours}, on_stop=on_stop)
+    lifelines.start(start_timeout_s)
+    if start_timeout_s is None:
+        lifelines.started()
+    return theirs, stops, stopped
+
+
+@pytest.mark.parametrize(
+    "end, said",
+    [
+        (b"", "process 1 of 2 stopped (its connection to process 0 closed before the run ended"),
+        (b"stopped error: workdir='w': is a file\n", "process 1 of 2 stopped (error: workdir="),
+    ],
+)
+def test_a_process_that_stops_after_the_meeting_stops_the_others_in_one_line(end, said):
+    theirs, stops, stopped = _lifeline()
+    theirs.sendall(end)
+    theirs.close()
+    assert stopped.wait(10)
+    (line,) = stops
+    assert line.startswith(f"error: coordinator_address=h:1: {said}") and "\n" not in line
+    assert line.endswith("stopping process 0 too: run every process's command again to resume")
+
+
+def test_a_process_that_says_bye_is_done_not_dead():
+    theirs, stops, stopped = _lifeline()
+    theirs.sendall(b"bye\n")
+    theirs.close()
+    assert not stopped.wait(0.5) and stops == []
+
+
+def test_a_jax_distributed_start_that_never_ends_is_one_line():
+    theirs, stops, stopped = _lifeline(start_timeout_s=0.2)
+    assert stopped.wait(10)
+    assert stops == [
+        "error: coordinator_address=h:1: jax.distributed did not start the 2 processes within "
+        "0.2 s of their meeting (a process stopped, or the network blocks the port); stopping "
+        "process 0"
+    ]
+    theirs.close()
+
+
+def test_train_py_stops_in_one_line_when_its_peer_dies_after_the_meeting(tmp_path):
+    """Process 1 meets process 0 (train.py), then dies before jax.distributed connects:
+    jaxlib would abort process 0 at its timeout with a C++ stack."""
+    from umpjax.runtime import devices
+
+    port = _free_port()
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            os.path.join(root, "train.py"),
+            "--config=" + os.path.join(root, "tests", "tiny_configs.py"),
+            f"--workdir={tmp_path / 'w'}",
+            f"--coordinator_address=localhost:{port}",
+            "--num_processes=2",
+            "--process_id=0",
+            "--distributed_timeout=30",
+            "--compile_cache=off",
+        ],
+        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        (connection,) = devices.rendezvous("localhost", port, 2, 1, 60).values()
+        connection.close()  # dies without a word
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode == 1, stderr[-2000:]
+    assert stderr.splitlines() == [
+        f"error: coordinator_address=localhost:{port}: process 1 of 2 stopped (its connection "
+        f"to process 0 closed before the run ended: killed or crashed, see its output); "
+        f"stopping process 0 too: run every process's command again to resume"
+    ]
