@@ -99,3 +99,16 @@ def test_the_module_map_of_docs_design_md_lists_every_module():
     files = {f.removesuffix("__init__.py") for f in files}  # a package: its folder
     assert not files - listed, f"add to docs/design.md §2: {sorted(files - listed)}"
     assert not listed - files, f"no such module, in docs/design.md §2: {sorted(listed - files)}"
+
+
+def test_importing_the_report_and_the_export_defines_no_flags():
+    """Their flags are defined by their `main`, the command, not by the import."""
+    import importlib
+
+    from absl import flags
+
+    from umpjax import export, report
+
+    for module in (report, export):
+        importlib.reload(module)  # a flag defined at import would be defined again here
+        assert module.__name__ not in flags.FLAGS.flags_by_module_dict(), module.__name__

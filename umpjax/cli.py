@@ -147,6 +147,13 @@ def initialize_distributed() -> None:
     )
 
 
+def describe(text: str, names) -> None:
+    """`--help` prints `text`, then the flags `names` (absl shows the main module's)."""
+    sys.modules["__main__"].__doc__ = text.replace("%", "%%")
+    for name in names:
+        flags.FLAGS.register_key_flag_for_module(sys.argv[0], flags.FLAGS[name])
+
+
 def parse_flags(argv):
     """absl's flag parsing, each error in one line."""
     try:

@@ -1,26 +1,20 @@
 """The command lines: `train.py` and `evaluate.py` of a checkout, and the console scripts
 `umpjax-train`, `umpjax-evaluate`, `umpjax-report` and `umpjax-export` of an installed
-package (pyproject.toml), each one function here.
+package (pyproject.toml), each one function here (the report's and the export's are their
+modules' `main`).
 
-A command defines its flags when called (two commands in one process would clash), and its
-`--help` lists the config's variants and fields (`umpjax.confighelp`) above the flags.
+A command defines its flags when called (two commands in one process would clash; importing
+a command's module defines none), and its `--help` lists the config's variants and fields
+(`umpjax.confighelp`) above the flags.
 """
 
 from __future__ import annotations
 
 import os
-import sys
 
 from absl import app, flags, logging
 
 from umpjax import cli
-
-
-def _help(text: str, names) -> None:
-    """`--help` prints `text`, then the flags `names` (absl shows the main module's)."""
-    sys.modules["__main__"].__doc__ = text.replace("%", "%%")
-    for name in names:
-        flags.FLAGS.register_key_flag_for_module(sys.argv[0], flags.FLAGS[name])
 
 
 def _one_process(argv) -> None:
@@ -47,7 +41,7 @@ def train() -> None:
     )
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["workdir"])
-    _help(confighelp.training_help(), ["config", "workdir", "allow_config_change"])
+    cli.describe(confighelp.training_help(), ["config", "workdir", "allow_config_change"])
 
     def main(argv):
         _one_process(argv)
@@ -69,7 +63,7 @@ def evaluate() -> None:
     flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["config", "workdir"])
-    _help(confighelp.evaluation_help(), ["config", "workdir"])
+    cli.describe(confighelp.evaluation_help(), ["config", "workdir"])
 
     def main(argv):
         _one_process(argv)
@@ -82,15 +76,11 @@ def report() -> None:
     """`umpjax-report`: `python -m umpjax.report`'s command (`make paper`)."""
     from umpjax import report as command
 
-    flags.mark_flags_as_required(["workdir"])
-    _help(command.__doc__, ["workdir", "out", "num_sims", "grid_policy"])
-    cli.run(command.main)
+    command.main()
 
 
 def export() -> None:
     """`umpjax-export`: `python -m umpjax.export`'s command."""
     from umpjax import export as command
 
-    flags.mark_flags_as_required(["workdir", "out"])
-    _help(command.__doc__, ["workdir", "out"])
-    app.run(command.main)
+    command.main()

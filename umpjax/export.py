@@ -10,24 +10,28 @@ training logs (no replay buffers or optimizer states; see `umpjax.storage.traine
 
 from __future__ import annotations
 
-from absl import flags
+from absl import flags, logging
 
 from umpjax import cli
 from umpjax.storage import trained
 
-flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
-flags.DEFINE_string("out", None, "The directory to create.")
 
+def main() -> None:
+    """The command (`python -m umpjax.export`, `umpjax-export`): defines its flags, so that
+    importing this module defines none, then parses them and runs."""
+    flags.DEFINE_string("workdir", None, "The --workdir of a finished train.py run.")
+    flags.DEFINE_string("out", None, "The directory to create.")
+    flags.mark_flags_as_required(["workdir", "out"])
+    cli.describe(__doc__, ["workdir", "out"])
 
-def main(argv):
-    del argv
-    from absl import logging
+    def run(argv):
+        del argv
+        logging.set_verbosity(logging.ERROR)
+        stages = trained.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
+        print(f"exported {', '.join(stages)} of {flags.FLAGS.workdir} to {flags.FLAGS.out}")
 
-    logging.set_verbosity(logging.ERROR)
-    stages = trained.export_policies(flags.FLAGS.workdir, flags.FLAGS.out)
-    print(f"exported {', '.join(stages)} of {flags.FLAGS.workdir} to {flags.FLAGS.out}")
+    cli.run(run)
 
 
 if __name__ == "__main__":
-    flags.mark_flags_as_required(["workdir", "out"])
-    cli.run(main)
+    main()

@@ -18,7 +18,7 @@ import os
 import shutil
 import time
 
-from absl import flags
+from absl import flags, logging
 
 from umpjax import cli
 from umpjax.evaluation import evaluation
@@ -26,11 +26,6 @@ from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
 from umpjax.storage import checkpoints
-
-flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
-flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
-flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
-flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
 
 # The scenarios table has every start layout (`world.LAYOUTS`), a sized one with each of
 # these sizes that divides N (clusters of C); the delay plot these communication
@@ -248,16 +243,25 @@ def write_report(
     return path
 
 
-def main(argv):
-    del argv
-    from absl import logging
+def main() -> None:
+    """The command (`python -m umpjax.report`, `umpjax-report`, `make paper`): defines its
+    flags, so that importing this module defines none, then parses them and runs."""
+    flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
+    flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
+    flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
+    flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
+    flags.mark_flags_as_required(["workdir"])
+    cli.describe(__doc__, ["workdir", "out", "num_sims", "grid_policy"])
 
-    logging.set_verbosity(logging.ERROR)
-    write_report(
-        flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy, out=flags.FLAGS.out
-    )
+    def run(argv):
+        del argv
+        logging.set_verbosity(logging.ERROR)
+        write_report(
+            flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy, out=flags.FLAGS.out
+        )
+
+    cli.run(run)
 
 
 if __name__ == "__main__":
-    flags.mark_flags_as_required(["workdir"])
-    cli.run(main)
+    main()
