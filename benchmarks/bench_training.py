@@ -29,7 +29,7 @@ import optax
 
 from configs import il_rl
 from umpjax.learning import apg, buffer, imitation, td3
-from umpjax.learning.hparams import APGParams
+from umpjax.learning.hparams import APGParams, ILParams, TrainingParams
 from umpjax.policies.policies import learned
 from umpjax.policies.rollout import evaluate_actor, rollout_batch
 from umpjax.sim.world import reset
@@ -105,6 +105,7 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
         buffer.init(jax.tree.map(lambda x: x[0], samples), il.buffer_size), samples
     )
     updates = min(il.updates_per_epoch, max_updates)
+    adamw = imitation.optimizer(ILParams.from_config(il))
 
     def run_updates(params, opt_state, keys):
         def one(carry, key):
@@ -113,13 +114,13 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
             grads = jax.grad(imitation.imitation_loss, argnums=1)(
                 learner.actor, params, batch, world
             )
-            step, opt_state = learner.optimizer.update(grads, opt_state, params)
+            step, opt_state = adamw.update(grads, opt_state, params)
             return (optax.apply_updates(params, step), opt_state), None
 
         return jax.lax.scan(one, (params, opt_state), keys)[0]
 
     run_updates = jax.jit(run_updates)
-    opt_state = learner.optimizer.init(actor_params)
+    opt_state = adamw.init(actor_params)
     keys = jax.random.split(key, updates)
     update_s, update_c = timed(run_updates, actor_params, opt_state, keys)
     one_flops = flops(run_updates, actor_params, opt_state, keys[:1])
@@ -143,7 +144,7 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
 
 
 def bench_apg(config, world, actor_params):
-    learner = apg.make_apg(config, world)
+    learner = apg.make_apg(TrainingParams.from_config(config))
     a = APGParams.from_config(config.apg)
     states = jax.vmap(lambda k: reset(k, world))(
         jax.random.split(jax.random.PRNGKey(2), a.trajectories)
@@ -176,7 +177,7 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     small = config.copy_and_resolve_references()
     small.rl.trajectories = min(rl.trajectories, max_group)
     small.eval_sims = 1
-    learner = td3.make_td3(small, world)
+    learner = td3.make_td3(TrainingParams.from_config(small))
     collect = jax.jit(
         lambda p, k: td3.collect(learner.actor, p, k, world, small.rl, config.expert_warm_eps_start)
     )
@@ -185,7 +186,8 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     base = rl.policy_delay
     for updates in (base, base + max_updates):
         small.rl.updates_per_epoch = updates
-        timed_learner = td3.make_td3(small, world)  # its state carries its own optimizers
+        # its state carries its own optimizers
+        timed_learner = td3.make_td3(TrainingParams.from_config(small))
         state = timed_learner.init(jax.random.PRNGKey(4), actor_params)
         chunk = timed_learner.train_chunk
         seconds[updates], compile_s = timed(
@@ -224,7 +226,7 @@ def main():
     for name in args.configs.split(","):
         config = il_rl.get_config("" if name == "paper" else name)
         world = world_from_config(config)
-        learner = imitation.make_imitation(config, world)
+        learner = imitation.make_imitation(TrainingParams.from_config(config))
         actor_params = learner.init(jax.random.PRNGKey(0)).actor.params
         rows = bench_il(config, world, actor_params, learner, args.max_group, args.max_updates)
         stages = [s.strip() for s in config.stages.split(",")]

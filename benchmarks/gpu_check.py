@@ -30,9 +30,9 @@ from bench_training import timed
 from bench_rollout import lsap_trajectories
 from configs import il_rl
 from umpjax.learning import imitation, td3
+from umpjax.learning.hparams import TrainingParams
 from umpjax.runtime import devices
 from umpjax.sim.world import WorldParams
-from umpjax.training import world_from_config
 
 FULL = {
     "solver": [(64, 100), (512, 100), (64, 500), (512, 500)],  # (batch, n)
@@ -108,8 +108,8 @@ def training_config(quick: bool):
 
 def training(config) -> dict:
     """One IL epoch and one TD3 chunk (config.epochs_per_chunk epochs) from its actor."""
-    world = world_from_config(config)
-    learner = imitation.make_imitation(config, world)
+    params = TrainingParams.from_config(config)
+    learner = imitation.make_imitation(params)
     state = learner.init(jax.random.PRNGKey(0))
     il_s, il_compile = timed(lambda s: learner.train_chunk(jax.tree.map(jnp.copy, s), 1), state)
     result = {
@@ -122,7 +122,7 @@ def training(config) -> dict:
             "peak_device_bytes": peak_memory(),
         }
     }
-    rl = td3.make_td3(config, world)
+    rl = td3.make_td3(params)
     rl_state = rl.init(jax.random.PRNGKey(1), state.policy_params)
     epochs = config.epochs_per_chunk
     rl_s, rl_compile = timed(

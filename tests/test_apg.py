@@ -7,7 +7,7 @@ import pytest
 
 from tiny_configs import tiny_config
 from umpjax.learning import apg
-from umpjax.learning.hparams import APGParams
+from umpjax.learning.hparams import APGParams, TrainingParams
 from umpjax.learning.imitation import make_imitation
 from umpjax.policies import policies
 from umpjax.sim.world import WorldParams, reset
@@ -62,15 +62,17 @@ def test_assigned_cost_is_the_mean_distance_to_the_lsap_goals():
 @pytest.fixture(scope="module")
 def tiny_apg():
     config = tiny_config()
+    config.stages = "il,apg"  # the apg block is checked against the world it trains in
     world = world_from_config(config)
-    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor.params
+    il = make_imitation(TrainingParams.from_config(config))
+    actor_params = il.init(jax.random.PRNGKey(0)).actor.params
     return config, world, actor_params
 
 
 @pytest.mark.parametrize("coverage", ["softmin", "assigned"])
 def test_a_gradient_step_lowers_the_window_cost(tiny_apg, coverage):
     config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
+    learner = apg.make_apg(TrainingParams.from_config(config))
     states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
     a = APGParams.from_config({**config.apg, "coverage_cost": coverage})
     expert = jax.vmap(lambda s: policies.lsap_solve(s, None))(states)
@@ -88,7 +90,7 @@ def test_a_gradient_step_lowers_the_window_cost(tiny_apg, coverage):
 
 def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg):
     config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
+    learner = apg.make_apg(TrainingParams.from_config(config))
     state = learner.init(jax.random.PRNGKey(1), actor_params)
     state, metrics = learner.train_chunk(state, 2)
     assert int(state.epoch) == 2
@@ -116,12 +118,12 @@ def test_window_must_divide_the_horizon(tiny_apg):
         match=r"apg.window=3: must be a positive divisor of the "
         r"horizon T=8",
     ):
-        apg.make_apg(config, world)
+        apg.make_apg(TrainingParams.from_config(config))
 
 
 def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg):
     config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
+    learner = apg.make_apg(TrainingParams.from_config(config))
     broken = jax.tree.map(lambda p: p.at[(0,) * p.ndim].set(jnp.nan), actor_params)
     state = learner.init(jax.random.PRNGKey(1), broken)
     before = jax.tree.map(np.array, state.actor)  # params, optimizer state and step
@@ -152,4 +154,4 @@ def test_a_density_too_dense_to_sample_is_refused_before_training(tiny_apg):
     config = config.copy_and_resolve_references()
     config.apg.densities = "1,40"
     with pytest.raises(ValueError, match=r"density=40.0: robots .* cannot be sampled"):
-        apg.make_apg(config, world)
+        apg.make_apg(TrainingParams.from_config(config))

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
+from umpjax.learning.hparams import TrainingParams
 from umpjax.storage import checkpoints, trained
 
 STATE = {"a": jnp.arange(1000.0), "b": {"c": jnp.ones((30, 30))}}
@@ -99,10 +100,9 @@ def test_a_garbage_config_json_is_one_line_naming_the_file(tmp_path):
 
 def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
     from umpjax.learning.imitation import make_imitation
-    from umpjax.training import world_from_config
 
     config = tiny_config()
-    state = make_imitation(config, world_from_config(config)).init(jax.random.PRNGKey(0))
+    state = make_imitation(TrainingParams.from_config(config)).init(jax.random.PRNGKey(0))
     nan = state._replace(policy_params=jax.tree.map(lambda x: x * jnp.nan, state.policy_params))
     checkpoints.save(checkpoints.manager(str(tmp_path), "il"), 1, nan, {"epoch": 1, "history": []})
     checkpoints.write_config(str(tmp_path), config)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from umpjax.learning import stages
+from umpjax.learning.hparams import TrainingParams
 from umpjax.runtime import devices
 from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate, world_from_config
@@ -90,7 +91,7 @@ def assert_same_il_checkpoint(a, b):
     assert devices.count() == 1
     config = training_config()
     world = world_from_config(config)
-    like = stages.abstract_state(stages.make_stage(config, "il", world), world)
+    like = stages.abstract_state(stages.make_stage(TrainingParams.from_config(config), "il"), world)
     (state_a, record_a), (state_b, record_b) = [
         checkpoints.restore(checkpoints.manager(str(out / "train"), "il"), like) for out in (a, b)
     ]

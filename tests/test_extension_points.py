@@ -36,28 +36,20 @@ class ToyState(NamedTuple):
     epoch: jax.Array
 
 
-class ToyLearner(NamedTuple):
-    actor: gnn.Actor
-    init: Any
-    train_chunk: Any
-
-
-def make_toy(config, params: world.WorldParams) -> ToyLearner:
-    ToyParams.from_config(config.toy)
-    network = hparams.NetworkParams.from_config(config.network)
-    actor = gnn.actor_from_config(network, params.max_speed, params.horizon)
+def make_toy(params: hparams.TrainingParams) -> stages.Learner:
+    world_params = params.world
+    actor = gnn.actor_from_config(params.network, world_params.max_speed, world_params.horizon)
 
     def init(key, actor_params=None):
         if actor_params is None:  # zero weights: the actor stays where it is
-            shapes = stages.abstract_actor_params(actor, params)
+            shapes = stages.abstract_actor_params(actor, world_params)
             actor_params = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
         return ToyState(jax.tree.map(jnp.copy, actor_params), jnp.array(0, jnp.int32))
 
-    def train_chunk(state, epochs: int):
-        epoch = state.epoch + 1 + jnp.arange(epochs)
-        return state._replace(epoch=state.epoch + epochs), {"loss": 1.0 / epoch}
+    def epoch(state, _):
+        return state._replace(epoch=state.epoch + 1), {"loss": 1.0 / (state.epoch + 1)}
 
-    return ToyLearner(actor, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+    return stages.Learner(actor, init, stages.chunk(epoch), params.blocks["toy"].epochs)
 
 
 # ---------------------------------------------------- a baseline and a start layout, likewise

@@ -11,6 +11,7 @@ import pytest
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax.learning import buffer
+from umpjax.learning.hparams import TrainingParams
 from umpjax.learning.imitation import (
     Sample,
     collect,
@@ -26,7 +27,7 @@ from umpjax.training import world_from_config
 def setup():
     config = tiny_config()
     world = world_from_config(config)
-    return config, world, make_imitation(config, world)
+    return config, world, make_imitation(TrainingParams.from_config(config))
 
 
 def test_expert_probability_follows_the_authors_schedule(setup):
@@ -78,7 +79,7 @@ def test_a_group_that_does_not_divide_the_trajectories_is_a_clear_error(setup):
     config = config.copy_and_resolve_references()
     config.il.rollout_group = 3
     with pytest.raises(ValueError, match="il.rollout_group=3.*il.trajectories=2"):
-        make_imitation(config, world)
+        make_imitation(TrainingParams.from_config(config))
 
 
 def test_action_noise_perturbs_the_applied_action_not_the_label(setup):
@@ -155,7 +156,7 @@ def test_a_chunk_compiles_once_and_lowers_the_loss(setup):
     config = config.copy_and_resolve_references()
     config.il.updates_per_epoch = 25
     config.il.velocity_dropout = 0.25  # the dropout path compiles into the same chunk
-    learner = make_imitation(config, world)
+    learner = make_imitation(TrainingParams.from_config(config))
     state = learner.init(jax.random.PRNGKey(0))
     with xla_compiles() as compiled:
         state, first = learner.train_chunk(state, 1)
@@ -174,7 +175,7 @@ def test_exported_policy_is_the_mean_of_the_last_epochs(setup):
     config, world, _ = setup
     config = config.copy_and_resolve_references()
     config.il.update(epochs=4, average_epochs=3)
-    learner = make_imitation(config, world)
+    learner = make_imitation(TrainingParams.from_config(config))
     state = learner.init(jax.random.PRNGKey(0))
     iterates = []
     for epoch in range(4):
@@ -193,4 +194,4 @@ def test_an_averaging_window_outside_the_epochs_is_a_clear_error(setup, average_
     config = config.copy_and_resolve_references()
     config.il.average_epochs = average_epochs
     with pytest.raises(ValueError, match=f"il.average_epochs={average_epochs}: .*{allowed}"):
-        make_imitation(config, world)
+        make_imitation(TrainingParams.from_config(config))

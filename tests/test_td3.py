@@ -12,6 +12,7 @@ from configs import il_rl
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax.learning import td3
+from umpjax.learning.hparams import TrainingParams
 from umpjax.learning.imitation import make_imitation
 from umpjax.training import world_from_config
 
@@ -52,9 +53,9 @@ def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
 @pytest.fixture(scope="module")
 def learner_and_state():
     config = tiny_config()
-    world = world_from_config(config)
-    il_state = make_imitation(config, world).init(jax.random.PRNGKey(0))
-    learner = td3.make_td3(config, world)
+    params = TrainingParams.from_config(config)
+    il_state = make_imitation(params).init(jax.random.PRNGKey(0))
+    learner = td3.make_td3(params)
     return learner, learner.init(jax.random.PRNGKey(1), il_state.actor.params)
 
 
@@ -79,8 +80,9 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
 def test_transitions_record_the_lsap_expert_action_at_each_state():
     config = tiny_config()
     world = world_from_config(config)
-    learner = td3.make_td3(config, world)
-    actor_params = make_imitation(config, world).init(jax.random.PRNGKey(0)).actor.params
+    params = TrainingParams.from_config(config)
+    learner = td3.make_td3(params)
+    actor_params = make_imitation(params).init(jax.random.PRNGKey(0)).actor.params
     transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.rl))(
         actor_params, jax.random.PRNGKey(3)
     )

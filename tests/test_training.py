@@ -18,6 +18,7 @@ import pytest
 
 from tiny_configs import tiny_config
 from umpjax.learning import stages
+from umpjax.learning.hparams import TrainingParams
 from umpjax.policies.rollout import rollout_batch, summarize
 from umpjax.storage import checkpoints, trained
 from umpjax.training import stage_key, train_and_evaluate, world_from_config
@@ -245,9 +246,8 @@ def test_a_stage_refuses_an_upstream_that_changed_under_it(il_rl_run, tmp_path):
     # IL trained on after RL finished: IL's checkpoint is now epoch 3.
     mngr = checkpoints.manager(run, "il")
     world = world_from_config(config)
-    state, record = checkpoints.restore(
-        mngr, stages.abstract_state(stages.make_stage(config, "il", world), world)
-    )
+    learner = stages.make_stage(TrainingParams.from_config(config), "il")
+    state, record = checkpoints.restore(mngr, stages.abstract_state(learner, world))
     checkpoints.save(mngr, 3, state, {**record, "epoch": 3})
     with pytest.raises(
         ValueError,
@@ -310,7 +310,7 @@ def _fake_stage(nan_at_epoch: int, where: str):
     def init(key, actor_params=None):
         return _FakeState({"w": jnp.ones(3)}, jnp.array(0, jnp.int32))
 
-    return lambda config, name, world: stages.Stage(name, None, init, train_chunk, 4)
+    return lambda params, name: stages.Learner(None, init, train_chunk, 4)
 
 
 @pytest.mark.parametrize(
@@ -324,7 +324,7 @@ def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
     monkeypatch.setattr(stages, "make_stage", _fake_stage(3, where))
     config = tiny_config()
     with pytest.raises(ValueError) as error:
-        training.run_stage(config, "il", str(tmp_path), world_from_config(config))
+        training.run_stage(TrainingParams.from_config(config), config, "il", str(tmp_path))
     assert str(error.value).startswith(f"il epoch 3: {quantity}: training diverged")
     assert "the last finite checkpoint (il epoch 2) stays the latest" in str(error.value)
     assert checkpoints.manager(str(tmp_path), "il").latest_step() == 2
@@ -340,7 +340,7 @@ def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
     from umpjax.learning.imitation import make_imitation
 
     config = tiny_config()
-    learner = make_imitation(config, world_from_config(config))
+    learner = make_imitation(TrainingParams.from_config(config))
     checkpoints.save(
         checkpoints.manager(str(tmp_path), "il"),
         1,
@@ -422,8 +422,8 @@ def test_every_stage_keeps_the_contract():
     config = tiny_config()
     world = world_from_config(config)
     for name in stages.REGISTRY:
-        stage = stages.make_stage(config, name, world)
-        assert (stage.name, stage.epochs) == (name, config[name].epochs)
+        stage = stages.make_stage(TrainingParams.from_config(config), name)
+        assert stage.epochs == config[name].epochs
         like = stages.abstract_state(stage, world)
         assert like.epoch.shape == ()
         assert jax.tree.structure(like.policy_params) == jax.tree.structure(

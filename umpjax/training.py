@@ -204,17 +204,18 @@ def _restore(mngrs: list, likes: list, stage: str, workdir: str, upstream):
 
 
 def run_stage(
+    params: hparams.TrainingParams,
     config,
     stage: str,
     workdir: str,
-    world: WorldParams,
     init_actor_params=None,
     upstream: dict | None = None,
 ):
-    """Trains one stage to its last epoch, resuming from its newest intact checkpoint.
-    Returns the params of the policy it exports.
+    """Trains one stage of the validated training config `params` to its last epoch,
+    resuming from its newest intact checkpoint. Returns the params of the policy it
+    exports. `config`, the ConfigDict `params` came from, is what the logs record.
 
-    With `config.num_seeds` = S > 1, the S seeds train side by side: their learner states
+    With `run.num_seeds` = S > 1, the S seeds train side by side: their learner states
     are stacked on a leading seed axis and every chunk is one compiled `vmap` of the
     stage's chunk; each seed checkpoints and logs into its own `seed_<seed>` workdir
     (`checkpoints.seed_workdirs`), `init_actor_params` and the result are stacked too.
@@ -224,13 +225,14 @@ def run_stage(
     one-line ValueError at the first chunk whose metrics or parameters are not finite,
     before checkpointing it: the last finite checkpoint stays the latest.
     """
-    learner = stages.make_stage(config, stage, world)
+    world, run = params.world, params.run
+    learner = stages.make_stage(params, stage)
     total = learner.epochs
     dirs = checkpoints.seed_workdirs(workdir, config)
     seeds = len(dirs)
     index = [None] if seeds == 1 else list(range(seeds))  # each seed's slice of the state
     states = [
-        learner.init(stage_key(config.seed + i, stage), _seed_slice(init_actor_params, s))
+        learner.init(stage_key(run.seed + i, stage), _seed_slice(init_actor_params, s))
         for i, s in enumerate(index)
     ]
     mngrs = [checkpoints.manager(d, stage) for d in dirs]
@@ -259,9 +261,7 @@ def run_stage(
 
     # Each seed's stream gets its own writer: scalars, the config it trained with (that
     # seed's config.json), and at the end its curves, GIF and hparams. Process 0 only.
-    seed_configs = (
-        [config] if seeds == 1 else [_seed_config(config, config.seed + i) for i in index]
-    )
+    seed_configs = [config] if seeds == 1 else [_seed_config(config, run.seed + i) for i in index]
     writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
     saved = epoch  # the newest checkpoint: where an interrupted run resumes
     try:
@@ -269,7 +269,7 @@ def run_stage(
             writer.add_text(
                 "config", "```\n" + seed_config.to_json_best_effort(indent=2) + "\n```", epoch
             )
-        chunk = config.epochs_per_chunk
+        chunk = run.epochs_per_chunk
         started, done_here = time.time(), 0
         label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
         with progress.Bar(f"[{label}]", total, epoch, "epochs", enabled=write) as bar:
@@ -278,7 +278,7 @@ def run_stage(
                 state, metrics = train_chunk(state, epochs)
                 metrics = jax.device_get(metrics)
                 for i, s in enumerate(index):
-                    name = stage if s is None else f"{stage} seed {config.seed + i}"
+                    name = stage if s is None else f"{stage} seed {run.seed + i}"
                     diverged = _divergence(
                         name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
                     )
@@ -436,12 +436,12 @@ def train_and_evaluate(
             checkpoints.write_config(workdir, config)
         if devices.is_writer() and seeds > 1:  # each seed's workdir: a one-seed workdir
             for i, d in enumerate(dirs):
-                checkpoints.write_config(d, _seed_config(config, config.seed + i))
+                checkpoints.write_config(d, _seed_config(config, params.run.seed + i))
         _print(
             f"training {', '.join(names)} in {workdir}: N={world.n_agents} "
             f"density={world.density} w={world.width:.2f} T={world.horizon} "
             f"on {devices.count()} {jax.devices()[0].platform} device(s)"
-            + (f", seeds {config.seed}..{config.seed + seeds - 1}" if seeds > 1 else ""),
+            + (f", seeds {params.run.seed}..{params.run.seed + seeds - 1}" if seeds > 1 else ""),
             flush=True,
         )
         for stage in names:
@@ -451,5 +451,5 @@ def train_and_evaluate(
                 actor_params = [p for _, p, _ in loaded]
                 actor_params = actor_params[0] if seeds == 1 else _stack(actor_params)
                 upstream = {"stage": upstream, "epoch": loaded[0][2]["epoch"]}
-            run_stage(config, stage, workdir, world, actor_params, upstream)
+            run_stage(params, config, stage, workdir, actor_params, upstream)
     sys.stdout.flush()

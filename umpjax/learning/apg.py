@@ -41,7 +41,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import stages
-from umpjax.learning.hparams import APGParams, NetworkParams, parse_densities
+from umpjax.learning.hparams import APGParams, TrainingParams, parse_densities
 from umpjax.learning.imitation import cosine_schedule, tail_average
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor
@@ -58,13 +58,6 @@ class APGState(NamedTuple):
     policy_params: dict  # the exported policy: the mean of the last epochs' iterates
     key: jax.Array
     epoch: jax.Array  # () int32, epochs completed
-
-
-class APGLearner(NamedTuple):
-    actor: gnn.Actor
-    optimizer: optax.GradientTransformation
-    init: callable  # (key, actor_params: the actor it fine-tunes) -> APGState
-    train_chunk: callable  # (APGState, epochs static) -> (APGState, metrics per epoch)
 
 
 def coverage_cost(positions: jax.Array, goals: jax.Array, temperature: float) -> jax.Array:
@@ -162,25 +155,21 @@ def start_states(key: jax.Array, world: WorldParams, apg: APGParams) -> State:
     return jax.vmap(lambda k, w: reset(k, world, w))(keys, widths)
 
 
-def make_apg(config, world: WorldParams) -> APGLearner:
-    """`config`: a training config; its `apg` block becomes `APGParams` (validated,
-    ValueError in one line; the fields are documented there), `network` sizes the actor,
-    `eval_sims` and `eval_seed` set the held-out evaluation after each epoch."""
-    apg = APGParams.from_config(config.apg)
-    if apg.n_agents:
-        world = world.replace(n_agents=apg.n_agents)
-    apg.check_world(world)
+def make_apg(params: TrainingParams) -> stages.Learner:
+    """The APG learner of `params`: its `apg` block (`APGParams`; the fields are documented
+    there) in its world (at `apg.n_agents` robots when set), its `network`, and its run's
+    `eval_sims` and `eval_seed` (the held-out evaluation after each epoch)."""
+    apg, run = params.blocks[APGParams.name], params.run
+    world = apg.stage_world(params.world)
     windows = world.horizon // apg.window
-    actor = gnn.actor_from_config(
-        NetworkParams.from_config(config.network), world.max_speed, world.horizon
-    )
+    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(
             cosine_schedule(apg.learning_rate, apg.learning_rate_final, apg.epochs * windows)
         ),
     )
-    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+    eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 
     def init(key, actor_params=None) -> APGState:
         if actor_params is None:
@@ -199,7 +188,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
 
     cost_and_grad = jax.value_and_grad(
         lambda params, state, expert: window_cost(
-            actor, params, state, expert, world, apg, apg.window, config.expert_warm_eps_start
+            actor, params, state, expert, world, apg, apg.window, run.expert_warm_eps_start
         ),
         has_aux=True,
     )
@@ -239,13 +228,7 @@ def make_apg(config, world: WorldParams) -> APGLearner:
         metrics.update({name: jnp.nanmean(v) for name, v in terms.items()})
         return APGState(train_state, policy_params, key, state.epoch + 1), metrics
 
-    def train_chunk(state: APGState, epochs: int):
-        # State and metrics whole on every device (and process): each can read them.
-        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
-
-    return APGLearner(
-        actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
-    )
+    return stages.Learner(actor, init, stages.chunk(epoch), apg.epochs)
 
 
 STAGE = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))

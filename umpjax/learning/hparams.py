@@ -324,12 +324,18 @@ class APGParams(Block):
             f"last epoch's parameters) and apg.epochs={self.epochs}",
         )
 
+    def stage_world(self, world: WorldParams) -> WorldParams:
+        """The world of the APG rollouts and of its held-out evaluation: `world` at
+        `n_agents` robots when it is set."""
+        return world.replace(n_agents=self.n_agents) if self.n_agents else world
+
     def check_world(self, world):
         _require(
             world.horizon % self.window == 0,
             f"apg.window={self.window!r}: must be a positive divisor of the horizon "
             f"T={world.horizon}",
         )
+        world = self.stage_world(world)
         for density in parse_densities("apg.densities", self.densities):
             world.replace(density=density)  # each must be sampleable: WorldParams' error
 

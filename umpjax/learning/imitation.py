@@ -19,7 +19,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import buffer, stages
-from umpjax.learning.hparams import ILParams, NetworkParams
+from umpjax.learning.hparams import ILParams, TrainingParams
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
 from umpjax.runtime import devices
@@ -42,13 +42,6 @@ class Sample(NamedTuple):
     velocity: jax.Array
     expert_action: jax.Array
     t: jax.Array  # () int32, the step (for a network that observes time)
-
-
-class ImitationLearner(NamedTuple):
-    actor: gnn.Actor
-    optimizer: optax.GradientTransformation
-    init: callable  # (key, actor_params=None: fresh) -> ILState
-    train_chunk: callable  # (ILState, epochs static) -> (ILState, metrics per epoch)
 
 
 def expert_probability(epoch, config) -> jax.Array:
@@ -143,15 +136,18 @@ def collect(
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[3:]), samples)
 
 
-def make_imitation(config, world: WorldParams) -> ImitationLearner:
-    """`config`: a training config; its `il` block becomes `ILParams` (validated, ValueError
-    in one line), with eval_sims, eval_seed, and `network` sizes at `config.network`."""
-    il = ILParams.from_config(config.il)
-    actor = gnn.actor_from_config(
-        NetworkParams.from_config(config.network), world.max_speed, world.horizon
-    )
-    optimizer = optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
-    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+def optimizer(il: ILParams) -> optax.GradientTransformation:
+    """AdamW at `learning_rate_schedule(il)`, weight decay `il.weight_decay`."""
+    return optax.adamw(learning_rate_schedule(il), weight_decay=il.weight_decay)
+
+
+def make_imitation(params: TrainingParams) -> stages.Learner:
+    """The IL learner of `params`: its `il` block (`ILParams`), its world, its `network`,
+    and its run's `eval_sims`, `eval_seed` (the held-out evaluation after each epoch)."""
+    il, world, run = params.blocks[ILParams.name], params.world, params.run
+    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
+    adamw = optimizer(il)
+    eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 
     def init(key, actor_params=None) -> ILState:
         """Starts from `actor_params` (copied), or from fresh ones when None."""
@@ -167,7 +163,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         example = Sample(state.positions, state.goals, state.velocity, state.velocity, state.t)
         # Two buffers: a chunk donates its input state.
         return ILState(
-            gnn.train_state(actor, actor_params, optimizer),
+            gnn.train_state(actor, actor_params, adamw),
             jax.tree.map(jnp.copy, actor_params),
             buffer.init(example, il.buffer_size),
             key,
@@ -196,7 +192,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
             beta,
             world,
             il.trajectories,
-            config.expert_warm_eps_start,
+            run.expert_warm_eps_start,
             il.action_noise,
             il.rollout_group,
         )
@@ -211,13 +207,7 @@ def make_imitation(config, world: WorldParams) -> ImitationLearner:
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
         return ILState(train_state, policy_params, replay, key, state.epoch + 1), metrics
 
-    def train_chunk(state: ILState, epochs: int):
-        # State and metrics whole on every device (and process): each can read them.
-        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
-
-    return ImitationLearner(
-        actor, optimizer, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
-    )
+    return stages.Learner(actor, init, stages.chunk(epoch), il.epochs)
 
 
 STAGE = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))

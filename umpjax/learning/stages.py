@@ -7,8 +7,10 @@ label) with `register`; everything else derives from `REGISTRY`: the config bloc
 policy `gnn_<name>` that evaluation loads, `--help`. The built-in stages (`imitation`,
 `td3`, `apg`) register when `umpjax.learning` is imported.
 
-A learner (what the factory returns) has an `actor`, an `init(key, actor_params=None)` and a
-jitted `train_chunk(state, epochs)`; its state has `.epoch` and `.policy_params`. Learner
+A factory returns a `Learner`, the one shape of every stage: its `actor`, its
+`init(key, actor_params=None)`, its jitted `train_chunk(state, epochs)` (`chunk` builds it
+from the stage's one-epoch step) and its last epoch; its state has `.epoch` and
+`.policy_params`. Learner
 states hold their networks as flax `TrainState`s; a learner checkpoint written before they
 did (IL, RL or APG) does not fit them and is refused in one line (train again in a new
 workdir). Exported policies, params only (`pretrained/`), are not affected.
@@ -22,13 +24,16 @@ from typing import Any, NamedTuple
 import jax
 
 from umpjax.policies import gnn, policy_names
+from umpjax.runtime import devices
 from umpjax.sim.world import WorldParams, observe, reset
 
 
 class StageSpec(NamedTuple):
     name: str  # its config block's key, its checkpoints/<name>, its policy gnn_<name>
     params: type  # its config block's typed params (an `hparams.Block`, with `epochs`)
-    make: Callable[[Any, WorldParams], Any]  # (training config, world) -> its learner
+    # The validated training config (`hparams.TrainingParams`: the stage's block is its
+    # `blocks[name]`) -> the stage's `Learner`.
+    make: Callable[[Any], Any]
     # The stage whose exported policy it fine-tunes (None: it starts from scratch).
     starts_from: str | None
     label: str  # the paper's label of its policy ('GNN (IL)')
@@ -54,8 +59,9 @@ def register(spec: StageSpec) -> StageSpec:
     return spec
 
 
-class Stage(NamedTuple):
-    name: str  # its key in `REGISTRY` and in the config
+class Learner(NamedTuple):
+    """A stage's learner, what its factory returns."""
+
     actor: gnn.Actor  # the network of the policy the stage exports
     # (key, actor_params=None) -> learner state with `.epoch` and `.policy_params`; a
     # fine-tuning stage starts from `actor_params`, IL from fresh ones when None.
@@ -65,13 +71,21 @@ class Stage(NamedTuple):
     epochs: int  # the stage's last epoch
 
 
-def make_stage(config, name: str, world: WorldParams) -> Stage:
-    """The stage `name` of the training config `config` (its block validated: ValueError in
-    one line)."""
-    spec = REGISTRY[name]
-    learner = spec.make(config, world)
-    epochs = spec.params.from_config(config[name]).epochs
-    return Stage(name, learner.actor, learner.init, learner.train_chunk, epochs)
+def chunk(epoch: Callable[[Any, None], tuple[Any, dict]]) -> Callable[..., Any]:
+    """A learner's `train_chunk` from its one-epoch step `epoch(state, None) -> (state,
+    metrics)`: `epochs` of them scanned into one jitted call that donates its input state,
+    the state and the metrics whole on every device (and process), so each can read them."""
+
+    def train_chunk(state, epochs: int):
+        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
+
+    return jax.jit(train_chunk, static_argnums=1, donate_argnums=0)
+
+
+def make_stage(params, name: str) -> Learner:
+    """The learner of stage `name` of the validated training config `params`
+    (`hparams.TrainingParams`, which checked the stage's block against its world)."""
+    return REGISTRY[name].make(params)
 
 
 def abstract_actor_params(actor: gnn.Actor, world: WorldParams):
@@ -85,9 +99,9 @@ def abstract_actor_params(actor: gnn.Actor, world: WorldParams):
     return jax.eval_shape(init, jax.random.PRNGKey(0))
 
 
-def abstract_state(stage: Stage, world: WorldParams):
-    """Shapes and dtypes of `stage`'s learner state, from its own `init`: what a checkpoint
-    of the stage restores into."""
+def abstract_state(learner: Learner, world: WorldParams):
+    """Shapes and dtypes of `learner`'s state, from its own `init`: what a checkpoint of its
+    stage restores into."""
     return jax.eval_shape(
-        stage.init, jax.random.PRNGKey(0), abstract_actor_params(stage.actor, world)
+        learner.init, jax.random.PRNGKey(0), abstract_actor_params(learner.actor, world)
     )

@@ -24,7 +24,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import buffer, stages
-from umpjax.learning.hparams import NetworkParams, TD3Params
+from umpjax.learning.hparams import TD3Params, TrainingParams
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
 from umpjax.runtime import devices
@@ -64,13 +64,6 @@ class Transition(NamedTuple):
     reward: jax.Array
     expert_action: jax.Array
     t: jax.Array  # () int32, the step of the state (for a network that observes time)
-
-
-class TD3Learner(NamedTuple):
-    actor: gnn.Actor
-    critic: gnn.TwinCritic
-    init: callable  # (key, actor_params: the actor it fine-tunes) -> TD3State
-    train_chunk: callable  # (TD3State, epochs static) -> (TD3State, metrics per epoch)
 
 
 def learning_rates(epoch, rl) -> tuple[jax.Array, jax.Array]:
@@ -169,13 +162,12 @@ def collect(
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
 
 
-def make_td3(config, world: WorldParams) -> TD3Learner:
-    """`config`: a training config; its `rl` block becomes `TD3Params` (validated,
-    ValueError in one line); `config.network` sizes both actor and critics."""
-    rl = TD3Params.from_config(config.rl)
-    network = NetworkParams.from_config(config.network)
-    actor = gnn.actor_from_config(network, world.max_speed, world.horizon)
-    critic = gnn.twin_critic_from_config(network, world.horizon)
+def make_td3(params: TrainingParams) -> stages.Learner:
+    """The TD3 learner of `params`: its `rl` block (`TD3Params`) in its world, its `network`
+    (sizing both actor and critics), and its run's `eval_sims` and `eval_seed`."""
+    rl, world, run = params.blocks[TD3Params.name], params.world, params.run
+    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
+    critic = gnn.twin_critic_from_config(params.network, world.horizon)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
     actor_optimizer = optax.inject_hyperparams(optax.adamw)(
@@ -184,7 +176,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
     critic_optimizer = optax.inject_hyperparams(optax.adamw)(
         learning_rate=rl.critic_lr, weight_decay=rl.weight_decay
     )
-    eval_keys = jax.random.split(jax.random.PRNGKey(config.eval_seed), config.eval_sims)
+    eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 
     def init(key, actor_params=None) -> TD3State:
         if actor_params is None:
@@ -306,7 +298,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         key, collect_key, update_key = jax.random.split(state.key, 3)
         state = set_learning_rates(state._replace(key=key))
         transitions = collect(
-            actor, state.actor.params, collect_key, world, rl, config.expert_warm_eps_start
+            actor, state.actor.params, collect_key, world, rl, run.expert_warm_eps_start
         )
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(
@@ -324,11 +316,7 @@ def make_td3(config, world: WorldParams) -> TD3Learner:
         )
         return state._replace(epoch=state.epoch + 1), scores
 
-    def train_chunk(state: TD3State, epochs: int):
-        # State and metrics whole on every device (and process): each can read them.
-        return devices.replicate(jax.lax.scan(epoch, state, None, length=epochs))
-
-    return TD3Learner(actor, critic, init, jax.jit(train_chunk, static_argnums=1, donate_argnums=0))
+    return stages.Learner(actor, init, stages.chunk(epoch), rl.epochs)
 
 
 STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))

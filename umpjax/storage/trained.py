@@ -38,7 +38,8 @@ def load_actor_params(workdir: str, stage: str | None = None):
         hparams.NetworkParams.from_config(config.network), world.max_speed, world.horizon
     )
     if checkpoints.has_checkpoint(workdir, stage):
-        like = stages.abstract_state(stages.make_stage(config, stage, world), world)
+        learner = stages.make_stage(hparams.TrainingParams.from_config(config), stage)
+        like = stages.abstract_state(learner, world)
         state, record = checkpoints.restore(checkpoints.manager(workdir, stage), like)
         params = state.policy_params
         where = f"{checkpoints.stage_dir(workdir, stage)}/{record['epoch']}"
