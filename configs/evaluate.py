@@ -5,14 +5,14 @@
 Figs. 4–6. Lists are comma-separated strings: `--config.n_agents=20,50,100
 --config.density=0.5,1 --config.policies=lsap,hop1,gnn --config.checkpoint=runs/train`;
 `--config.reference=capt` adds to every other policy's row the mean paired difference to
-CAPT on the same worlds and its 95 % interval. The settings and their defaults are
-documented in `umpjax.evaluation.evaluation.default_config`.
+CAPT on the same worlds and its 95 % interval. The settings, their defaults and checks
+are `umpjax.evaluation.params.EvalParams`.
 """
 
 import ml_collections
 
-from umpjax.evaluation import evaluation
+from umpjax.evaluation import params
 
 
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
-    return evaluation.default_config(variant)
+    return params.default_config(variant)

@@ -1,6 +1,7 @@
 """Evaluation (docs/design.md §12, §14): results.json rows, grids, pairing, validation, and
 the pictures."""
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from umpjax.evaluation import evaluation
+from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import plots, reporting
 from umpjax.sim.world import WorldParams
@@ -238,6 +240,15 @@ def test_bad_configs_are_refused_naming_the_value(overrides, named):
         evaluation.parse_config(tiny_config(**overrides))
     message = str(error.value)
     assert named in message and "\n" not in message, message
+
+
+def test_the_settings_are_one_typed_block_with_the_training_validators():
+    params = EvalParams.from_config(evaluate_config.get_config())
+    assert params == EvalParams()  # configs/evaluate.py holds EvalParams' defaults
+    assert evaluate_config.get_config().to_dict() == params.to_config_dict()
+    with pytest.raises(ValueError, match=r"^num_sims=0: must be an integer >= 1$"):
+        dataclasses.replace(params, num_sims=0)  # hparams.COUNT, as il.epochs=0
+    assert evaluation.parse_config(params).cells == [(100, 1.0, "uniform", 0.0)]
 
 
 def test_config_variants():

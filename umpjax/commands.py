@@ -67,7 +67,8 @@ def evaluate() -> None:
 
     def main(argv):
         _one_process(argv)
-        evaluation.evaluate(flags.FLAGS.config, flags.FLAGS.workdir)
+        params = evaluation.EvalParams.from_config(flags.FLAGS.config)
+        evaluation.evaluate(params, flags.FLAGS.workdir)
 
     cli.run(main)
 

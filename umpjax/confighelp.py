@@ -3,8 +3,8 @@ drift: every field of a config with its default and its allowed values, as the v
 word them, and its meaning; and the config files' variants with the fields they change.
 
 The fields, defaults and allowed values come from the code (`hparams`' blocks and
-`WorldParams` for training, `evaluation.default_config` and `evaluation.parse_config` for
-evaluation): the allowed values are the error message each validator gives for -1. The one
+`WorldParams` for training, `EvalParams` of `umpjax.evaluation.params` for evaluation):
+the allowed values are the error message each validator gives for -1. The one
 line of meaning per field is `MEANINGS` (tests/test_confighelp.py fails on a field without
 one, or on a meaning of no field).
 """
@@ -167,12 +167,12 @@ def training_fields() -> list[tuple[str, object, str]]:
 
 def evaluation_fields() -> list[tuple[str, object, str]]:
     """(name, default, allowed values) of every field of an evaluation config."""
-    from umpjax.evaluation import evaluation
+    from umpjax.evaluation import params
 
-    default = evaluation.default_config()
+    default = params.default_config()
 
     def validate(name):
-        return lambda value: evaluation.parse_config(dict(default) | {name: value})
+        return lambda value: params.EvalParams.from_config(dict(default) | {name: value})
 
     return [(name, value, _allowed(name, validate(name), value)) for name, value in default.items()]
 

@@ -145,8 +145,11 @@ def write_report(
             **(delay_overrides or {}),
         }
     )
-    for config in (table1, grid, scenarios, delay):  # all refused before any runs
-        evaluation.parse_config(config)
+    table1, grid, scenarios, delay = (
+        evaluation.EvalParams.from_config(config) for config in (table1, grid, scenarios, delay)
+    )
+    for params in (table1, grid, scenarios, delay):  # all refused before any runs
+        evaluation.parse_config(params)
 
     log(
         f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "

@@ -1,16 +1,17 @@
 """Evaluation of policies over cells (N, ρ, scenario, comm_interval): the runs behind
 Tables I–II, Figs. 3–6, the scenarios table and the delay plot.
 
-`default_config` holds the evaluation settings (configs/evaluate.py returns them),
-`parse_config` validates a config into a `Plan`, and `evaluate` runs every (policy, N, ρ)
-cell of it into a workdir. A cell runs all its simulations as one jitted, vmapped rollout
-(in chunks of `config.chunk`). The initial conditions of simulation i of a cell depend on
-(seed, N, ρ, i) only, so all policies of a cell face the same worlds (a paired
-comparison), and the first m simulations of a run are those of any run with more.
+The settings are `umpjax.evaluation.params.EvalParams` (`default_config`, the
+ConfigDict of configs/evaluate.py, holds their defaults); `parse_config` makes the run's
+`Plan` of them, and `evaluate` runs every (policy, N, ρ) cell of it into a workdir. A cell
+runs all its simulations as one jitted, vmapped rollout (in chunks of `chunk`). The
+initial conditions of simulation i of a cell depend on (seed, N, ρ, i) only, so all
+policies of a cell face the same worlds (a paired comparison), and the first m
+simulations of a run are those of any run with more.
 
 Each cell becomes one results.json row (docs/design.md §14) holding its per-simulation
 metrics, merged with the rows that earlier runs left in the workdir; with
-`config.reference` every other policy's row of a cell also holds the mean paired
+`reference` every other policy's row of a cell also holds the mean paired
 difference to that policy on the same worlds and its bootstrap interval. After every cell
 results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
 so a full disk or a kill leaves the workdir as the previous cell left it;
@@ -30,10 +31,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 
 from umpjax.evaluation import memory
+from umpjax.evaluation.params import AXES, EvalParams, default_config  # noqa: F401 (its API)
 from umpjax.learning import hparams
 from umpjax.policies import policies, policy_names, rollout
 from umpjax.reporting import reporting, stats
@@ -41,50 +42,10 @@ from umpjax.runtime import devices, progress
 from umpjax.sim.world import WorldParams
 from umpjax.storage import workdirs
 
-# The grid's axes: every combination is one cell. The world's other fields are one value.
-AXES = ("n_agents", "density", "scenario", "comm_interval")
-_WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
 METRICS = ("discounted_coverage", "collisions", "near_collisions")
-
-
-# --------------------------------------------------------------------------- parsing
-
-
-def default_config(variant: str | None = None) -> ml_collections.ConfigDict:
-    """The evaluation settings of configs/evaluate.py: Table I (N=100, ρ=1, 50
-    simulations), or with `variant='grid'` the 25 cells of Table II and Figs. 4–6."""
-    config = ml_collections.ConfigDict()
-    # lsap, capt, hop0, hopD (D >= 1); gnn (latest stage of `checkpoint`), gnn_<stage>
-    # (`policy_names`).
-    config.policies = "lsap,capt,hop0,hop1"
-    config.checkpoint = ""  # --workdir of a train.py run; needed by the gnn policies
-    # Every combination of these is one cell, one row of results.json.
-    config.n_agents = "100"
-    config.density = "1.0"
-    config.scenario = "uniform"  # start layouts (`world.LAYOUTS`), e.g. uniform,circle
-    config.comm_interval = "0"  # s between communication rounds; 0: every step
-    config.num_sims = 50  # paper: 50 simulations per cell
-    config.seed = 0  # initial conditions depend on (seed, N, ρ) only: paired across policies
-    config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
-    config.gif = True  # animate one rollout of each policy in the first cell
-    # A policy of `policies` (e.g. capt): every other policy's row of a cell gets the mean
-    # paired difference to it on the same worlds and its 95 % interval; '' none.
-    config.reference = ""
-
-    # The world of docs/design.md §3 (`WorldParams`; N and ρ come from the lists above).
-    config.update({name: getattr(WorldParams(), name) for name in _WORLD_FIELDS})
-
-    if variant == "grid":
-        # Table II / Figs. 4–6: N = 20..500 robots at ρ = 0.2..5 robots per m².
-        config.n_agents = "20,50,100,200,500"
-        config.density = "0.2,0.5,1,2,5"
-        config.gif = False
-    elif variant not in (None, ""):
-        raise ValueError(f"variant={variant!r}: configs/evaluate.py knows '' and 'grid'")
-    return config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,110 +89,6 @@ class Plan:
         return self.world.replace(
             n_agents=n_agents, density=density, scenario=scenario, comm_interval=comm_interval
         )
-
-
-def _split(name: str, value) -> list[str]:
-    if isinstance(value, (list, tuple)):
-        items = [str(v).strip() for v in value]
-    else:
-        items = [s.strip() for s in str(value).split(",")]
-    if not items or items == [""]:
-        raise ValueError(f"{name}={value!r}: empty list; give comma-separated values")
-    if "" in items:
-        raise ValueError(f"{name}={value!r}: empty item in the comma-separated list")
-    if len(set(items)) != len(items):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return items
-
-
-def _parse_numbers(name: str, value, ok, expected: str) -> list[float]:
-    out = []
-    for item in _split(name, value):
-        try:
-            number = float(item)
-        except ValueError:
-            number = math.nan
-        if not (math.isfinite(number) and ok(number)):
-            raise ValueError(f"{name}={value!r}: {item!r} is not {expected}")
-        out.append(number)
-    if len(set(out)) != len(out):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return out
-
-
-def parse_ints(name: str, value) -> tuple[int, ...]:
-    """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
-    return tuple(
-        int(x)
-        for x in _parse_numbers(
-            name,
-            value,
-            float.is_integer,
-            "an integer; expected comma-separated integers, e.g. 20,50,100",
-        )
-    )
-
-
-def parse_floats(name: str, value, allow_zero: bool = False) -> tuple[float, ...]:
-    """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
-    return tuple(
-        _parse_numbers(
-            name,
-            value,
-            (lambda x: x >= 0) if allow_zero else (lambda x: x > 0),
-            f"a {'non-negative' if allow_zero else 'positive'} number; expected "
-            f"comma-separated numbers, e.g. {'0,0.5,1' if allow_zero else '0.5,1,2'}",
-        )
-    )
-
-
-def parse_policies(value) -> tuple[str, ...]:
-    """'lsap,hop1,gnn' (or a list) -> ('lsap', 'hop1', 'gnn'); ValueError naming an unknown
-    name and the allowed ones."""
-    names = tuple(_split("policies", value))
-    for name in names:
-        if not (policy_names.is_baseline(name) or policy_names.is_learned(name)):
-            raise ValueError(f"policies={value!r}: {policy_names.unknown(name)}")
-    return names
-
-
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}={value!r}: must be an integer >= 1")
-    return value
-
-
-def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams) -> None:
-    """Each Δ at most the horizon and a whole number (>= 1) of steps of dt, no two the
-    same number of steps; ValueError in one line naming the value (`WorldParams` checks
-    the multiple of dt within its tolerance)."""
-    seconds = world.horizon * world.dt
-    steps = {}
-    for interval in intervals:
-        if interval > seconds:
-            raise ValueError(
-                f"comm_interval={value!r}: {interval!r} is longer than the horizon "
-                f"({world.horizon} steps of dt={world.dt} = {seconds:g} s); allowed: 0 to "
-                f"{seconds:g} s"
-            )
-        count = round(interval / world.dt)
-        if interval > 0 and count == 0:
-            raise ValueError(
-                f"comm_interval={value!r}: {interval!r} is less than one step of "
-                f"dt={world.dt}; give 0 (every step) or a multiple of dt"
-            )
-        if count in steps:
-            raise ValueError(
-                f"comm_interval={value!r}: {steps[count]!r} and {interval!r} are the same "
-                f"interval, {count} step{'s' * (count != 1)} of dt={world.dt}; give each once"
-            )
-        steps[count] = interval
-
-
-def _delay_free(name: str) -> bool:
-    """A baseline that exchanges no messages, so that a communication delay leaves it
-    unchanged (the learned policies model one: `policies.delayed`)."""
-    return policy_names.baseline(name).delay_free
 
 
 def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -> dict:
@@ -287,64 +144,18 @@ def seed_workdirs(checkpoint: str) -> list[str]:
 
 
 def parse_config(config) -> Plan:
-    """Validates an evaluation config (`default_config`'s fields) in one place.
-
-    A field the config lacks takes `default_config()`'s value. Every world of the grid is
-    built here, so a bad N, ρ or k fails before anything runs. Raises ValueError with one
-    line naming the bad value and what is allowed.
+    """The `Plan` of an evaluation: `config` an `EvalParams`, or a mapping of its fields
+    (configs/evaluate.py) that is validated into one here (`EvalParams.from_config`); then
+    the checkpoint of its learned policies and the memory of its cells. Raises ValueError
+    with one line naming the bad value and what is allowed.
     """
-    defaults = default_config()
-    hparams.refuse_unknown("", config, defaults)
-    config = {name: config.get(name, value) for name, value in defaults.items()}
-    names = parse_policies(config["policies"])
-    reference = str(config["reference"] or "")
-    if reference and reference not in names:
-        raise ValueError(
-            f"reference={reference!r}: not one of policies={config['policies']!r}; give one "
-            f"of them, or '' for no paired differences"
-        )
-    ns = parse_ints("n_agents", config["n_agents"])
-    densities = parse_floats("density", config["density"])
-    scenarios = tuple(_split("scenario", config["scenario"]))
-    comm_intervals = parse_floats("comm_interval", config["comm_interval"], allow_zero=True)
-    delayed = [c for c in comm_intervals if c > 0]
-    talking = [n for n in names if not (policy_names.is_learned(n) or _delay_free(n))]
-    if delayed and talking:
-        delay_free = [n for n in policy_names.BASELINES if _delay_free(n)]
-        raise ValueError(
-            f"comm_interval={config['comm_interval']!r}: {', '.join(talking)} do not model "
-            f"a communication delay; evaluate them at comm_interval=0 (the gnn policies "
-            f"and {', '.join(delay_free)} take any)"
-        )
-    num_sims = _positive_int("num_sims", config["num_sims"])
-    chunk = _positive_int("chunk", config["chunk"])
-    seed = config["seed"]
-    hparams.check_seed("seed", seed)
-    world = WorldParams.from_config(
-        {name: config[name] for name in _WORLD_FIELDS}
-        | {"n_agents": ns[0], "density": densities[0]}
-    )
-    _check_comm_intervals(config["comm_interval"], comm_intervals, world)
-    for n in ns:
-        for density in densities:
-            for scenario in scenarios:
-                for comm_interval in comm_intervals:  # validates (raises ValueError)
-                    world.replace(
-                        n_agents=n,
-                        density=density,
-                        scenario=scenario,
-                        comm_interval=comm_interval,
-                    )
-    gif = bool(config["gif"])
-    if not isinstance(config["checkpoint"], str):
-        raise ValueError(
-            f"checkpoint={config['checkpoint']!r}: must be a path (a training or exported "
-            f"workdir) or '' for none"
-        )
-    checkpoint = os.path.realpath(config["checkpoint"]) if config["checkpoint"] else ""
+    params = config if isinstance(config, EvalParams) else EvalParams.from_config(config)
+    names, ns, world = params.policy_names, params.team_sizes, params.world
+    num_sims, gif = params.num_sims, params.gif
+    checkpoint = os.path.realpath(params.checkpoint) if params.checkpoint else ""
     stages = _learned_stages(names, checkpoint, world)
     seeds = len(seed_workdirs(checkpoint)) if stages else 1
-    sims_per_call = _chunks(num_sims, chunk)[1]
+    sims_per_call = _chunks(num_sims, params.chunk)[1]
     all_pairs = any(n in ("lsap", "capt") for n in names)
     call = memory.rollout_bytes(max(ns), sims_per_call, world.horizon, all_pairs) + (
         memory.trajectory_bytes(max(ns), sims_per_call, world.horizon) if gif else 0
@@ -355,7 +166,8 @@ def parse_config(config) -> Plan:
         f"{sims_per_call} simulations",
         "n_agents, horizon or chunk",
     )
-    rows = len(names) * len(ns) * len(densities) * len(scenarios) * len(comm_intervals)
+    rows = len(names) * len(ns) * len(params.densities) * len(params.scenarios)
+    rows *= len(params.comm_intervals)
     memory.check(
         call + memory.evaluation_bytes(max(ns), num_sims * seeds, world.horizon, rows, gif),
         f"num_sims={num_sims}"
@@ -367,17 +179,17 @@ def parse_config(config) -> Plan:
     return Plan(
         policies=names,
         n_agents=ns,
-        densities=densities,
+        densities=params.densities,
         num_sims=num_sims,
-        seed=seed,
-        chunk=chunk,
+        seed=params.seed,
+        chunk=params.chunk,
         gif=gif,
         checkpoint=checkpoint,
         world=world,
         stages=stages,
-        scenarios=scenarios,
-        comm_intervals=comm_intervals,
-        reference=reference,
+        scenarios=params.scenarios,
+        comm_intervals=params.comm_intervals,
+        reference=params.reference or "",
     )
 
 
@@ -696,7 +508,8 @@ def _print(*args):
 
 
 def evaluate(config, workdir: str, log=_print) -> dict:
-    """Runs every (policy, N, ρ) cell of `config` and writes the reports into `workdir`.
+    """Runs every (policy, N, ρ) cell of `config` (an `EvalParams`, or a mapping of its
+    fields: `parse_config`) and writes the reports into `workdir`.
 
     results.json, coverage.npz and table.md are rewritten after every cell, so a killed
     run keeps what it finished; rows of earlier runs in `workdir` are kept unless this

@@ -83,7 +83,8 @@ def _choice(allowed: tuple[str, ...]):
     return check
 
 
-def _boolean(name, value):
+def check_bool(name, value):
+    """A check: True or False."""
     if not isinstance(value, bool):
         raise ValueError(f"{name}={value!r}: must be True or False")
 
@@ -178,7 +179,7 @@ class NetworkParams(Block):
     # the paper).
     aggregation: str = field(gnn.Network.aggregation, _choice(gnn.AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
-    time_feature: bool = field(False, _boolean)
+    time_feature: bool = field(False, check_bool)
 
 
 @dataclasses.dataclass(frozen=True)
