@@ -132,14 +132,11 @@ def worker_umpjax(n, batch, steps, target_s):
     def one(state, a):
         sensing = sense(state, world)
         nxt = step(state, a, world)
-        coverage, collisions, near = rollout.scores(nxt, world)
         # everything the step computes is consumed, so that XLA keeps all of it
         used = (
             jnp.sum(sensing.observation)
             + jnp.sum(sensing.neighbors + sensing.nearest_goals)
-            + coverage
-            + collisions
-            + near
+            + sum(rollout.scores(nxt, world).values())
         )
         return nxt, used
 

@@ -91,7 +91,7 @@ def _rollout_from(policy, carry, key, state, world):
     scored every step as evaluation does; c(t) of the steps."""
 
     def record(memory, state, action, extras, next_state):
-        return memory, rollout.scores(next_state, world)[0]
+        return memory, rollout.scores(next_state, world)["coverage"]
 
     started = policies.Policy(lambda state, sensing: carry, policy.act)
     _, coverage = rollout.unroll(started, state, key, world, world.horizon, record)

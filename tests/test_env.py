@@ -61,9 +61,8 @@ def test_a_rollout_through_the_env_is_rollout_batch(driven):
     np.testing.assert_array_equal(positions0, reference.positions[:, 0])
     np.testing.assert_array_equal(goals, reference.goals)
     np.testing.assert_array_equal(positions, reference.positions[:, 1:])
-    np.testing.assert_array_equal(info["coverage"], reference.coverage[:, 1:])
-    np.testing.assert_array_equal(info["collisions"], reference.collisions[:, 1:])
-    np.testing.assert_array_equal(info["near_collisions"], reference.near_collisions[:, 1:])
+    for name, per_step in reference.steps.items():  # coverage, collisions, near_collisions
+        np.testing.assert_array_equal(info[name], per_step[:, 1:], name)
 
 
 def test_rewards_are_eq_17_on_the_lsap_and_the_episode_ends_at_the_horizon(driven):

@@ -16,6 +16,7 @@ from umpjax.evaluation import evaluation
 from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import plots, reporting
+from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 
 
@@ -417,7 +418,7 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
     assert results["config"]["world"]["comm_interval"] == [0.0, 0.2]
     # the default cell is the evaluation of before, to the bit
     default = next(r for r in grid[1]["rows"] if (r["n_agents"], r["density"]) == (6, 1.0))
-    for metric in evaluation.METRICS:
+    for metric in metrics.METRICS:
         assert results["rows"][0][metric] == default[metric]
     # hop0 exchanges no messages: a delay changes nothing
     assert results["rows"][1]["discounted_coverage"] == default["discounted_coverage"]

@@ -1,6 +1,7 @@
 """Each extension point is one registration (docs/design.md §2): a training stage, a
-baseline and a start layout, each defined and registered here, in this file alone, are
-trained and evaluated by the package's own loop, evaluation and command-line checks."""
+baseline, a start layout and a metric, each defined and registered here, in this file
+alone, are trained and evaluated by the package's own loop, evaluation, tables and
+command-line checks."""
 
 import dataclasses
 import json
@@ -18,7 +19,7 @@ from umpjax.evaluation import evaluation
 from umpjax.learning import hparams, stages
 from umpjax.policies import gnn, policy_names
 from umpjax.policies.policies import Policy
-from umpjax.sim import world
+from umpjax.sim import metrics, world
 from umpjax.storage import checkpoints
 
 
@@ -67,27 +68,37 @@ def corner(key, params: world.WorldParams, width, goals: bool):
     return jax.random.uniform(key, (params.n_agents, 128, 2), maxval=side)
 
 
+def reach(positions, goals, params: world.WorldParams):
+    """How far from the origin the farthest robot is (m)."""
+    return jnp.max(jnp.linalg.norm(positions, axis=-1))
+
+
 @pytest.fixture
 def registered():
-    """The toy stage, baseline and layout registered for one test, then gone again."""
+    """The toy stage, baseline, layout and metric registered for one test, then gone."""
     registries = (
         stages.REGISTRY,
         policy_names.LEARNED,
         policy_names.STAGE_LABELS,
         policy_names.BASELINES,
         world.LAYOUTS,
+        metrics.METRICS,
     )
     saved = [dict(registry) for registry in registries]
     stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
     policy_names.register_baseline("stay", policy_names.Baseline(stay, "Stay", delay_free=True))
     world.register_layout("corner", world.Layout(corner, region=(0.25, 1.0)))
+    metrics.register_metric(
+        "reach",
+        metrics.Metric("reach", reach, lambda steps, p: jnp.max(steps, -1), "reach (m)", 2, True),
+    )
     yield
     for registry, before in zip(registries, saved):
         registry.clear()
         registry.update(before)
 
 
-def test_a_registered_stage_baseline_and_layout_train_and_evaluate(registered, tmp_path):
+def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(registered, tmp_path):
     config = tiny_config()
     config.stages = "toy"
     config.toy = ml_collections.ConfigDict(ToyParams().to_config_dict())
@@ -119,6 +130,10 @@ def test_a_registered_stage_baseline_and_layout_train_and_evaluate(registered, t
     assert rows["stay"]["discounted_coverage_std"] > 0  # two different corner worlds
     assert policy_names.paper_label("gnn_toy") == "GNN (toy)"
     assert os.path.exists(os.path.join(workdir, "training_toy.png"))
+    # the metric: in the rows, their simulations and the table
+    assert rows["stay"]["reach"] > 0 and len(rows["stay"]["per_simulation"]["reach"]) == 2
+    with open(tmp_path / "eval" / "table.md") as f:
+        assert "| reach (m) |" in f.read()
 
 
 def test_registrations_are_checked_and_the_lists_derive_from_them(registered):

@@ -30,7 +30,7 @@ def test_rows_keep_their_per_simulation_metrics(paired):
     _, results = paired
     for row in results["rows"]:
         sims = row["per_simulation"]
-        assert set(sims) == set(reporting.PER_SIMULATION)
+        assert set(sims) == set(reporting.per_simulation_metrics())
         assert all(len(v) == SIMS for v in sims.values())
         for metric in ("discounted_coverage", "collisions", "near_collisions", "final_coverage"):
             assert np.mean(sims[metric]) == row[metric]  # the row's mean, to the bit

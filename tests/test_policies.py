@@ -189,7 +189,7 @@ def test_lsap_robot_moves_at_u_max_unless_it_stops_exactly_on_a_goal(expert_roll
 def test_capt_is_collision_free_at_the_papers_separation(expert_rollouts):
     """Starts and goals ≥ 0.2 > 2√2·R apart: CAPT's guarantee (Table I: 0.00 collisions)."""
     traj = expert_rollouts["capt"]
-    assert np.all(traj.collisions == 0)
+    assert np.all(traj.steps["collisions"] == 0)
     gaps = np.linalg.norm(traj.positions[:, :, :, None] - traj.positions[:, :, None], axis=-1)
     n = RAND.n_agents
     gaps = gaps[:, :, ~np.eye(n, dtype=bool)]

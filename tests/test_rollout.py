@@ -125,7 +125,11 @@ def test_scores_have_t_plus_1_entries_and_positions_start_at_reset(expert_rollou
     traj = expert_rollouts["lsap"]
     b, t1, n = 8, expert_world.horizon + 1, expert_world.n_agents
     assert traj.coverage.shape == (b, t1)
-    assert traj.collisions.shape == (b, t1) and traj.near_collisions.shape == (b, t1)
+    assert {name: x.shape for name, x in traj.steps.items()} == {
+        "coverage": (b, t1),
+        "collisions": (b, t1),
+        "near_collisions": (b, t1),
+    }
     assert traj.positions.shape == (b, t1, n, 2)
     assert traj.goals.shape == (b, n, 2)
     assert np.all(traj.feasible) and np.all(traj.policy_ok)
@@ -160,8 +164,9 @@ def test_every_state_t_0_to_T_is_scored_from_its_positions(expert_rollouts, expe
             assert traj.coverage[b, t] == pytest.approx(
                 float(metrics.coverage(x, g, p.coverage_radius))
             )
-            assert traj.collisions[b, t] == int(metrics.pair_collisions(x, 2 * p.radius))
-            assert traj.near_collisions[b, t] == int(metrics.pair_collisions(x, 4 * p.radius))
+            collisions, near = traj.steps["collisions"], traj.steps["near_collisions"]
+            assert collisions[b, t] == int(metrics.pair_collisions(x, 2 * p.radius))
+            assert near[b, t] == int(metrics.pair_collisions(x, 4 * p.radius))
 
 
 def test_summarize_is_eq_10_and_sums_collisions_over_all_t_plus_1_states(
@@ -173,15 +178,15 @@ def test_summarize_is_eq_10_and_sums_collisions_over_all_t_plus_1_states(
     np.testing.assert_allclose(
         s["discounted_coverage"], (traj.coverage * weights).sum(-1) / weights.sum(), rtol=1e-5
     )
-    np.testing.assert_array_equal(s["collisions"], traj.collisions.sum(-1))
-    np.testing.assert_array_equal(s["near_collisions"], traj.near_collisions.sum(-1))
+    np.testing.assert_array_equal(s["collisions"], traj.steps["collisions"].sum(-1))
+    np.testing.assert_array_equal(s["near_collisions"], traj.steps["near_collisions"].sum(-1))
 
 
 def test_same_key_gives_identical_numbers(lsap_batch_fn, expert_rollouts, expert_keys):
     again = jax.tree.map(np.asarray, lsap_batch_fn(expert_keys))
     first = expert_rollouts["lsap"]
-    for field in ("coverage", "collisions", "near_collisions", "positions", "goals"):
-        np.testing.assert_array_equal(getattr(again, field), getattr(first, field), field)
+    for field in ("steps", "positions", "goals"):
+        jax.tree.map(np.testing.assert_array_equal, getattr(again, field), getattr(first, field))
 
 
 def test_different_keys_give_different_simulations(expert_rollouts):
@@ -206,9 +211,11 @@ def tiny_runs():
 def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(tiny_runs):
     keys, loop, batched = tiny_runs
     for i in range(len(keys)):
-        for field in ("coverage", "collisions", "near_collisions", "goals", "feasible"):
-            np.testing.assert_allclose(
-                getattr(batched, field)[i], getattr(loop[i], field), atol=1e-6, err_msg=field
+        for field in ("steps", "goals", "feasible"):
+            jax.tree.map(
+                lambda a, b: np.testing.assert_allclose(a[i], b, atol=1e-6, err_msg=field),
+                getattr(batched, field),
+                getattr(loop[i], field),
             )
 
 

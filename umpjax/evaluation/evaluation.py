@@ -39,13 +39,13 @@ from umpjax.learning import hparams
 from umpjax.policies import policies, policy_names, rollout
 from umpjax.reporting import reporting, stats
 from umpjax.runtime import devices, progress
+from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 from umpjax.storage import workdirs
 
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
-METRICS = ("discounted_coverage", "collisions", "near_collisions")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,14 +247,14 @@ def _chunks(num_sims: int, chunk: int) -> tuple[int, int]:
 class CellResult:
     """Per-simulation numbers of one cell, NumPy arrays with a leading axis of num_sims."""
 
-    summary: dict  # METRICS -> (S,)
+    summary: dict  # metric (`metrics.METRICS`) -> (S,)
     coverage: np.ndarray  # (S, T+1)
     policy_ok: np.ndarray  # (S,) bool
     seconds: float  # running the simulations, compile excluded
     compile_seconds: float
     positions: np.ndarray | None = None  # (T+1, N, 2) of simulation 0, if recorded
     goals: np.ndarray | None = None  # (N, 2) of simulation 0, if recorded
-    seed_means: dict | None = None  # METRICS -> (seeds,): each seed's mean, if several
+    seed_means: dict | None = None  # metric -> (seeds,): each seed's mean, if several
 
 
 def pool_seeds(results: Sequence[CellResult]) -> CellResult:
@@ -264,14 +264,14 @@ def pool_seeds(results: Sequence[CellResult]) -> CellResult:
         return results[0]
     first = results[0]
     return CellResult(
-        {m: np.concatenate([r.summary[m] for r in results]) for m in METRICS},
+        {m: np.concatenate([r.summary[m] for r in results]) for m in first.summary},
         np.concatenate([r.coverage for r in results]),
         np.concatenate([r.policy_ok for r in results]),
         sum(r.seconds for r in results),
         sum(r.compile_seconds for r in results),
         first.positions,
         first.goals,
-        {m: np.array([np.mean(r.summary[m]) for r in results]) for m in METRICS},
+        {m: np.array([np.mean(r.summary[m]) for r in results]) for m in first.summary},
     )
 
 
@@ -283,12 +283,12 @@ def seed_interval(means: np.ndarray) -> list[float]:
     return [float(np.mean(means) - half), float(np.mean(means) + half)]
 
 
-# Compiled cells, keyed by (policy, the cell's shape). Policies do not depend on the
-# density, and the square's side enters the compiled rollout as a traced argument, so one
-# compile serves every ρ of a team size. A baseline is a pure function of its name; a
-# learned policy's parameters are an argument of its cell too, so one compile serves every
-# checkpoint, stage and seed of the same actor (the key is the flax module, which compares
-# by its fields).
+# Compiled cells, keyed by (policy, the cell's shape, the metrics it scores). Policies do
+# not depend on the density, and the square's side enters the compiled rollout as a traced
+# argument, so one compile serves every ρ of a team size. A baseline is a pure function of
+# its name; a learned policy's parameters are an argument of its cell too, so one compile
+# serves every checkpoint, stage and seed of the same actor (the key is the flax module,
+# which compares by its fields).
 _COMPILED: dict = {}
 
 
@@ -312,7 +312,7 @@ def _compiled_cell(policy, policy_params, params, keys, record: bool, cache_key)
         )
         return devices.replicate((outputs, first))
 
-    full_key = (cache_key, shape_params, keys.shape[0], record)
+    full_key = (cache_key, shape_params, keys.shape[0], record, tuple(metrics.METRICS))
     if cache_key is not None and full_key in _COMPILED:
         return _COMPILED[full_key], 0.0
     start = time.perf_counter()
@@ -366,7 +366,7 @@ def run_cell(
         )
     positions, goals = first if record_first else (None, None)
     return CellResult(
-        {m: np.asarray(summary[m], np.float64) for m in METRICS},
+        {m: np.asarray(summary[m], np.float64) for m in metrics.METRICS},
         np.asarray(coverage, np.float64),
         np.asarray(policy_ok, bool),
         seconds,
@@ -400,7 +400,7 @@ def make_row(
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))
     if result.seed_means is not None:  # several seeds: means pooled over their simulations
-        row["num_seeds"] = len(result.seed_means[METRICS[0]])
+        row["num_seeds"] = len(next(iter(result.seed_means.values())))
         for metric, means in result.seed_means.items():
             row[f"{metric}_seeds"] = [float(m) for m in means]
             row[f"{metric}_seed_ci95"] = seed_interval(means)
@@ -415,7 +415,7 @@ def make_row(
             row["epoch_seeds"] = list(epochs)
     per_simulation = dict(result.summary, final_coverage=result.coverage[:, -1])
     row["per_simulation"] = {
-        m: [float(v) for v in per_simulation[m]] for m in reporting.PER_SIMULATION
+        m: [float(v) for v in per_simulation[m]] for m in reporting.per_simulation_metrics()
     }
     return row
 

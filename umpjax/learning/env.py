@@ -114,8 +114,9 @@ class Env:
         """One step of eq. 5 with `actions` (N, 2).
 
         Returns (observations, state, rewards (N,) of eq. 17, dones (N,) True from
-        t = T on, info). info: `coverage` c(t) (eq. 7), `collisions` and `near_collisions`
-        (robot pairs closer than 2R and 4R, §5) of the new state, `solver_converged`,
+        t = T on, info). info: the score of every registered metric at the new state
+        (`rollout.scores`: `coverage` c(t) (eq. 7), `collisions` and `near_collisions`, the
+        robot pairs closer than 2R and 4R, §5), `solver_converged`,
         every LSAP solve of the episode so far converged, and `nonfinite_actions` (N,),
         the robots whose action held a NaN or an Inf: it is applied as zero, so no NaN
         reaches the state; with `auto_reset`, also `terminal_observation`, the
@@ -138,11 +139,8 @@ class Env:
         rewards = metrics.reward(
             after.positions, after.goals, lsap.assignment, params.radius, self.alpha, self.beta
         )
-        coverage, collisions, near_collisions = rollout.scores(after, params)
         info = {
-            "coverage": coverage,
-            "collisions": collisions,
-            "near_collisions": near_collisions,
+            **rollout.scores(after, params),
             "solver_converged": lsap.converged,
             "nonfinite_actions": nonfinite,
         }

@@ -22,28 +22,30 @@ from umpjax.sim.world import State, WorldParams, reset, sense, step
 class Trajectory(NamedTuple):
     """Per-step scores of one simulation, t = 0..T (T+1 samples).
 
-    coverage: (T+1,); collisions, near_collisions: (T+1,) unordered pairs closer than
-    2R and 4R; positions: (T+1, N, 2) or None; goals: (N, 2); feasible: () sampling kept
-    the separation; policy_ok: () whatever the policy reports as healthy (solver
-    convergence), True when it reports nothing.
+    steps: the score of every registered metric (`metrics.METRICS`) by its series name,
+    (T+1,) each: c(t) `coverage`, the unordered pairs closer than 2R `collisions` and 4R
+    `near_collisions`; positions: (T+1, N, 2) or None; goals: (N, 2); feasible: ()
+    sampling kept the separation; policy_ok: () whatever the policy reports as healthy
+    (solver convergence), True when it reports nothing.
     """
 
-    coverage: jax.Array
-    collisions: jax.Array
-    near_collisions: jax.Array
+    steps: dict[str, jax.Array]
     positions: jax.Array | None
     goals: jax.Array
     feasible: jax.Array
     policy_ok: jax.Array
 
+    @property
+    def coverage(self) -> jax.Array:
+        """c(t) (eq. 7), (T+1,)."""
+        return self.steps["coverage"]
 
-def scores(state: State, params: WorldParams) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """c(t) (eq. 7), the robot pairs closer than 2R and those closer than 4R (§5), each ()."""
-    return (
-        metrics.coverage(state.positions, state.goals, params.coverage_radius),
-        metrics.pair_collisions(state.positions, 2 * params.radius),
-        metrics.pair_collisions(state.positions, 4 * params.radius),
-    )
+
+def scores(state: State, params: WorldParams) -> dict[str, jax.Array]:
+    """The score at `state` of every registered metric, by its series name, each ()."""
+    return {
+        m.series: m.step(state.positions, state.goals, params) for m in metrics.METRICS.values()
+    }
 
 
 def _policy_ok(carry) -> jax.Array:
@@ -111,12 +113,10 @@ def rollout(
         policy, state, act_key, params, params.horizon, record
     )
     first = scores(state, params)
-    coverage, collisions, near = (jnp.concatenate([f[None], s]) for f, s in zip(first, per_step))
+    steps = {name: jnp.concatenate([first[name][None], s]) for name, s in per_step.items()}
     if record_positions:
         positions = jnp.concatenate([state.positions[None], positions])
-    return Trajectory(
-        coverage, collisions, near, positions, state.goals, state.feasible, _policy_ok(carry)
-    )
+    return Trajectory(steps, positions, state.goals, state.feasible, _policy_ok(carry))
 
 
 def rollout_batch(
@@ -139,12 +139,11 @@ def rollout_batch(
 
 
 def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Array]:
-    """Table I numbers of each simulation: discounted coverage, collisions summed over
-    t = 0..T, near collisions likewise. Fields of shape (...,)."""
+    """The number of every registered metric of each simulation (Table I's: discounted
+    coverage, collisions summed over t = 0..T, near collisions likewise). Fields of shape
+    (...,)."""
     return {
-        "discounted_coverage": metrics.discounted_coverage(trajectory.coverage, params.gamma),
-        "collisions": jnp.sum(trajectory.collisions, axis=-1),
-        "near_collisions": jnp.sum(trajectory.near_collisions, axis=-1),
+        name: m.total(trajectory.steps[m.series], params) for name, m in metrics.METRICS.items()
     }
 
 
@@ -158,6 +157,8 @@ def evaluate_actor(
     scores["coverage"] = jnp.mean(trajectory.coverage)
     # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
     scores["collisions_per_agent"] = (
-        2.0 * jnp.sum(trajectory.collisions, axis=-1).mean() / (world.n_agents * world.horizon)
+        2.0
+        * jnp.sum(trajectory.steps["collisions"], axis=-1).mean()
+        / (world.n_agents * world.horizon)
     )
     return scores

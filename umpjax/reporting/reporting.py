@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from umpjax.reporting import plots, stats
+from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
@@ -133,11 +134,17 @@ def row_key(row: dict) -> tuple:
 
 # --------------------------------------------------------------------------- pairing
 
-# The per-simulation metrics a row keeps (`per_simulation`, docs/design.md §14), and those
-# with a paired difference against the reference policy (collisions per 100 robots are
-# the collisions scaled).
-PER_SIMULATION = ("discounted_coverage", "final_coverage", "collisions", "near_collisions")
-PAIRED_METRICS = (*PER_SIMULATION, "collisions_per_100")
+
+def per_simulation_metrics() -> tuple[str, ...]:
+    """The per-simulation numbers a row keeps (`per_simulation`, docs/design.md §14): every
+    registered metric (`metrics.METRICS`), and c(T)."""
+    return (*metrics.METRICS, "final_coverage")
+
+
+def paired_metrics() -> tuple[str, ...]:
+    """Those with a paired difference against the reference policy (collisions per 100
+    robots are the collisions scaled)."""
+    return (*per_simulation_metrics(), "collisions_per_100")
 
 
 def per_world(row: dict, metric: str) -> np.ndarray:
@@ -152,12 +159,12 @@ def per_world(row: dict, metric: str) -> np.ndarray:
 
 def paired_fields(row: dict, reference: dict, seed: int) -> dict:
     """The paired fields of `row` against the `reference` row of the same cell: for every
-    `PAIRED_METRICS` m, `m_paired_diff` (row minus reference, mean over the worlds both
+    `paired_metrics()` m, `m_paired_diff` (row minus reference, mean over the worlds both
     ran: the first `paired_num_sims`) and `m_paired_ci95` (its bootstrap interval,
     `stats.paired_difference` with the evaluation's seed)."""
     count = min(row["num_sims"], reference["num_sims"])
     out: dict = {"paired_reference": reference["policy"], "paired_num_sims": count}
-    for metric in PAIRED_METRICS:
+    for metric in paired_metrics():
         diff, ci95 = stats.paired_difference(
             per_world(row, metric)[:count], per_world(reference, metric)[:count], seed
         )
@@ -212,11 +219,11 @@ def _pm(row: dict, metric: str, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-_TABLE_METRICS = (  # (column, metric, paper key, digits, paired column)
-    ("discounted coverage", "discounted_coverage", "paper_discounted_coverage", 3, True),
-    ("collisions (2R)", "collisions", "paper_collisions", 2, True),
-    ("near (4R)", "near_collisions", "paper_near_collisions", 2, False),
-)
+def _table_metrics() -> list[tuple[str, str, str, int, bool]]:
+    """(column, metric, paper key, digits, paired column) of every registered metric."""
+    return [
+        (m.label, name, f"paper_{name}", m.digits, m.paired) for name, m in metrics.METRICS.items()
+    ]
 
 
 def _with_paper(row: dict, metric: str, paper: str, digits: int) -> str:
@@ -242,7 +249,7 @@ def format_table(rows: Sequence[dict]) -> str:
     against = f"Δ vs {', '.join(references)}"
     head = ["policy", *[c for c in columns if c not in shared]]
     head += [{"comm_interval": "Δ (s)"}.get(a, a) for a in axes]
-    for column, metric, _, _, paired in _TABLE_METRICS:
+    for column, metric, _, _, paired in _table_metrics():
         head.append(column)
         if metric == "discounted_coverage":
             head.append("c(T)")
@@ -272,7 +279,7 @@ def format_table(rows: Sequence[dict]) -> str:
         cells = [row["policy"]]
         cells += [_number(row[f]) for c, f in columns.items() if c not in shared]
         cells += [f"{row_value(row, a):g}" if a == "comm_interval" else row[a] for a in axes]
-        for _, metric, paper, digits, paired in _TABLE_METRICS:
+        for _, metric, paper, digits, paired in _table_metrics():
             cells.append(_with_paper(row, metric, paper, digits))
             if metric == "discounted_coverage":
                 cells.append(f"{row['final_coverage']:.3f}")
@@ -290,7 +297,7 @@ def distinct_delay_rows(rows: Sequence[dict]) -> tuple[list[dict], list[str]]:
     """`rows` with each policy whose rows are the same at every communication interval (one
     that exchanges no messages, hop0) kept once, at its first interval; returns (rows, the
     policies kept once)."""
-    numbers = ("discounted_coverage", "collisions", "near_collisions", "final_coverage")
+    numbers = per_simulation_metrics()
     by_policy: dict = {}
     for row in rows:
         by_policy.setdefault(row["policy"], []).append(row)

@@ -1,5 +1,15 @@
 """Scores of a simulation (§II, docs/design.md §5): coverage, discounted coverage, collisions,
-and the per-robot reward of eq. 17 that TD3 learns from."""
+and the per-robot reward of eq. 17 that TD3 learns from; and the registry of the numbers
+each evaluated simulation gets (`METRICS`, `register_metric`).
+
+A metric is one `Metric`: its score at every step, how a simulation's steps make its one
+number, and its column in the tables. The rollout records every registered score
+(`rollout.scores`), `rollout.summarize` makes the numbers, and evaluation's rows, the
+paired differences and the tables (`umpjax.reporting.reporting`) take the names from here.
+"""
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -52,3 +62,68 @@ def discounted_coverage(coverage_over_time: jax.Array, gamma: float) -> jax.Arra
     """
     weights = gamma ** jnp.arange(coverage_over_time.shape[-1], dtype=jnp.float32)
     return jnp.sum(coverage_over_time * weights, axis=-1) / jnp.sum(weights)
+
+
+class Metric(NamedTuple):
+    """A number of each evaluated simulation (Table I's columns)."""
+
+    # The name of its score at each step, `Trajectory.steps[series]` (c(t): "coverage").
+    series: str
+    # (positions (N, 2), goals (N, 2), world params) -> (): the score at one step.
+    step: Callable[[jax.Array, jax.Array, Any], jax.Array]
+    # (scores over t = 0..T (..., T+1), world params) -> (...): the simulation's number.
+    total: Callable[[jax.Array, Any], jax.Array]
+    label: str  # its column in the tables
+    digits: int  # its decimals there
+    paired: bool  # the tables show its paired difference to the reference policy
+
+
+# Name -> metric, in the order of the tables' columns and of results.json's fields.
+METRICS: dict[str, Metric] = {}
+
+
+def register_metric(name: str, metric: Metric) -> Metric:
+    """Adds `metric` as `name` (a results.json field) to `METRICS`."""
+    if name in METRICS or metric.series in {m.series for m in METRICS.values()}:
+        raise ValueError(f"metric {name!r} (series {metric.series!r}): registered already")
+    METRICS[name] = metric
+    return metric
+
+
+def _summed(per_step: jax.Array, params) -> jax.Array:
+    return jnp.sum(per_step, axis=-1)
+
+
+register_metric(
+    "discounted_coverage",
+    Metric(
+        "coverage",
+        lambda positions, goals, params: coverage(positions, goals, params.coverage_radius),
+        lambda per_step, params: discounted_coverage(per_step, params.gamma),
+        "discounted coverage",
+        3,
+        True,
+    ),
+)
+register_metric(  # unordered pairs closer than 2R, summed over t = 0..T
+    "collisions",
+    Metric(
+        "collisions",
+        lambda positions, goals, params: pair_collisions(positions, 2 * params.radius),
+        _summed,
+        "collisions (2R)",
+        2,
+        True,
+    ),
+)
+register_metric(  # closer than 4R, likewise
+    "near_collisions",
+    Metric(
+        "near_collisions",
+        lambda positions, goals, params: pair_collisions(positions, 4 * params.radius),
+        _summed,
+        "near (4R)",
+        2,
+        False,
+    ),
+)
