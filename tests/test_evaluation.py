@@ -249,16 +249,17 @@ def test_the_settings_are_one_typed_block_with_the_training_validators():
     assert evaluate_config.get_config().to_dict() == params.to_config_dict()
     with pytest.raises(ValueError, match=r"^num_sims=0: must be an integer >= 1$"):
         dataclasses.replace(params, num_sims=0)  # hparams.COUNT, as il.epochs=0
-    assert evaluation.parse_config(params).cells == [(100, 1.0, "uniform", 0.0)]
+    assert evaluation.parse_config(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
 
 
 def test_config_variants():
     plan = evaluation.parse_config(evaluate_config.get_config())
-    assert plan.cells == [(100, 1.0, "uniform", 0.0)]
+    assert plan.grid.cells == [(100, 1.0, "uniform", 0.0)]
     plan = evaluation.parse_config(evaluate_config.get_config("grid"))
-    assert plan.n_agents == (20, 50, 100, 200, 500)
-    assert plan.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(plan.cells) == 25
-    assert plan.policies == ("lsap", "capt", "hop0", "hop1")
+    grid = plan.grid
+    assert grid.n_agents == (20, 50, 100, 200, 500)
+    assert grid.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(grid.cells) == 25
+    assert grid.policies == ("lsap", "capt", "hop0", "hop1")
     with pytest.raises(ValueError, match="variant"):
         evaluate_config.get_config("nope")
 

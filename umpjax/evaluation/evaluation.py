@@ -50,11 +50,10 @@ SENSING_FIELDS = ("k",)
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """A validated evaluation config: what to run, and the world of every cell."""
+    """A validated evaluation: what to run (the policies and the axes' values, its `grid`),
+    and the world of every cell."""
 
-    policies: tuple[str, ...]
-    n_agents: tuple[int, ...]
-    densities: tuple[float, ...]
+    grid: reporting.Grid
     num_sims: int
     seed: int
     chunk: int
@@ -62,30 +61,12 @@ class Plan:
     checkpoint: str  # resolved: absolute, symbolic links and trailing slash gone ('' none)
     world: WorldParams  # the axes' fields are replaced per cell
     stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'rl', ...)
-    scenarios: tuple[str, ...] = ("uniform",)
-    comm_intervals: tuple[float, ...] = (0.0,)
     reference: str = ""  # the policy of the paired differences ('' none)
 
-    @property
-    def cells(self) -> list[tuple[int, float, str, float]]:
-        """(N, ρ, scenario, comm_interval) of every cell."""
-        return [
-            (n, d, s, c)
-            for s in self.scenarios
-            for c in self.comm_intervals
-            for n in self.n_agents
-            for d in self.densities
-        ]
-
-    @property
-    def grid(self) -> reporting.Grid:
-        return reporting.Grid(
-            self.policies, self.n_agents, self.densities, self.scenarios, self.comm_intervals
-        )
-
     def params(
-        self, n_agents: int, density: float, scenario: str = "uniform", comm_interval=0.0
+        self, n_agents: int, density: float, scenario: str, comm_interval: float
     ) -> WorldParams:
+        """The world of the cell (N, ρ, scenario, comm_interval)."""
         return self.world.replace(
             n_agents=n_agents, density=density, scenario=scenario, comm_interval=comm_interval
         )
@@ -177,9 +158,7 @@ def parse_config(config) -> Plan:
         "num_sims" + (", gif" if gif else "") + " or the number of cells",
     )
     return Plan(
-        policies=names,
-        n_agents=ns,
-        densities=params.densities,
+        grid=reporting.Grid(names, ns, params.densities, params.scenarios, params.comm_intervals),
         num_sims=num_sims,
         seed=params.seed,
         chunk=params.chunk,
@@ -187,8 +166,6 @@ def parse_config(config) -> Plan:
         checkpoint=checkpoint,
         world=world,
         stages=stages,
-        scenarios=params.scenarios,
-        comm_intervals=params.comm_intervals,
         reference=params.reference or "",
     )
 
@@ -535,14 +512,15 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     if reference != earlier_config.get("reference", ""):  # else the rows hold its fields
         merged = reporting.with_paired(merged, reference, plan.seed)
     rows = []
-    total = len(plan.cells) * len(plan.policies)
+    grid = plan.grid
+    total = len(grid.cells) * len(grid.policies)
     # The bar on process 0 only: every process of a multi-process run evaluates; it counts
     # all cells of the 4-axis grid.
     with progress.Bar("evaluation", total, 0, "cells", enabled=devices.is_writer()) as bar:
-        for cell, axes in enumerate(plan.cells):
+        for cell, axes in enumerate(grid.cells):
             params = plan.params(*axes)
             n, density = params.n_agents, params.density
-            for name in plan.policies:
+            for name in grid.policies:
                 record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
                 if policy_names.is_learned(name):  # (actor, its parameters) of each seed
                     seeds = [(actor, params) for actor, params, _ in learned_policies[name]]
@@ -571,8 +549,8 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                     result.coverage.std(0),
                     stats.bootstrap_ci95(result.coverage, plan.seed),
                 )
-                where = (f" {params.scenario}" if len(plan.scenarios) > 1 else "") + (
-                    f" Δ={params.comm_interval:g} s" if len(plan.comm_intervals) > 1 else ""
+                where = (f" {params.scenario}" if len(grid.scenarios) > 1 else "") + (
+                    f" Δ={params.comm_interval:g} s" if len(grid.comm_intervals) > 1 else ""
                 )
                 log(
                     f"[{len(rows)}/{total}] {name} N={n} ρ={density:g}{where} · "
@@ -618,7 +596,7 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
         reporting.write_tables_and_figures(
             [row for row in merged if reporting.row_key(row) in fresh],
             curves,
-            plan.grid,
+            grid,
             plan.world.dt,
             staging,
         )
@@ -626,6 +604,6 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     log(table)
     log(
         f"wrote {os.path.abspath(workdir)}: results.json, coverage.npz, table.md, figures"
-        + (", table2.md/csv, coverage_grid.md/csv" if plan.grid.is_grid else "")
+        + (", table2.md/csv, coverage_grid.md/csv" if grid.is_grid else "")
     )
     return reporting.load_results(workdir)

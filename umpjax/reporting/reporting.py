@@ -96,6 +96,17 @@ class Grid:
     def is_grid(self) -> bool:
         return len(self.n_agents) > 1 or len(self.densities) > 1
 
+    @property
+    def cells(self) -> list[tuple[int, float, str, float]]:
+        """(N, ρ, scenario, comm_interval) of every cell, in the order they run."""
+        return [
+            (n, d, s, c)
+            for s in self.scenarios
+            for c in self.comm_intervals
+            for n in self.n_agents
+            for d in self.densities
+        ]
+
     def key(self, name: str, n: int, density: float, scenario=None, comm_interval=None):
         """The row_key of a cell; scenario and interval default to the first of the grid."""
         return (
