@@ -1,6 +1,7 @@
 """Evaluation (docs/design.md §12, §14): results.json rows, grids, pairing, validation, and
 the pictures."""
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -12,8 +13,10 @@ import numpy as np
 import pytest
 
 from umpjax.evaluation import evaluation
+from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import plots, reporting
+from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 
 
@@ -240,13 +243,23 @@ def test_bad_configs_are_refused_naming_the_value(overrides, named):
     assert named in message and "\n" not in message, message
 
 
+def test_the_settings_are_one_typed_block_with_the_training_validators():
+    params = EvalParams.from_config(evaluate_config.get_config())
+    assert params == EvalParams()  # configs/evaluate.py holds EvalParams' defaults
+    assert evaluate_config.get_config().to_dict() == params.to_config_dict()
+    with pytest.raises(ValueError, match=r"^num_sims=0: must be an integer >= 1$"):
+        dataclasses.replace(params, num_sims=0)  # hparams.COUNT, as il.epochs=0
+    assert evaluation.parse_config(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
+
+
 def test_config_variants():
     plan = evaluation.parse_config(evaluate_config.get_config())
-    assert plan.cells == [(100, 1.0, "uniform", 0.0)]
+    assert plan.grid.cells == [(100, 1.0, "uniform", 0.0)]
     plan = evaluation.parse_config(evaluate_config.get_config("grid"))
-    assert plan.n_agents == (20, 50, 100, 200, 500)
-    assert plan.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(plan.cells) == 25
-    assert plan.policies == ("lsap", "capt", "hop0", "hop1")
+    grid = plan.grid
+    assert grid.n_agents == (20, 50, 100, 200, 500)
+    assert grid.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(grid.cells) == 25
+    assert grid.policies == ("lsap", "capt", "hop0", "hop1")
     with pytest.raises(ValueError, match="variant"):
         evaluate_config.get_config("nope")
 
@@ -406,7 +419,7 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
     assert results["config"]["world"]["comm_interval"] == [0.0, 0.2]
     # the default cell is the evaluation of before, to the bit
     default = next(r for r in grid[1]["rows"] if (r["n_agents"], r["density"]) == (6, 1.0))
-    for metric in evaluation.METRICS:
+    for metric in metrics.METRICS:
         assert results["rows"][0][metric] == default[metric]
     # hop0 exchanges no messages: a delay changes nothing
     assert results["rows"][1]["discounted_coverage"] == default["discounted_coverage"]

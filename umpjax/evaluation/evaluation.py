@@ -1,16 +1,17 @@
 """Evaluation of policies over cells (N, ρ, scenario, comm_interval): the runs behind
 Tables I–II, Figs. 3–6, the scenarios table and the delay plot.
 
-`default_config` holds the evaluation settings (configs/evaluate.py returns them),
-`parse_config` validates a config into a `Plan`, and `evaluate` runs every (policy, N, ρ)
-cell of it into a workdir. A cell runs all its simulations as one jitted, vmapped rollout
-(in chunks of `config.chunk`). The initial conditions of simulation i of a cell depend on
-(seed, N, ρ, i) only, so all policies of a cell face the same worlds (a paired
-comparison), and the first m simulations of a run are those of any run with more.
+The settings are `umpjax.evaluation.params.EvalParams` (`default_config`, the
+ConfigDict of configs/evaluate.py, holds their defaults); `parse_config` makes the run's
+`Plan` of them, and `evaluate` runs every (policy, N, ρ) cell of it into a workdir. A cell
+runs all its simulations as one jitted, vmapped rollout (in chunks of `chunk`). The
+initial conditions of simulation i of a cell depend on (seed, N, ρ, i) only, so all
+policies of a cell face the same worlds (a paired comparison), and the first m
+simulations of a run are those of any run with more.
 
 Each cell becomes one results.json row (docs/design.md §14) holding its per-simulation
 metrics, merged with the rows that earlier runs left in the workdir; with
-`config.reference` every other policy's row of a cell also holds the mean paired
+`reference` every other policy's row of a cell also holds the mean paired
 difference to that policy on the same worlds and its bootstrap interval. After every cell
 results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
 so a full disk or a kill leaves the workdir as the previous cell left it;
@@ -30,70 +31,29 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 
 from umpjax.evaluation import memory
+from umpjax.evaluation.params import AXES, EvalParams, default_config  # noqa: F401 (its API)
 from umpjax.learning import hparams
 from umpjax.policies import policies, policy_names, rollout
 from umpjax.reporting import reporting, stats
 from umpjax.runtime import devices, progress
+from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 from umpjax.storage import workdirs
 
-# The grid's axes: every combination is one cell. The world's other fields are one value.
-AXES = ("n_agents", "density", "scenario", "comm_interval")
-_WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
 SENSING_FIELDS = ("k",)
-METRICS = ("discounted_coverage", "collisions", "near_collisions")
-
-
-# --------------------------------------------------------------------------- parsing
-
-
-def default_config(variant: str | None = None) -> ml_collections.ConfigDict:
-    """The evaluation settings of configs/evaluate.py: Table I (N=100, ρ=1, 50
-    simulations), or with `variant='grid'` the 25 cells of Table II and Figs. 4–6."""
-    config = ml_collections.ConfigDict()
-    # lsap, capt, hop0, hopD (D >= 1); gnn (latest stage of `checkpoint`), gnn_<stage>
-    # (`policy_names`).
-    config.policies = "lsap,capt,hop0,hop1"
-    config.checkpoint = ""  # --workdir of a train.py run; needed by the gnn policies
-    # Every combination of these is one cell, one row of results.json.
-    config.n_agents = "100"
-    config.density = "1.0"
-    config.scenario = "uniform"  # start layouts (`world.LAYOUTS`), e.g. uniform,circle
-    config.comm_interval = "0"  # s between communication rounds; 0: every step
-    config.num_sims = 50  # paper: 50 simulations per cell
-    config.seed = 0  # initial conditions depend on (seed, N, ρ) only: paired across policies
-    config.chunk = 50  # at most this many simulations per compiled call (bounds memory)
-    config.gif = True  # animate one rollout of each policy in the first cell
-    # A policy of `policies` (e.g. capt): every other policy's row of a cell gets the mean
-    # paired difference to it on the same worlds and its 95 % interval; '' none.
-    config.reference = ""
-
-    # The world of docs/design.md §3 (`WorldParams`; N and ρ come from the lists above).
-    config.update({name: getattr(WorldParams(), name) for name in _WORLD_FIELDS})
-
-    if variant == "grid":
-        # Table II / Figs. 4–6: N = 20..500 robots at ρ = 0.2..5 robots per m².
-        config.n_agents = "20,50,100,200,500"
-        config.density = "0.2,0.5,1,2,5"
-        config.gif = False
-    elif variant not in (None, ""):
-        raise ValueError(f"variant={variant!r}: configs/evaluate.py knows '' and 'grid'")
-    return config
 
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-    """A validated evaluation config: what to run, and the world of every cell."""
+    """A validated evaluation: what to run (the policies and the axes' values, its `grid`),
+    and the world of every cell."""
 
-    policies: tuple[str, ...]
-    n_agents: tuple[int, ...]
-    densities: tuple[float, ...]
+    grid: reporting.Grid
     num_sims: int
     seed: int
     chunk: int
@@ -101,137 +61,15 @@ class Plan:
     checkpoint: str  # resolved: absolute, symbolic links and trailing slash gone ('' none)
     world: WorldParams  # the axes' fields are replaced per cell
     stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'rl', ...)
-    scenarios: tuple[str, ...] = ("uniform",)
-    comm_intervals: tuple[float, ...] = (0.0,)
     reference: str = ""  # the policy of the paired differences ('' none)
 
-    @property
-    def cells(self) -> list[tuple[int, float, str, float]]:
-        """(N, ρ, scenario, comm_interval) of every cell."""
-        return [
-            (n, d, s, c)
-            for s in self.scenarios
-            for c in self.comm_intervals
-            for n in self.n_agents
-            for d in self.densities
-        ]
-
-    @property
-    def grid(self) -> reporting.Grid:
-        return reporting.Grid(
-            self.policies, self.n_agents, self.densities, self.scenarios, self.comm_intervals
-        )
-
     def params(
-        self, n_agents: int, density: float, scenario: str = "uniform", comm_interval=0.0
+        self, n_agents: int, density: float, scenario: str, comm_interval: float
     ) -> WorldParams:
+        """The world of the cell (N, ρ, scenario, comm_interval)."""
         return self.world.replace(
             n_agents=n_agents, density=density, scenario=scenario, comm_interval=comm_interval
         )
-
-
-def _split(name: str, value) -> list[str]:
-    if isinstance(value, (list, tuple)):
-        items = [str(v).strip() for v in value]
-    else:
-        items = [s.strip() for s in str(value).split(",")]
-    if not items or items == [""]:
-        raise ValueError(f"{name}={value!r}: empty list; give comma-separated values")
-    if "" in items:
-        raise ValueError(f"{name}={value!r}: empty item in the comma-separated list")
-    if len(set(items)) != len(items):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return items
-
-
-def _parse_numbers(name: str, value, ok, expected: str) -> list[float]:
-    out = []
-    for item in _split(name, value):
-        try:
-            number = float(item)
-        except ValueError:
-            number = math.nan
-        if not (math.isfinite(number) and ok(number)):
-            raise ValueError(f"{name}={value!r}: {item!r} is not {expected}")
-        out.append(number)
-    if len(set(out)) != len(out):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return out
-
-
-def parse_ints(name: str, value) -> tuple[int, ...]:
-    """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
-    return tuple(
-        int(x)
-        for x in _parse_numbers(
-            name,
-            value,
-            float.is_integer,
-            "an integer; expected comma-separated integers, e.g. 20,50,100",
-        )
-    )
-
-
-def parse_floats(name: str, value, allow_zero: bool = False) -> tuple[float, ...]:
-    """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
-    return tuple(
-        _parse_numbers(
-            name,
-            value,
-            (lambda x: x >= 0) if allow_zero else (lambda x: x > 0),
-            f"a {'non-negative' if allow_zero else 'positive'} number; expected "
-            f"comma-separated numbers, e.g. {'0,0.5,1' if allow_zero else '0.5,1,2'}",
-        )
-    )
-
-
-def parse_policies(value) -> tuple[str, ...]:
-    """'lsap,hop1,gnn' (or a list) -> ('lsap', 'hop1', 'gnn'); ValueError naming an unknown
-    name and the allowed ones."""
-    names = tuple(_split("policies", value))
-    for name in names:
-        if not (policy_names.is_baseline(name) or policy_names.is_learned(name)):
-            raise ValueError(f"policies={value!r}: {policy_names.unknown(name)}")
-    return names
-
-
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}={value!r}: must be an integer >= 1")
-    return value
-
-
-def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams) -> None:
-    """Each Δ at most the horizon and a whole number (>= 1) of steps of dt, no two the
-    same number of steps; ValueError in one line naming the value (`WorldParams` checks
-    the multiple of dt within its tolerance)."""
-    seconds = world.horizon * world.dt
-    steps = {}
-    for interval in intervals:
-        if interval > seconds:
-            raise ValueError(
-                f"comm_interval={value!r}: {interval!r} is longer than the horizon "
-                f"({world.horizon} steps of dt={world.dt} = {seconds:g} s); allowed: 0 to "
-                f"{seconds:g} s"
-            )
-        count = round(interval / world.dt)
-        if interval > 0 and count == 0:
-            raise ValueError(
-                f"comm_interval={value!r}: {interval!r} is less than one step of "
-                f"dt={world.dt}; give 0 (every step) or a multiple of dt"
-            )
-        if count in steps:
-            raise ValueError(
-                f"comm_interval={value!r}: {steps[count]!r} and {interval!r} are the same "
-                f"interval, {count} step{'s' * (count != 1)} of dt={world.dt}; give each once"
-            )
-        steps[count] = interval
-
-
-def _delay_free(name: str) -> bool:
-    """A baseline that exchanges no messages, so that a communication delay leaves it
-    unchanged (the learned policies model one: `policies.delayed`)."""
-    return policy_names.baseline(name).delay_free
 
 
 def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -> dict:
@@ -287,64 +125,18 @@ def seed_workdirs(checkpoint: str) -> list[str]:
 
 
 def parse_config(config) -> Plan:
-    """Validates an evaluation config (`default_config`'s fields) in one place.
-
-    A field the config lacks takes `default_config()`'s value. Every world of the grid is
-    built here, so a bad N, ρ or k fails before anything runs. Raises ValueError with one
-    line naming the bad value and what is allowed.
+    """The `Plan` of an evaluation: `config` an `EvalParams`, or a mapping of its fields
+    (configs/evaluate.py) that is validated into one here (`EvalParams.from_config`); then
+    the checkpoint of its learned policies and the memory of its cells. Raises ValueError
+    with one line naming the bad value and what is allowed.
     """
-    defaults = default_config()
-    hparams.refuse_unknown("", config, defaults)
-    config = {name: config.get(name, value) for name, value in defaults.items()}
-    names = parse_policies(config["policies"])
-    reference = str(config["reference"] or "")
-    if reference and reference not in names:
-        raise ValueError(
-            f"reference={reference!r}: not one of policies={config['policies']!r}; give one "
-            f"of them, or '' for no paired differences"
-        )
-    ns = parse_ints("n_agents", config["n_agents"])
-    densities = parse_floats("density", config["density"])
-    scenarios = tuple(_split("scenario", config["scenario"]))
-    comm_intervals = parse_floats("comm_interval", config["comm_interval"], allow_zero=True)
-    delayed = [c for c in comm_intervals if c > 0]
-    talking = [n for n in names if not (policy_names.is_learned(n) or _delay_free(n))]
-    if delayed and talking:
-        delay_free = [n for n in policy_names.BASELINES if _delay_free(n)]
-        raise ValueError(
-            f"comm_interval={config['comm_interval']!r}: {', '.join(talking)} do not model "
-            f"a communication delay; evaluate them at comm_interval=0 (the gnn policies "
-            f"and {', '.join(delay_free)} take any)"
-        )
-    num_sims = _positive_int("num_sims", config["num_sims"])
-    chunk = _positive_int("chunk", config["chunk"])
-    seed = config["seed"]
-    hparams.check_seed("seed", seed)
-    world = WorldParams.from_config(
-        {name: config[name] for name in _WORLD_FIELDS}
-        | {"n_agents": ns[0], "density": densities[0]}
-    )
-    _check_comm_intervals(config["comm_interval"], comm_intervals, world)
-    for n in ns:
-        for density in densities:
-            for scenario in scenarios:
-                for comm_interval in comm_intervals:  # validates (raises ValueError)
-                    world.replace(
-                        n_agents=n,
-                        density=density,
-                        scenario=scenario,
-                        comm_interval=comm_interval,
-                    )
-    gif = bool(config["gif"])
-    if not isinstance(config["checkpoint"], str):
-        raise ValueError(
-            f"checkpoint={config['checkpoint']!r}: must be a path (a training or exported "
-            f"workdir) or '' for none"
-        )
-    checkpoint = os.path.realpath(config["checkpoint"]) if config["checkpoint"] else ""
+    params = config if isinstance(config, EvalParams) else EvalParams.from_config(config)
+    names, ns, world = params.policy_names, params.team_sizes, params.world
+    num_sims, gif = params.num_sims, params.gif
+    checkpoint = os.path.realpath(params.checkpoint) if params.checkpoint else ""
     stages = _learned_stages(names, checkpoint, world)
     seeds = len(seed_workdirs(checkpoint)) if stages else 1
-    sims_per_call = _chunks(num_sims, chunk)[1]
+    sims_per_call = _chunks(num_sims, params.chunk)[1]
     all_pairs = any(n in ("lsap", "capt") for n in names)
     call = memory.rollout_bytes(max(ns), sims_per_call, world.horizon, all_pairs) + (
         memory.trajectory_bytes(max(ns), sims_per_call, world.horizon) if gif else 0
@@ -355,7 +147,8 @@ def parse_config(config) -> Plan:
         f"{sims_per_call} simulations",
         "n_agents, horizon or chunk",
     )
-    rows = len(names) * len(ns) * len(densities) * len(scenarios) * len(comm_intervals)
+    rows = len(names) * len(ns) * len(params.densities) * len(params.scenarios)
+    rows *= len(params.comm_intervals)
     memory.check(
         call + memory.evaluation_bytes(max(ns), num_sims * seeds, world.horizon, rows, gif),
         f"num_sims={num_sims}"
@@ -365,19 +158,15 @@ def parse_config(config) -> Plan:
         "num_sims" + (", gif" if gif else "") + " or the number of cells",
     )
     return Plan(
-        policies=names,
-        n_agents=ns,
-        densities=densities,
+        grid=reporting.Grid(names, ns, params.densities, params.scenarios, params.comm_intervals),
         num_sims=num_sims,
-        seed=seed,
-        chunk=chunk,
+        seed=params.seed,
+        chunk=params.chunk,
         gif=gif,
         checkpoint=checkpoint,
         world=world,
         stages=stages,
-        scenarios=scenarios,
-        comm_intervals=comm_intervals,
-        reference=reference,
+        reference=params.reference or "",
     )
 
 
@@ -435,14 +224,14 @@ def _chunks(num_sims: int, chunk: int) -> tuple[int, int]:
 class CellResult:
     """Per-simulation numbers of one cell, NumPy arrays with a leading axis of num_sims."""
 
-    summary: dict  # METRICS -> (S,)
+    summary: dict  # metric (`metrics.METRICS`) -> (S,)
     coverage: np.ndarray  # (S, T+1)
     policy_ok: np.ndarray  # (S,) bool
     seconds: float  # running the simulations, compile excluded
     compile_seconds: float
     positions: np.ndarray | None = None  # (T+1, N, 2) of simulation 0, if recorded
     goals: np.ndarray | None = None  # (N, 2) of simulation 0, if recorded
-    seed_means: dict | None = None  # METRICS -> (seeds,): each seed's mean, if several
+    seed_means: dict | None = None  # metric -> (seeds,): each seed's mean, if several
 
 
 def pool_seeds(results: Sequence[CellResult]) -> CellResult:
@@ -452,14 +241,14 @@ def pool_seeds(results: Sequence[CellResult]) -> CellResult:
         return results[0]
     first = results[0]
     return CellResult(
-        {m: np.concatenate([r.summary[m] for r in results]) for m in METRICS},
+        {m: np.concatenate([r.summary[m] for r in results]) for m in first.summary},
         np.concatenate([r.coverage for r in results]),
         np.concatenate([r.policy_ok for r in results]),
         sum(r.seconds for r in results),
         sum(r.compile_seconds for r in results),
         first.positions,
         first.goals,
-        {m: np.array([np.mean(r.summary[m]) for r in results]) for m in METRICS},
+        {m: np.array([np.mean(r.summary[m]) for r in results]) for m in first.summary},
     )
 
 
@@ -471,12 +260,12 @@ def seed_interval(means: np.ndarray) -> list[float]:
     return [float(np.mean(means) - half), float(np.mean(means) + half)]
 
 
-# Compiled cells, keyed by (policy, the cell's shape). Policies do not depend on the
-# density, and the square's side enters the compiled rollout as a traced argument, so one
-# compile serves every ρ of a team size. A baseline is a pure function of its name; a
-# learned policy's parameters are an argument of its cell too, so one compile serves every
-# checkpoint, stage and seed of the same actor (the key is the flax module, which compares
-# by its fields).
+# Compiled cells, keyed by (policy, the cell's shape, the metrics it scores). Policies do
+# not depend on the density, and the square's side enters the compiled rollout as a traced
+# argument, so one compile serves every ρ of a team size. A baseline is a pure function of
+# its name; a learned policy's parameters are an argument of its cell too, so one compile
+# serves every checkpoint, stage and seed of the same actor (the key is the flax module,
+# which compares by its fields).
 _COMPILED: dict = {}
 
 
@@ -500,7 +289,7 @@ def _compiled_cell(policy, policy_params, params, keys, record: bool, cache_key)
         )
         return devices.replicate((outputs, first))
 
-    full_key = (cache_key, shape_params, keys.shape[0], record)
+    full_key = (cache_key, shape_params, keys.shape[0], record, tuple(metrics.METRICS))
     if cache_key is not None and full_key in _COMPILED:
         return _COMPILED[full_key], 0.0
     start = time.perf_counter()
@@ -554,7 +343,7 @@ def run_cell(
         )
     positions, goals = first if record_first else (None, None)
     return CellResult(
-        {m: np.asarray(summary[m], np.float64) for m in METRICS},
+        {m: np.asarray(summary[m], np.float64) for m in metrics.METRICS},
         np.asarray(coverage, np.float64),
         np.asarray(policy_ok, bool),
         seconds,
@@ -588,7 +377,7 @@ def make_row(
     row["final_coverage"] = float(np.mean(result.coverage[:, -1]))
     row["solver_converged"] = float(np.mean(result.policy_ok))
     if result.seed_means is not None:  # several seeds: means pooled over their simulations
-        row["num_seeds"] = len(result.seed_means[METRICS[0]])
+        row["num_seeds"] = len(next(iter(result.seed_means.values())))
         for metric, means in result.seed_means.items():
             row[f"{metric}_seeds"] = [float(m) for m in means]
             row[f"{metric}_seed_ci95"] = seed_interval(means)
@@ -603,7 +392,7 @@ def make_row(
             row["epoch_seeds"] = list(epochs)
     per_simulation = dict(result.summary, final_coverage=result.coverage[:, -1])
     row["per_simulation"] = {
-        m: [float(v) for v in per_simulation[m]] for m in reporting.PER_SIMULATION
+        m: [float(v) for v in per_simulation[m]] for m in reporting.per_simulation_metrics()
     }
     return row
 
@@ -696,7 +485,8 @@ def _print(*args):
 
 
 def evaluate(config, workdir: str, log=_print) -> dict:
-    """Runs every (policy, N, ρ) cell of `config` and writes the reports into `workdir`.
+    """Runs every (policy, N, ρ) cell of `config` (an `EvalParams`, or a mapping of its
+    fields: `parse_config`) and writes the reports into `workdir`.
 
     results.json, coverage.npz and table.md are rewritten after every cell, so a killed
     run keeps what it finished; rows of earlier runs in `workdir` are kept unless this
@@ -722,14 +512,15 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     if reference != earlier_config.get("reference", ""):  # else the rows hold its fields
         merged = reporting.with_paired(merged, reference, plan.seed)
     rows = []
-    total = len(plan.cells) * len(plan.policies)
+    grid = plan.grid
+    total = len(grid.cells) * len(grid.policies)
     # The bar on process 0 only: every process of a multi-process run evaluates; it counts
     # all cells of the 4-axis grid.
     with progress.Bar("evaluation", total, 0, "cells", enabled=devices.is_writer()) as bar:
-        for cell, axes in enumerate(plan.cells):
+        for cell, axes in enumerate(grid.cells):
             params = plan.params(*axes)
             n, density = params.n_agents, params.density
-            for name in plan.policies:
+            for name in grid.policies:
                 record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
                 if policy_names.is_learned(name):  # (actor, its parameters) of each seed
                     seeds = [(actor, params) for actor, params, _ in learned_policies[name]]
@@ -758,8 +549,8 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
                     result.coverage.std(0),
                     stats.bootstrap_ci95(result.coverage, plan.seed),
                 )
-                where = (f" {params.scenario}" if len(plan.scenarios) > 1 else "") + (
-                    f" Δ={params.comm_interval:g} s" if len(plan.comm_intervals) > 1 else ""
+                where = (f" {params.scenario}" if len(grid.scenarios) > 1 else "") + (
+                    f" Δ={params.comm_interval:g} s" if len(grid.comm_intervals) > 1 else ""
                 )
                 log(
                     f"[{len(rows)}/{total}] {name} N={n} ρ={density:g}{where} · "
@@ -805,7 +596,7 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
         reporting.write_tables_and_figures(
             [row for row in merged if reporting.row_key(row) in fresh],
             curves,
-            plan.grid,
+            grid,
             plan.world.dt,
             staging,
         )
@@ -813,6 +604,6 @@ def _evaluate(plan: Plan, learned_policies: dict, workdir: str, log) -> dict:
     log(table)
     log(
         f"wrote {os.path.abspath(workdir)}: results.json, coverage.npz, table.md, figures"
-        + (", table2.md/csv, coverage_grid.md/csv" if plan.grid.is_grid else "")
+        + (", table2.md/csv, coverage_grid.md/csv" if grid.is_grid else "")
     )
     return reporting.load_results(workdir)

@@ -83,7 +83,8 @@ def _choice(allowed: tuple[str, ...]):
     return check
 
 
-def _boolean(name, value):
+def check_bool(name, value):
+    """A check: True or False."""
     if not isinstance(value, bool):
         raise ValueError(f"{name}={value!r}: must be True or False")
 
@@ -178,7 +179,7 @@ class NetworkParams(Block):
     # the paper).
     aggregation: str = field(gnn.Network.aggregation, _choice(gnn.AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
-    time_feature: bool = field(False, _boolean)
+    time_feature: bool = field(False, check_bool)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -329,6 +330,11 @@ class APGParams(Block):
             f"last epoch's parameters) and apg.epochs={self.epochs}",
         )
 
+    def stage_world(self, world: WorldParams) -> WorldParams:
+        """The world of the APG rollouts and of its held-out evaluation: `world` at
+        `n_agents` robots when it is set."""
+        return world.replace(n_agents=self.n_agents) if self.n_agents else world
+
     def check_world(self, world):
         _require(
             world.horizon % self.window == 0,
@@ -343,7 +349,7 @@ class APGParams(Block):
     def sizes(self, world) -> tuple[int, ...]:
         """The team sizes of the training rollouts, in the order an epoch runs them."""
         return parse_team_sizes("apg.team_sizes", self.team_sizes) or (
-            self.n_agents or world.n_agents,
+            self.stage_world(world).n_agents,
         )
 
     def split_batches(self):
