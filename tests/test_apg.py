@@ -144,10 +144,14 @@ def test_densities_draw_each_trajectory_in_its_own_square(tiny_apg):
     assert float(jnp.max(plain.positions)) <= world.width  # '': the world's density
 
 
-@pytest.mark.parametrize("value", ["0,1", "1,1", "a", "1,inf"])
-def test_densities_must_be_distinct_positive_numbers(value):
-    with pytest.raises(ValueError, match=r"apg.densities=.*: must be '' or distinct positive"):
-        APGParams(densities=value)
+@pytest.mark.parametrize(
+    "name, value",
+    [("densities", v) for v in ("0,1", "1,1", "a", "1,inf")]
+    + [("team_sizes", v) for v in ("0,6", "4,4", "a", "2.5")],
+)
+def test_densities_and_team_sizes_must_be_distinct_and_positive(name, value):
+    with pytest.raises(ValueError, match=rf"apg.{name}=.*: must be '' or distinct positive"):
+        APGParams(**{name: value})
 
 
 def test_a_density_too_dense_to_sample_is_refused_before_training(tiny_apg):
@@ -167,12 +171,6 @@ def test_team_sizes_run_every_size_in_turn_each_epoch(tiny_apg):
     windows = world.horizon // config.apg.window
     assert int(state.actor.step) == 2 * windows  # one Adam step per window of each size
     assert all(np.all(np.isfinite(v)) for v in metrics.values())
-
-
-@pytest.mark.parametrize("value", ["0,6", "4,4", "a", "2.5"])
-def test_team_sizes_must_be_distinct_positive_integers(value):
-    with pytest.raises(ValueError, match=r"apg.team_sizes=.*: must be '' or distinct positive"):
-        APGParams(team_sizes=value)
 
 
 def test_the_memory_estimate_counts_the_largest_team_size(tiny_apg):
