@@ -68,30 +68,37 @@ def tiny_apg():
     return config, world, actor_params
 
 
+@pytest.fixture(scope="module")
+def tiny_learner(tiny_apg):
+    """The APG learner of `tiny_apg`, its chunk traced and compiled once for the tests."""
+    config, world, _ = tiny_apg
+    return apg.make_apg(config, world)
+
+
 @pytest.mark.parametrize("coverage", ["softmin", "assigned"])
-def test_a_gradient_step_lowers_the_window_cost(tiny_apg, coverage):
+def test_a_gradient_step_lowers_the_window_cost(tiny_apg, tiny_learner, coverage):
     config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
     states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
     a = APGParams.from_config({**config.apg, "coverage_cost": coverage})
     expert = jax.vmap(lambda s: policies.lsap_solve(s, None))(states)
     expert = expert if coverage == "assigned" else None
+    actor = tiny_learner.actor
 
     def cost(params):
-        return apg.window_cost(learner.actor, params, states, expert, world, a, world.horizon)[0]
+        return apg.window_cost(actor, params, states, expert, world, a, world.horizon)[0]
 
-    value, grads = jax.jit(jax.value_and_grad(cost))(actor_params)
+    value_and_grad = jax.jit(jax.value_and_grad(cost))  # one program for both points
+    value, grads = value_and_grad(actor_params)
     assert np.isfinite(float(value))
     step = 1e-2 / float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
     moved = jax.tree.map(lambda p, g: p - step * g, actor_params, grads)
-    assert float(jax.jit(cost)(moved)) < float(value)
+    assert float(value_and_grad(moved)[0]) < float(value)
 
 
-def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg):
-    config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
-    state = learner.init(jax.random.PRNGKey(1), actor_params)
-    state, metrics = learner.train_chunk(state, 2)
+def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg, tiny_learner):
+    _, _, actor_params = tiny_apg
+    state = tiny_learner.init(jax.random.PRNGKey(1), actor_params)
+    state, metrics = tiny_learner.train_chunk(state, 2)
     assert int(state.epoch) == 2
     for name in (
         "cost",
@@ -120,14 +127,13 @@ def test_window_must_divide_the_horizon(tiny_apg):
         apg.make_apg(config, world)
 
 
-def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg):
-    config, world, actor_params = tiny_apg
-    learner = apg.make_apg(config, world)
+def test_a_window_with_non_finite_gradients_is_skipped(tiny_apg, tiny_learner):
+    _, _, actor_params = tiny_apg
     broken = jax.tree.map(lambda p: p.at[(0,) * p.ndim].set(jnp.nan), actor_params)
-    state = learner.init(jax.random.PRNGKey(1), broken)
+    state = tiny_learner.init(jax.random.PRNGKey(1), broken)
     before = jax.tree.map(np.array, state.actor)  # params, optimizer state and step
-    state, metrics = learner.train_chunk(state, 1)
-    assert float(metrics["skipped"][0]) == 1.0  # every window of the epoch
+    state, metrics = tiny_learner.train_chunk(state, 2)  # the chunk of the test above
+    np.testing.assert_array_equal(metrics["skipped"], [1.0, 1.0])  # every window of each epoch
     jax.tree.map(np.testing.assert_array_equal, before, state.actor)
 
 
