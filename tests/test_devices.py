@@ -6,9 +6,12 @@ shards of the batch: another order of float sums); checkpoints cross device coun
 import csv
 import json
 import os
+import pathlib
 import socket
 import subprocess
 import sys
+import time
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -24,27 +27,97 @@ sys.path.insert(0, HERE)
 from scale_run import training_config  # noqa: E402
 
 
-def run(out, device_count: int, *args):
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}",
-        PYTHONPATH=os.path.dirname(HERE),
-    )
-    subprocess.run(
-        [sys.executable, os.path.join(HERE, "scale_run.py"), str(out), *map(str, args)],
-        env=env,
-        check=True,
-        timeout=600,
-    )
+class Subprocesses:
+    """Runs of tests/scale_run.py, each in the background with its stdout and stderr in
+    files of `logs`; on leaving, none is left running (nor the port of a multi-process
+    run), whether they ended, failed or hung."""
+
+    def __init__(self, logs):
+        self.logs, self.started = logs, {}  # each process: the start of its files' names
+
+    def start(self, device_count: int, *args, **env) -> subprocess.Popen:
+        """scale_run.py with `args` on `device_count` forced host devices."""
+        env = dict(
+            os.environ,
+            JAX_PLATFORMS="cpu",
+            XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}",
+            PYTHONPATH=os.path.dirname(HERE),
+            **env,
+        )
+        logs = self.logs / str(len(self.started))
+        with open(f"{logs}.out", "w") as stdout, open(f"{logs}.err", "w") as stderr:
+            process = subprocess.Popen(
+                [sys.executable, os.path.join(HERE, "scale_run.py"), *map(str, args)],
+                env=env,
+                stdout=stdout,
+                stderr=stderr,
+            )
+        self.started[process] = logs
+        return process
+
+    def finish(self, *processes, timeout=1800) -> list[tuple[str, str]]:
+        """(stdout, stderr) of each of `processes` once all have ended, within `timeout`
+        seconds in all; a failed one fails with its command and the end of its stderr."""
+        deadline = time.monotonic() + timeout
+        for process in processes:
+            process.wait(timeout=max(0, deadline - time.monotonic()))
+        outputs = []
+        for process in processes:
+            stdout, stderr = (open(f"{self.started[process]}.{s}").read() for s in ("out", "err"))
+            assert process.returncode == 0, (process.args, stderr[-2000:])
+            outputs.append((stdout, stderr))
+        return outputs
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        for process in self.started:
+            process.kill()
+            process.wait()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+class Runs(NamedTuple):
+    one: pathlib.Path  # OUT of a run on one device
+    four: pathlib.Path  # on four devices, and OUT/cross: one's checkpoint evaluated there
+    two_processes: pathlib.Path  # two processes of two devices ("distributed")
+    seeds: pathlib.Path  # OUT of `scale_run.py seeds`
+    seeds_stderr: str
+    seeds_stdout: str
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    one, four = tmp_path_factory.mktemp("one_device"), tmp_path_factory.mktemp("four_devices")
-    run(one, 1)
-    run(four, 4, one)  # evaluates, besides its own, the checkpoint written on one device
-    return one, four
+    """Every run of this module's slow tests, as many at a time as they allow (each keeps
+    about one core busy, compiling or loading what it compiled): the seeds' run beside
+    the one-device run, then beside the runs that evaluate the one-device checkpoint."""
+    out = {name: tmp_path_factory.mktemp(name) for name in Runs._fields[:4]}
+    with Subprocesses(tmp_path_factory.mktemp("logs")) as runs:
+        seeds = runs.start(1, "seeds", out["seeds"])
+        runs.finish(runs.start(1, out["one"]))
+        # the four-device run evaluates, besides its own, the checkpoint of one device
+        others = [runs.start(4, out["four"], out["one"])]
+        coordinator = f"localhost:{free_port()}"
+        for i in range(2):
+            others.append(
+                runs.start(
+                    2,
+                    "distributed",
+                    out["two_processes"],
+                    out["one"],
+                    JAX_COORDINATOR_ADDRESS=coordinator,
+                    JAX_NUM_PROCESSES="2",
+                    JAX_PROCESS_ID=str(i),
+                )
+            )
+        (seeds_stdout, seeds_stderr), *_ = runs.finish(seeds, *others)
+    return Runs(*out.values(), seeds_stderr, seeds_stdout)
 
 
 def rows(path):
@@ -62,7 +135,7 @@ NUMBERS = ("discounted_coverage", "collisions", "near_collisions", "final_covera
 
 @pytest.mark.slow
 def test_evaluation_on_four_devices_equals_one_device(runs):
-    one, four = runs
+    one, four = runs.one, runs.four
     a, b = rows(one / "eval"), rows(four / "eval")
     # lsap, and one device's checkpoint of gnn_rl evaluated on four devices: bit for bit.
     b["gnn_rl"] = rows(four / "cross")["gnn_rl"]
@@ -73,7 +146,7 @@ def test_evaluation_on_four_devices_equals_one_device(runs):
 
 @pytest.mark.slow
 def test_training_on_four_devices_matches_one_device_epoch_by_epoch(runs):
-    one, four = runs
+    one, four = runs.one, runs.four
     for stage in ("il", "rl"):
         a, b = history(one, stage), history(four, stage)
         assert len(a) == len(b) == 2
@@ -104,8 +177,7 @@ def assert_same_il_checkpoint(a, b):
 
 @pytest.mark.slow
 def test_a_checkpoint_of_four_devices_restores_on_one(runs):
-    one, four = runs
-    assert_same_il_checkpoint(one, four)
+    assert_same_il_checkpoint(runs.one, runs.four)
 
 
 def test_a_batch_that_does_not_split_is_one_line_naming_both_numbers(monkeypatch, tmp_path):
@@ -125,26 +197,12 @@ def test_num_seeds_0_is_one_line(tmp_path):
         train_and_evaluate(config, str(tmp_path))
 
 
-@pytest.fixture(scope="module")
-def seeds_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("seeds")
-    result = subprocess.run(
-        [sys.executable, os.path.join(HERE, "scale_run.py"), "seeds", str(out)],
-        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=os.path.dirname(HERE)),
-        check=True,
-        timeout=600,
-        capture_output=True,
-        text=True,
-    )
-    return out, result.stderr, result.stdout
-
-
 @pytest.mark.slow
-def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(seeds_run):
-    out, log, _ = seeds_run
+def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(runs):
+    out, log = runs.seeds, runs.seeds_stderr
     # One program for both chunks and the 3 seeds; once more for the resumed run.
     assert log.count("Compiling jit(seeds_chunk)") == 2
-    runs = []
+    losses = []
     for seed in range(3):
         together = history(out / "seeds" / f"seed_{seed}", "il", train="")
         alone = history(out / f"single_{seed}", "il", train="")
@@ -154,17 +212,17 @@ def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(seeds_run):
                 np.testing.assert_allclose(
                     row_together[name], row_alone[name], rtol=1e-4, atol=1e-5, err_msg=name
                 )
-        runs.append(together[-1]["loss"])
-    assert len(set(runs)) == 3, "the seeds trained alike"
+        losses.append(together[-1]["loss"])
+    assert len(set(losses)) == 3, "the seeds trained alike"
 
 
 @pytest.mark.slow
-def test_each_seed_logs_its_own_tensorboard_stream(seeds_run):
+def test_each_seed_logs_its_own_tensorboard_stream(runs):
     """Every seed's workdir holds its own events: its scalars (its CSV's numbers), its
     one-seed config as text, and the stage-end curves, GIF and hparams."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    out, _, _ = seeds_run
+    out = runs.seeds
     assert not os.path.exists(out / "seeds" / "logs"), "the seeds' parent logs nothing itself"
     losses = []
     for seed in range(3):
@@ -185,8 +243,8 @@ def test_each_seed_logs_its_own_tensorboard_stream(seeds_run):
 
 
 @pytest.mark.slow
-def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
-    out, _, _ = seeds_run
+def test_evaluating_several_seeds_reports_their_mean_and_interval(runs):
+    out = runs.seeds
     row = rows(out / "eval")["gnn_il"]
     assert row["num_seeds"] == 3 and row["num_sims"] == 7
     means = row["discounted_coverage_seeds"]
@@ -198,11 +256,11 @@ def test_evaluating_several_seeds_reports_their_mean_and_interval(seeds_run):
 
 
 @pytest.mark.slow
-def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(seeds_run):
+def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(runs):
     """Seed 1 lacks IL's last step (seeds 0 and 2 have it): the run resumes every seed from
     the step all reached, writes the last one again, and ends as the uninterrupted run,
     to the bit (the same program on the same machine)."""
-    out, log, stdout = seeds_run
+    out, log, stdout = runs.seeds, runs.seeds_stderr, runs.seeds_stdout
     assert f"[il] resumed from epoch 1 in {out / 'resumed'}" in stdout
     deleted = [line for line in log.splitlines() if line.startswith("warning: deleting")]
     assert len(deleted) == 2 and all("resumes from step 1" in line for line in deleted)
@@ -214,50 +272,17 @@ def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(seeds_
         assert sorted(os.listdir(resumed / "checkpoints" / "il")) == ["1", "2"]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
-def test_two_processes_of_two_devices_give_the_single_process_numbers(runs, tmp_path):
-    one, _ = runs
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS="--xla_force_host_platform_device_count=2",
-        PYTHONPATH=os.path.dirname(HERE),
-        JAX_COORDINATOR_ADDRESS=f"localhost:{free_port()}",
-        JAX_NUM_PROCESSES="2",
-    )
-    command = [
-        sys.executable,
-        os.path.join(HERE, "scale_run.py"),
-        "distributed",
-        str(tmp_path),
-        str(one),
-    ]
-    processes = [
-        subprocess.Popen(command, env=dict(env, JAX_PROCESS_ID=str(i)), stderr=subprocess.PIPE)
-        for i in range(2)
-    ]
-    try:
-        for process in processes:
-            _, err = process.communicate(timeout=240)
-            assert process.returncode == 0, err.decode()[-2000:]
-    finally:
-        for process in processes:  # a failed or hung run leaves no process (nor its port)
-            process.kill()
-            process.wait()
+def test_two_processes_of_two_devices_give_the_single_process_numbers(runs):
+    one, two = runs.one, runs.two_processes
     for metric in NUMBERS:  # the evaluations, a baseline's and a learned policy's: bit for bit
-        assert rows(tmp_path / "eval")["lsap"][metric] == rows(one / "eval")["lsap"][metric]
-        assert rows(tmp_path / "cross")["gnn_rl"][metric] == rows(one / "eval")["gnn_rl"][metric]
-    for row_a, row_b in zip(history(one, "il"), history(tmp_path, "il"), strict=True):
+        assert rows(two / "eval")["lsap"][metric] == rows(one / "eval")["lsap"][metric]
+        assert rows(two / "cross")["gnn_rl"][metric] == rows(one / "eval")["gnn_rl"][metric]
+    for row_a, row_b in zip(history(one, "il"), history(two, "il"), strict=True):
         for name in row_a:
             np.testing.assert_allclose(row_a[name], row_b[name], rtol=1e-4, atol=1e-5)
     # The checkpoint of 2 processes x 2 devices restores on one device.
-    assert_same_il_checkpoint(one, tmp_path)
+    assert_same_il_checkpoint(one, two)
 
 
 def test_a_coordinator_that_never_answers_is_one_line(tmp_path):
