@@ -1,6 +1,9 @@
-"""Shared, compiled-once rollouts (JAX compile time dominates these tests), and the
+"""Shared, compiled-once rollouts (JAX compile time dominates these tests), the
 persistent compile cache of the command lines, so a second run loads what the first
-compiled (UMPJAX_COMPILE_CACHE=off disables it)."""
+compiled (UMPJAX_COMPILE_CACHE=off disables it), and the subprocess runs that start with
+the session, in the background (`background`)."""
+
+from concurrent import futures
 
 import chex
 import jax
@@ -12,6 +15,36 @@ from umpjax.policies import policies, rollout
 from umpjax.sim.world import WorldParams
 
 cli.enable_compile_cache(cli.default_compile_cache())
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "background(run): the test waits for run(tmp_path_factory), which the session "
+        "started in the background (the background fixture); it runs last",
+    )
+
+
+def pytest_collection_modifyitems(items):
+    """The tests that wait for a background run last (each group in its order), so that
+    the run has the rest of the session to end in."""
+    items.sort(key=lambda item: item.get_closest_marker("background") is not None)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def background(request, tmp_path_factory):
+    """{run: its Future} for every run that a selected test marks background(run): a
+    function of tmp_path_factory that runs subprocesses and returns what its tests check,
+    called once as the session starts, on a thread of its own, so that its subprocesses
+    use the core that this session (one thread, mostly compiling) leaves idle. The
+    session ends once they have."""
+    runs = {
+        mark.args[0] for item in request.session.items for mark in item.iter_markers("background")
+    }
+    tmp_path_factory.getbasetemp()  # made here, not by the threads at once
+    with futures.ThreadPoolExecutor(max(1, len(runs))) as pool:
+        yield {run: pool.submit(run, tmp_path_factory) for run in runs}
+
 
 # w ≈ 3.2: every robot reaches its goal well before T = 100 (0.5 m/s, d ≤ 4.5 m).
 EXPERT_WORLD = WorldParams(n_agents=10, density=1.0, horizon=100)

@@ -34,14 +34,18 @@ def _listing(workdir):
     return out
 
 
-@pytest.fixture(scope="module")
-def existing_workdir(tmp_path_factory):
+def _existing_workdir(tmp_path_factory) -> str:
     """A workdir that a run already wrote into (its config and a result)."""
     workdir = str(tmp_path_factory.mktemp("existing"))
     checkpoints.write_config(workdir, tiny_config())
     with open(os.path.join(workdir, "results.json"), "w") as f:
         f.write('{"rows": []}')
     return workdir
+
+
+@pytest.fixture(scope="module")
+def existing_workdir(tmp_path_factory):
+    return _existing_workdir(tmp_path_factory)
 
 
 @pytest.mark.parametrize(
@@ -114,30 +118,39 @@ COMMANDS = [
 ]
 
 
-def test_the_command_lines_print_one_line_and_fail(existing_workdir, tmp_path):
-    before = _listing(existing_workdir)
+def command_lines(tmp_path_factory):
+    """(listing, (stderr, exit status) of each of COMMANDS, listing again): each command
+    line given an existing workdir, all at once (each pays for starting JAX), started
+    with the session in the background (tests/conftest.py); the listings are the
+    workdir's before and after."""
+    workdir, elsewhere = _existing_workdir(tmp_path_factory), tmp_path_factory.mktemp("cwd")
+    before = _listing(workdir)
     # The compile cache this process uses, or off where it could not be written (its
     # warning would be a second line).
     env = os.environ | {cli.COMPILE_CACHE_ENV: jax.config.jax_compilation_cache_dir or "off"}
-    runs = []
-    for args, cwd, _ in COMMANDS:  # all at once: each pays for starting JAX
-        script = os.path.join(ROOT, args[0])
-        runs.append(
-            subprocess.Popen(
-                [sys.executable, script, *args[1:], f"--workdir={existing_workdir}"],
-                cwd=str(tmp_path) if cwd else ROOT,
-                env=env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
+    runs = [
+        subprocess.Popen(
+            [sys.executable, os.path.join(ROOT, args[0]), *args[1:], f"--workdir={workdir}"],
+            cwd=str(elsewhere) if cwd else ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
-    for (args, _, expected), run in zip(COMMANDS, runs):
-        _, stderr = run.communicate(timeout=300)
+        for args, cwd, _ in COMMANDS
+    ]
+    ends = [(run.communicate(timeout=300)[1], run.returncode) for run in runs]
+    return before, ends, _listing(workdir)
+
+
+@pytest.mark.background.with_args(command_lines)  # (a function, as the argument)
+def test_the_command_lines_print_one_line_and_fail(background):
+    before, ends, after = background[command_lines].result()
+    for (args, _, expected), (stderr, returncode) in zip(COMMANDS, ends, strict=True):
         lines = [line for line in stderr.splitlines() if line.strip()]
-        assert run.returncode != 0, args
+        assert returncode != 0, args
         assert len(lines) == 1 and lines[0].startswith(expected), (args, stderr)
-    assert _listing(existing_workdir) == before
+    assert after == before
 
 
 def test_the_compile_cache_refuses_a_file_and_warns_on_an_unwritable_directory(tmp_path, capsys):

@@ -29,16 +29,18 @@ from scale_run import training_config  # noqa: E402
 
 class Subprocesses:
     """Runs of tests/scale_run.py, each in the background with its stdout and stderr in
-    files of `logs`; on leaving, none is left running (nor the port of a multi-process
-    run), whether they ended, failed or hung."""
+    files of `logs`, in the environment of the moment this is made (tests running
+    meanwhile may change this process's); on leaving, none is left running (nor the port
+    of a multi-process run), whether they ended, failed or hung."""
 
     def __init__(self, logs):
-        self.logs, self.started = logs, {}  # each process: the start of its files' names
+        self.logs, self.environ = logs, dict(os.environ)
+        self.started = {}  # each process: the start of its files' names
 
     def start(self, device_count: int, *args, **env) -> subprocess.Popen:
         """scale_run.py with `args` on `device_count` forced host devices."""
         env = dict(
-            os.environ,
+            self.environ,
             JAX_PLATFORMS="cpu",
             XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}",
             PYTHONPATH=os.path.dirname(HERE),
@@ -48,6 +50,7 @@ class Subprocesses:
         with open(f"{logs}.out", "w") as stdout, open(f"{logs}.err", "w") as stderr:
             process = subprocess.Popen(
                 [sys.executable, os.path.join(HERE, "scale_run.py"), *map(str, args)],
+                cwd=HERE,
                 env=env,
                 stdout=stdout,
                 stderr=stderr,
@@ -92,11 +95,11 @@ class Runs(NamedTuple):
     seeds_stdout: str
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def scale_runs(tmp_path_factory) -> Runs:
     """Every run of this module's slow tests, as many at a time as they allow (each keeps
     about one core busy, compiling or loading what it compiled): the seeds' run beside
-    the one-device run, then beside the runs that evaluate the one-device checkpoint."""
+    the one-device run, then beside the runs that evaluate the one-device checkpoint;
+    started with the session, in the background (tests/conftest.py)."""
     out = {name: tmp_path_factory.mktemp(name) for name in Runs._fields[:4]}
     with Subprocesses(tmp_path_factory.mktemp("logs")) as runs:
         seeds = runs.start(1, "seeds", out["seeds"])
@@ -120,6 +123,14 @@ def runs(tmp_path_factory):
     return Runs(*out.values(), seeds_stderr, seeds_stdout)
 
 
+@pytest.fixture(scope="module")
+def runs(background):
+    return background[scale_runs].result()
+
+
+uses_runs = pytest.mark.background.with_args(scale_runs)  # (a function, as the argument)
+
+
 def rows(path):
     with open(os.path.join(path, "results.json")) as f:
         return {row["policy"]: row for row in json.load(f)["rows"]}
@@ -134,6 +145,7 @@ NUMBERS = ("discounted_coverage", "collisions", "near_collisions", "final_covera
 
 
 @pytest.mark.slow
+@uses_runs
 def test_evaluation_on_four_devices_equals_one_device(runs):
     one, four = runs.one, runs.four
     a, b = rows(one / "eval"), rows(four / "eval")
@@ -145,6 +157,7 @@ def test_evaluation_on_four_devices_equals_one_device(runs):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_training_on_four_devices_matches_one_device_epoch_by_epoch(runs):
     one, four = runs.one, runs.four
     for stage in ("il", "rl"):
@@ -176,6 +189,7 @@ def assert_same_il_checkpoint(a, b):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_a_checkpoint_of_four_devices_restores_on_one(runs):
     assert_same_il_checkpoint(runs.one, runs.four)
 
@@ -198,6 +212,7 @@ def test_num_seeds_0_is_one_line(tmp_path):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(runs):
     out, log = runs.seeds, runs.seeds_stderr
     # One program for both chunks and the 3 seeds; once more for the resumed run.
@@ -217,6 +232,7 @@ def test_num_seeds_trains_each_seed_as_its_own_run_in_one_compile(runs):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_each_seed_logs_its_own_tensorboard_stream(runs):
     """Every seed's workdir holds its own events: its scalars (its CSV's numbers), its
     one-seed config as text, and the stage-end curves, GIF and hparams."""
@@ -243,6 +259,7 @@ def test_each_seed_logs_its_own_tensorboard_stream(runs):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_evaluating_several_seeds_reports_their_mean_and_interval(runs):
     out = runs.seeds
     row = rows(out / "eval")["gnn_il"]
@@ -256,6 +273,7 @@ def test_evaluating_several_seeds_reports_their_mean_and_interval(runs):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(runs):
     """Seed 1 lacks IL's last step (seeds 0 and 2 have it): the run resumes every seed from
     the step all reached, writes the last one again, and ends as the uninterrupted run,
@@ -273,6 +291,7 @@ def test_a_run_killed_between_two_seeds_saves_resumes_where_they_all_were(runs):
 
 
 @pytest.mark.slow
+@uses_runs
 def test_two_processes_of_two_devices_give_the_single_process_numbers(runs):
     one, two = runs.one, runs.two_processes
     for metric in NUMBERS:  # the evaluations, a baseline's and a learned policy's: bit for bit

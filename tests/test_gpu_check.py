@@ -10,9 +10,10 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.mark.slow
-def test_gpu_check_quick_writes_every_part(tmp_path):
-    out = tmp_path / "check.json"
+def quick_check(tmp_path_factory) -> dict:
+    """The report of `gpu_check.py --quick`, run as a subprocess, started with the session
+    in the background (tests/conftest.py)."""
+    out = tmp_path_factory.mktemp("gpu_check") / "check.json"
     env = dict(os.environ, PYTHONPATH=ROOT, JAX_PLATFORMS="cpu")
     subprocess.run(
         [sys.executable, "benchmarks/gpu_check.py", "--quick", "--out", str(out)],
@@ -20,9 +21,15 @@ def test_gpu_check_quick_writes_every_part(tmp_path):
         env=env,
         check=True,
         capture_output=True,
-        timeout=300,
+        timeout=900,
     )
-    report = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.background.with_args(quick_check)  # (a function, as the argument)
+def test_gpu_check_quick_writes_every_part(background):
+    report = background[quick_check].result()
     assert report["devices"][0]["platform"] == "cpu"
     assert [(r["batch"], r["n"]) for r in report["auction_vs_hungarian"]] == [(4, 8)]
     for row in report["auction_vs_hungarian"]:
