@@ -1,5 +1,6 @@
 """The network's options beyond eq. 14 (docs/design.md §8): the edge-conditioned shift
-(`network.aggregation="edge"`) and the time feature (`network.time_feature`)."""
+(`network.aggregation="edge"`), the attention shift (`"attention"`) and the time feature
+(`network.time_feature`)."""
 
 import jax
 import jax.numpy as jnp
@@ -52,10 +53,64 @@ def test_edge_messages_tell_which_neighbour_sent_what(scene):
     np.testing.assert_array_equal(out[1:], out_swapped[1:])
 
 
-def test_edge_network_batched_equals_single(scene):
+def test_attention_weighs_each_receivers_messages_to_one(scene):
+    """The weights over a robot's in-edges sum to one per head: when every message is the
+    same, every robot receives exactly it, whatever its queries and keys."""
+    _, sensing = scene
+    graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
+    y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
+    offsets = gnn.edge_offsets(graph)
+    shift = gnn.AttentionMessages(8)
+    params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
+    # Every message σ(b): W = V = 0, the queries and keys as initialized.
+    bias = jnp.linspace(-1.0, 2.0, 8)
+    zeros = lambda tree: jax.tree_util.tree_map(jnp.zeros_like, tree)  # noqa: E731
+    params["params"]["W"] = {"kernel": zeros(params["params"]["W"]["kernel"]), "bias": bias}
+    params["params"]["V"] = zeros(params["params"]["V"])
+    out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
+    expected = np.broadcast_to(np.asarray(gnn.default_activation(bias)), out.shape)
+    np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_attention_is_the_softmax_of_queries_and_keys(scene):
+    """One robot's message, against a direct computation of α_ij and σ(Y_j W + e_ij V + b);
+    exchanging the offsets of its two nearest neighbours changes what it receives, and only
+    what it receives."""
+    _, sensing = scene
+    graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
+    y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
+    offsets = gnn.edge_offsets(graph)
+    shift = gnn.AttentionMessages(8)
+    params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
+    out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
+    p = jax.tree_util.tree_map(np.asarray, params["params"])
+    y, offsets, senders = np.asarray(y), np.asarray(offsets), np.asarray(graph.senders)
+    i, edges = 5, np.flatnonzero(np.asarray(graph.receivers) == 5)
+    heads, width = shift.heads, 8 // shift.heads
+    sent = y[senders[edges]]
+    values = np.asarray(
+        gnn.default_activation(
+            sent @ p["W"]["kernel"] + p["W"]["bias"] + offsets[edges] @ p["V"]["kernel"]
+        )
+    )
+    keys = sent @ p["K"]["kernel"] + offsets[edges] @ p["P"]["kernel"]
+    logits = ((y[i] @ p["Q"]["kernel"]) * keys).reshape(len(edges), heads, width).sum(-1)
+    alpha = np.exp(logits / np.sqrt(width))
+    alpha /= alpha.sum(0, keepdims=True)
+    expected = (values.reshape(len(edges), heads, width) * alpha[..., None]).sum(0).ravel()
+    np.testing.assert_allclose(out[i], expected, rtol=1e-4, atol=1e-5)
+    swapped = offsets.copy()
+    swapped[[0, 1]] = offsets[[1, 0]]
+    out_swapped = shift.apply(params, y, graph.senders, graph.receivers, swapped)
+    assert not np.allclose(out[0], out_swapped[0])
+    np.testing.assert_array_equal(out[1:], out_swapped[1:])
+
+
+@pytest.mark.parametrize("aggregation", ["edge", "attention"])
+def test_message_network_batched_equals_single(scene, aggregation):
     """Simulations batched into one GraphsTuple give the outputs of each alone."""
     _, sensing = scene
-    actor = gnn.Actor(**SMALL, aggregation="edge")
+    actor = gnn.Actor(**SMALL, aggregation=aggregation)
     batched = graphs_tuple(sensing.observation, sensing.neighbors)
     params = actor.init(jax.random.PRNGKey(0), batched)
     both = np.asarray(actor.apply(params, batched)).reshape(2, WORLD.n_agents, 2)
@@ -109,10 +164,19 @@ def test_from_config_reads_the_options():
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("aggregation", "max", "network.aggregation='max': must be one of sum, edge"),
+        ("aggregation", "max", "network.aggregation='max': must be one of sum, edge, attention"),
         ("time_feature", "yes", "network.time_feature='yes': must be True or False"),
     ],
 )
 def test_bad_options_are_one_line(field, value, message):
     with pytest.raises(ValueError, match=message):
         hparams.NetworkParams(**{field: value})
+
+
+def test_attention_needs_features_its_heads_divide():
+    with pytest.raises(
+        ValueError,
+        match="network.features=66: network.aggregation='attention' needs a multiple of its 4",
+    ):
+        hparams.NetworkParams(features=66, aggregation="attention")
+    hparams.NetworkParams(features=66, aggregation="edge")

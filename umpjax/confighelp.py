@@ -47,7 +47,10 @@ MEANINGS = {
     "network.num_layers": "graph filter layers L",
     "network.mlp_layers": "layers L_MLP of each local MLP",
     "network.mlp_features": "hidden features G of the local MLPs",
-    "network.aggregation": "sum: eq. 14; edge: each message a function of sender and offset",
+    "network.aggregation": (
+        "sum: eq. 14; edge: each message a function of sender and offset; "
+        "attention: those messages weighed by a softmax over the neighbours"
+    ),
     "network.time_feature": "every robot also observes t / T (the authors' code)",
     # il
     "il.epochs": "epochs of imitation learning",

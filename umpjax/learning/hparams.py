@@ -175,11 +175,20 @@ class NetworkParams(Block):
     mlp_layers: int = field(gnn.Network.mlp_layers, COUNT)
     mlp_features: int = field(gnn.Network.mlp_features, COUNT)
     # How a filter tap gathers the neighbours' features: "sum", eq. 14's S Z; "edge", each
-    # message a function of the sender's features and offset (gnn.EdgeMessages; not in
-    # the paper).
+    # message a function of the sender's features and offset (gnn.EdgeMessages);
+    # "attention", those messages weighed by a softmax over the in-edges
+    # (gnn.AttentionMessages). Neither is in the paper.
     aggregation: str = field(gnn.Network.aggregation, _choice(gnn.AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
     time_feature: bool = field(False, check_bool)
+
+    def _check_fields(self):
+        heads = gnn.AttentionMessages.heads
+        _require(
+            self.aggregation != "attention" or self.features % heads == 0,
+            f"network.features={self.features!r}: network.aggregation='attention' needs "
+            f"a multiple of its {heads} heads",
+        )
 
 
 @dataclasses.dataclass(frozen=True)

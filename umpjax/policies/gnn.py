@@ -135,8 +135,8 @@ class GraphFilter(nn.Module):
     ) -> Array:
         if self.filter_taps < 1:
             raise ValueError(f"filter_taps must be >= 1, got {self.filter_taps}")
-        if received is None and self.aggregation == "edge":
-            shift = EdgeMessages(z.shape[-1], self.activation, name="messages")
+        if received is None and self.aggregation in MESSAGES:
+            shift = MESSAGES[self.aggregation](z.shape[-1], self.activation, name="messages")
             taps = [z]
             for _ in range(self.filter_taps - 1):
                 taps.append(shift(taps[-1], senders, receivers, edge_offsets))
@@ -179,6 +179,59 @@ class EdgeMessages(nn.Module):
         )
 
 
+class AttentionMessages(nn.Module):
+    """The attention shift of the `aggregation="attention"` filter (not in the paper):
+    ``M(Y)_i = Σ_{edges j->i} α_ij ⊙ σ(Y_j W + e_ij V + b)``, the messages of
+    ``EdgeMessages`` weighed by a softmax over the receiver's in-edges, one per head:
+    ``α_ij = softmax_j(q_i · κ_ij / √d)`` with the query ``q_i = Y_i Q`` and the key
+    ``κ_ij = Y_j K + e_ij P`` (``heads`` heads of ``d = features / heads`` channels).
+
+    Where the edge shift adds every neighbour's message, a receiver here chooses whom to
+    listen to, per channel group and from what it holds itself, as a transformer over the
+    k-nearest neighbourhood does. The weights of a receiver sum to one, so it averages.
+
+    Call: ``(y (total_nodes, F), senders, receivers, edge_offsets (total_edges, 2)) ->
+    (total_nodes, features)``.
+    """
+
+    features: int
+    activation: Activation = default_activation
+    heads: int = 4
+
+    @nn.compact
+    def __call__(self, y: Array, senders: Array, receivers: Array, edge_offsets: Array) -> Array:
+        if self.features % self.heads:
+            raise ValueError(
+                f"network.features={self.features}: the attention shift needs a multiple "
+                f"of its {self.heads} heads"
+            )
+        nodes, edges = y.shape[0], senders.shape[0]
+        width = self.features // self.heads
+        values = self.activation(
+            nn.Dense(self.features, name="W")(y)[senders]
+            + nn.Dense(self.features, use_bias=False, name="V")(edge_offsets)
+        )
+        queries = nn.Dense(self.features, use_bias=False, name="Q")(y)[receivers]
+        keys = nn.Dense(self.features, use_bias=False, name="K")(y)[senders] + nn.Dense(
+            self.features, use_bias=False, name="P"
+        )(edge_offsets)
+        logits = jnp.sum((queries * keys).reshape(edges, self.heads, width), axis=-1)
+        weights = jraph.segment_softmax(
+            logits / jnp.sqrt(width), receivers, nodes, indices_are_sorted=True
+        )
+        weighted = values.reshape(edges, self.heads, width) * weights[..., None]
+        return jax.ops.segment_sum(
+            weighted.reshape(edges, self.features),
+            receivers,
+            num_segments=nodes,
+            indices_are_sorted=True,
+        )
+
+
+# The shifts that read the senders' offsets, by `aggregation`; "sum" is eq. 14's S Y.
+MESSAGES = {"edge": EdgeMessages, "attention": AttentionMessages}
+
+
 def edge_offsets(graph: jraph.GraphsTuple) -> Array:
     """``(total_edges, 2)``: for each edge j -> i of a kNN graph of ``umpjax.sim.world``, the
     sender's offset ``x_j − x_i``, read from the receiver's observation (its k nearest
@@ -188,7 +241,7 @@ def edge_offsets(graph: jraph.GraphsTuple) -> Array:
     return graph.nodes[:, 2 + 2 * k : 2 + 4 * k].reshape(edges, 2)
 
 
-AGGREGATIONS = ("sum", "edge")
+AGGREGATIONS = ("sum", *MESSAGES)
 
 
 def with_time(graph: jraph.GraphsTuple, horizon: int) -> jraph.GraphsTuple:
@@ -314,7 +367,7 @@ class GNN(Network):
     @nn.compact
     def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
         senders, receivers = graph.senders, graph.receivers
-        offsets = edge_offsets(graph) if self.aggregation == "edge" else None
+        offsets = edge_offsets(graph) if self.aggregation in MESSAGES else None
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
             graph.nodes
         )
