@@ -8,7 +8,7 @@ import argparse
 
 import jax
 
-from umpjax.evaluation import evaluation
+from umpjax.evaluation import cells
 from umpjax.reporting import plots
 from umpjax.sim import world
 
@@ -19,7 +19,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/scenarios.png")
     args = parser.parse_args()
-    key = evaluation.cell_keys(0, 100, 1.0, 1)[0]
+    key = cells.cell_keys(0, 100, 1.0, 1)[0]
     samples = {}
     for scenario in SCENARIOS:
         params = world.WorldParams(scenario=scenario)

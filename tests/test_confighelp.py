@@ -7,7 +7,7 @@ import sys
 
 from configs import il_rl
 from umpjax import confighelp
-from umpjax.evaluation import evaluation
+from umpjax.evaluation.params import default_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -27,7 +27,7 @@ def test_each_field_shows_its_configs_default_and_its_validators_range():
     evaluating = {name: (d, a) for name, d, a in confighelp.evaluation_fields()}
     assert evaluating["num_sims"] == (50, "an integer >= 1")
     assert evaluating["gif"] == (True, "True or False")
-    assert set(evaluating) == set(evaluation.default_config())
+    assert set(evaluating) == set(default_config())
 
 
 def test_the_variants_list_the_fields_they_change():

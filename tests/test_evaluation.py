@@ -12,7 +12,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from umpjax.evaluation import evaluation
+from umpjax.evaluation import cells, evaluation, plans
 from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import plots, reporting
@@ -147,7 +147,7 @@ def test_the_intervals_are_a_seeded_bootstrap_of_the_simulations(tmp_path):
     )
     (row,) = results["rows"]
     params = WorldParams(n_agents=6, density=1.0, horizon=10)
-    cell = evaluation.run_cell(lambda _: policies.hop0(params), params, seed, num_sims, chunk=50)
+    cell = cells.run_cell(lambda _: policies.hop0(params), params, seed, num_sims, chunk=50)
     per_simulation = dict(cell.summary, collisions_per_100=cell.summary["collisions"] / 0.06)
     picks = np.random.default_rng(seed).integers(0, num_sims, (10_000, num_sims))
     for metric, values in per_simulation.items():
@@ -163,11 +163,11 @@ def test_the_intervals_are_a_seeded_bootstrap_of_the_simulations(tmp_path):
 
 
 def test_simulation_keys_depend_on_the_cell_only():
-    keys = evaluation.cell_keys(0, 100, 1.0, 5)
-    np.testing.assert_array_equal(keys[:3], evaluation.cell_keys(0, 100, 1.0, 3))
-    assert not np.array_equal(keys, evaluation.cell_keys(0, 100, 2.0, 5))
-    assert not np.array_equal(keys, evaluation.cell_keys(0, 50, 1.0, 5))
-    assert not np.array_equal(keys, evaluation.cell_keys(1, 100, 1.0, 5))
+    keys = cells.cell_keys(0, 100, 1.0, 5)
+    np.testing.assert_array_equal(keys[:3], cells.cell_keys(0, 100, 1.0, 3))
+    assert not np.array_equal(keys, cells.cell_keys(0, 100, 2.0, 5))
+    assert not np.array_equal(keys, cells.cell_keys(0, 50, 1.0, 5))
+    assert not np.array_equal(keys, cells.cell_keys(1, 100, 1.0, 5))
 
 
 def test_a_cell_runs_in_equal_chunks_compiled_once(tmp_path):
@@ -238,7 +238,7 @@ BAD_EVALUATION_FIELDS = [
 @pytest.mark.parametrize("overrides, named", BAD_EVALUATION_FIELDS)
 def test_bad_configs_are_refused_naming_the_value(overrides, named):
     with pytest.raises(ValueError) as error:
-        evaluation.parse_config(tiny_config(**overrides))
+        plans.parse_config(tiny_config(**overrides))
     message = str(error.value)
     assert named in message and "\n" not in message, message
 
@@ -249,13 +249,13 @@ def test_the_settings_are_one_typed_block_with_the_training_validators():
     assert evaluate_config.get_config().to_dict() == params.to_config_dict()
     with pytest.raises(ValueError, match=r"^num_sims=0: must be an integer >= 1$"):
         dataclasses.replace(params, num_sims=0)  # hparams.COUNT, as il.epochs=0
-    assert evaluation.parse_config(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
+    assert plans.parse_config(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
 
 
 def test_config_variants():
-    plan = evaluation.parse_config(evaluate_config.get_config())
+    plan = plans.parse_config(evaluate_config.get_config())
     assert plan.grid.cells == [(100, 1.0, "uniform", 0.0)]
-    plan = evaluation.parse_config(evaluate_config.get_config("grid"))
+    plan = plans.parse_config(evaluate_config.get_config("grid"))
     grid = plan.grid
     assert grid.n_agents == (20, 50, 100, 200, 500)
     assert grid.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(grid.cells) == 25
@@ -390,7 +390,7 @@ def _checkpoint_config(tmp_path, text=None, **world):
 def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, k=2)
     with pytest.raises(ValueError) as error:
-        evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+        plans.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
     assert str(error.value) == (
         f"k=3: the policies in checkpoint={checkpoint!r} were trained "
         f"with world.k=2; evaluate with --config.k=2"
@@ -400,7 +400,7 @@ def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
 def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, text="garbage")
     with pytest.raises(ValueError, match=str(tmp_path / "config.json")):
-        evaluation.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+        plans.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
 
 
 @pytest.fixture(scope="module")

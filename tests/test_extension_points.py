@@ -16,6 +16,7 @@ import pytest
 from tiny_configs import tiny_config
 from umpjax import training
 from umpjax.evaluation import evaluation
+from umpjax.evaluation.params import default_config
 from umpjax.learning import hparams, stages
 from umpjax.policies import gnn, policy_names
 from umpjax.policies.policies import Policy
@@ -106,7 +107,7 @@ def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(regist
     training.train_and_evaluate(config, workdir)
     assert checkpoints.trained_stages(workdir) == ["toy"]
 
-    plan = evaluation.default_config()
+    plan = default_config()
     plan.update(
         policies="stay,gnn_toy",
         checkpoint=workdir,

@@ -272,7 +272,9 @@ def test_lock_owner_names_a_running_owner_only(tmp_path):
 
 def test_no_module_uses_the_private_functions_of_another():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    private = re.compile(r"\b(workdirs|checkpoints|trained|devices|reporting)\._[a-z]\w*")
+    private = re.compile(
+        r"\b(workdirs|checkpoints|trained|devices|reporting|plans|cells|results|evaluation)\._[a-z]\w*"
+    )
     found = []
     for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
         with open(path, encoding="utf-8") as f:

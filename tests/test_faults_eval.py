@@ -13,7 +13,8 @@ import pytest
 from test_evaluation import tiny_config
 
 from tiny_configs import tiny_config as training_config
-from umpjax.evaluation import evaluation, memory
+from umpjax.evaluation import evaluation, memory, plans
+from umpjax.evaluation.results import previous_results
 from umpjax.reporting import reporting
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
@@ -128,10 +129,10 @@ def _fake_checkpoint(path, num_seeds=1):
 def test_the_memory_gate_counts_the_seeds_of_a_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(memory, "available_bytes", lambda: (100_000_000, "test RAM"))
     config = tiny_config(policies="gnn_il", checkpoint=_fake_checkpoint(str(tmp_path / "one")))
-    evaluation.parse_config(config)  # 2 simulations of one seed fit
+    plans.parse_config(config)  # 2 simulations of one seed fit
     config.checkpoint = _fake_checkpoint(str(tmp_path / "many"), num_seeds=1000)
     with pytest.raises(ValueError) as error:
-        evaluation.parse_config(config)
+        plans.parse_config(config)
     assert "num_sims=2 of each of 1000 seeds (num_seeds of the checkpoint)" in str(error.value)
     assert "more than the 0.1 GB of test RAM; lower num_sims" in str(error.value)
 
@@ -141,7 +142,7 @@ def test_a_checkpoint_is_one_identity_however_it_is_written(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     resolved = str(tmp_path / "runs" / "rel")
     for written in ("runs/rel", "runs/rel/", "./runs//rel", resolved, resolved + "/"):
-        plan = evaluation.parse_config(tiny_config(policies="gnn_il", checkpoint=written))
+        plan = plans.parse_config(tiny_config(policies="gnn_il", checkpoint=written))
         assert plan.checkpoint == resolved, written
     # an evaluation workdir that holds rows of another training, or of a path recorded
     # relative to an unknown directory, is refused; the same one written otherwise is not
@@ -154,10 +155,10 @@ def test_a_checkpoint_is_one_identity_however_it_is_written(tmp_path, monkeypatc
             evaluated / "coverage.npz", policy=[], n_agents=[], density=[], mean=[], std=[], ci95=[]
         )
         if refused is None:
-            assert evaluation.previous_results(str(evaluated), plan, _quiet)[0] == []
+            assert previous_results(str(evaluated), plan, _quiet)[0] == []
         else:
             with pytest.raises(ValueError, match=f"another config: checkpoint=.*{refused}"):
-                evaluation.previous_results(str(evaluated), plan, _quiet)
+                previous_results(str(evaluated), plan, _quiet)
 
 
 def test_learned_rows_record_their_stage_and_epoch_and_training_is_said(tmp_path):

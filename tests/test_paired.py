@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_evaluation import tiny_config
 
-from umpjax.evaluation import evaluation
+from umpjax.evaluation import evaluation, plans
 from umpjax.reporting import reporting
 from umpjax.sim.world import WorldParams
 
@@ -87,7 +87,7 @@ def test_rows_of_older_files_without_per_simulation_metrics_stay_readable(paired
 
 def test_a_reference_outside_the_policies_is_refused_in_one_line():
     with pytest.raises(ValueError) as error:
-        evaluation.parse_config(tiny_config(policies="hop0", reference="capt"))
+        plans.parse_config(tiny_config(policies="hop0", reference="capt"))
     assert str(error.value) == (
         "reference='capt': not one of policies='hop0'; give one of them, or '' for no "
         "paired differences"

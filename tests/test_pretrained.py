@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from umpjax.evaluation import evaluation
+from umpjax.evaluation.params import default_config
 from umpjax.policies.rollout import rollout_batch, summarize
 from umpjax.sim.world import WorldParams
 from umpjax.storage import checkpoints, pretrained, trained
@@ -44,7 +45,7 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     with open(os.path.join(shipped, "README.md")) as f:
         assert f"{card['discounted_coverage']:.3f}" in f.read()
 
-    config = evaluation.default_config()
+    config = default_config()
     config.policies, config.checkpoint = "gnn_apg", shipped
     config.num_sims, config.gif = 4, False
     rows = evaluation.evaluate(config, str(tmp_path), log=lambda *a: None)["rows"]

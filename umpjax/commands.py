@@ -59,6 +59,7 @@ def evaluate() -> None:
     """`evaluate.py` / `umpjax-evaluate`: `--config=configs/evaluate.py[:grid] --workdir=DIR`."""
     from umpjax import confighelp
     from umpjax.evaluation import evaluation
+    from umpjax.evaluation.params import EvalParams
 
     cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
     flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
@@ -68,7 +69,7 @@ def evaluate() -> None:
 
     def main(argv):
         _one_process(argv)
-        params = evaluation.EvalParams.from_config(flags.FLAGS.config)
+        params = EvalParams.from_config(flags.FLAGS.config)
         evaluation.evaluate(params, flags.FLAGS.workdir)
 
     cli.run(main)

@@ -21,7 +21,8 @@ import time
 from absl import flags, logging
 
 from umpjax import cli
-from umpjax.evaluation import evaluation
+from umpjax.evaluation import evaluation, plans
+from umpjax.evaluation.params import EvalParams, default_config
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
@@ -99,7 +100,7 @@ def write_report(
 ) -> str:
     """Runs Table I and the grid for the checkpoints in `workdir`; returns report.md's path.
 
-    *_overrides: fields of the evaluation config (`evaluation.default_config`) to change
+    *_overrides: fields of the evaluation config (`default_config`) to change
     in each evaluation (the tests use them to shrink the world); the scenarios and delay
     evaluations start from Table I's config, with their own overrides on top.
     """
@@ -110,7 +111,7 @@ def write_report(
     learned = [policy_names.learned_name(s) for s in stages]
     started = time.time()
 
-    table1 = evaluation.default_config()
+    table1 = default_config()
     table1.update(
         policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
         checkpoint=workdir,
@@ -118,7 +119,7 @@ def write_report(
         reference=REFERENCE,
         **(table1_overrides or {}),
     )
-    grid = evaluation.default_config("grid")
+    grid = default_config("grid")
     grid.update(
         policies=grid_policy or learned[-1],
         checkpoint=workdir,
@@ -146,10 +147,10 @@ def write_report(
         }
     )
     table1, grid, scenarios, delay = (
-        evaluation.EvalParams.from_config(config) for config in (table1, grid, scenarios, delay)
+        EvalParams.from_config(config) for config in (table1, grid, scenarios, delay)
     )
     for params in (table1, grid, scenarios, delay):  # all refused before any runs
-        evaluation.parse_config(params)
+        plans.parse_config(params)
 
     log(
         f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "
