@@ -21,10 +21,10 @@ import ml_collections
 from umpjax.learning import hparams
 from umpjax.learning.hparams import COUNT, check_bool, check_seed, field
 from umpjax.policies import policy_names
+from umpjax.reporting.reporting import AXES
 from umpjax.sim.world import WorldParams
 
-# The grid's axes: every combination is one cell. The world's other fields are one value.
-AXES = ("n_agents", "density", "scenario", "comm_interval")
+# The world's fields that are one value for every cell of the grid (its axes are lists).
 WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
 
 

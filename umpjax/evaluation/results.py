@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from umpjax.evaluation.cells import CellResult, seed_interval
-from umpjax.evaluation.params import AXES
 from umpjax.evaluation.plans import Plan
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting, stats
@@ -78,7 +77,7 @@ def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
     earlier block updated with this run's, the reference this run's or else the earlier
     one."""
     world = dataclasses.asdict(plan.world) | {
-        axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in AXES
+        axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in reporting.AXES
     }
     return {
         "seed": plan.seed,
@@ -116,7 +115,7 @@ def previous_results(workdir: str, plan: Plan, log) -> tuple[list[dict], dict, d
     changed = [
         f"{k}={now[k]!r} (was {v!r})"
         for k, v in before["world"].items()
-        if k not in AXES and now.get(k) != v
+        if k not in reporting.AXES and now.get(k) != v
     ]
     if before["seed"] != plan.seed:
         changed.insert(0, f"seed={plan.seed!r} (was {before['seed']!r})")

@@ -121,8 +121,12 @@ class Grid:
         return _closest(self.n_agents, 100), _closest(self.densities, 1.0)
 
 
-# A row's axes besides N and ρ, and their values in rows written before they existed.
-AXIS_DEFAULTS = {"scenario": "uniform", "comm_interval": 0.0}
+# The grid's axes (those of `Grid.cells` and `row_key`, in their order): the world's fields
+# of which every combination is one cell (its other fields are one value), each with its
+# value in the rows written before it was an axis (None: an axis from the first version).
+AXES = {"n_agents": None, "density": None, "scenario": "uniform", "comm_interval": 0.0}
+# The axes added later, and that value.
+AXIS_DEFAULTS = {axis: old for axis, old in AXES.items() if old is not None}
 
 
 def row_value(row: dict, axis: str):
@@ -323,8 +327,7 @@ def format_paper_table2(results: dict, name: str) -> str | None:
     """Markdown table of `name`'s collisions per 100 robots beside the paper's GNN (RL)
     Table II, in the cells of the paper's grid that `results` holds; None when the world
     is not the paper's (docs/design.md §3) or no cell is the paper's."""
-    fields = {f.name for f in dataclasses.fields(WorldParams)} - {"n_agents", "density"}
-    fields -= set(AXIS_DEFAULTS)
+    fields = {f.name for f in dataclasses.fields(WorldParams)} - set(AXES)
     world = results["config"]["world"]
     if any(world.get(f, getattr(WorldParams(), f)) != getattr(WorldParams(), f) for f in fields):
         return None
