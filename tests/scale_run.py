@@ -35,7 +35,7 @@ import jax  # noqa: E402
 from tiny_configs import tiny_config  # noqa: E402
 from umpjax import cli
 from umpjax.evaluation import evaluation  # noqa: E402
-from umpjax.evaluation.params import default_config
+from umpjax.evaluation.params import EvalParams
 from umpjax.runtime import devices
 from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate  # noqa: E402
@@ -49,10 +49,18 @@ def training_config():
 
 
 def evaluate(checkpoint: str, policies: str, workdir: str):
-    config = default_config()
-    config.update(policies=policies, n_agents="6", density="1.0", num_sims=7, horizon=8, gif=False)
-    config.checkpoint = checkpoint
-    evaluation.evaluate(config, workdir, log=lambda *a: None)
+    params = EvalParams.from_config(
+        dict(
+            policies=policies,
+            checkpoint=checkpoint,
+            n_agents="6",
+            density="1.0",
+            num_sims=7,
+            horizon=8,
+            gif=False,
+        )
+    )
+    evaluation.evaluate(params, workdir, log=lambda *a: None)
 
 
 def main(out: str, cross: str | None = None):

@@ -13,7 +13,7 @@ import sys
 
 import jax
 import pytest
-from test_evaluation import BAD_EVALUATION_FIELDS, tiny_config as evaluation_config
+from test_evaluation import BAD_EVALUATION_FIELDS, tiny_params
 from test_hparams import BAD_TRAINING_FIELDS, with_field
 
 from tiny_configs import tiny_config
@@ -65,7 +65,7 @@ def test_train_refuses_a_bad_field_and_writes_nothing(existing_workdir, field, v
 def test_evaluate_refuses_a_bad_field_and_writes_nothing(existing_workdir, overrides, named):
     before = _listing(existing_workdir)
     with pytest.raises(ValueError) as error:
-        evaluation.evaluate(evaluation_config(**overrides), existing_workdir, log=lambda *a: None)
+        evaluation.evaluate(tiny_params(**overrides), existing_workdir, log=lambda *a: None)
     assert named in str(error.value) and "\n" not in str(error.value)
     assert _listing(existing_workdir) == before
 

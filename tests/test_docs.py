@@ -187,6 +187,7 @@ def _config_file(line, default):
 
 def test_the_readmes_command_lines_name_configs_fields_and_targets_that_exist():
     from umpjax.evaluation import plans
+    from umpjax.evaluation.params import EvalParams
     from umpjax.learning import hparams
 
     commands = _command_lines(README)
@@ -200,7 +201,7 @@ def test_the_readmes_command_lines_name_configs_fields_and_targets_that_exist():
             if config.checkpoint:  # a workdir of the repository, or one of a training to run
                 config.checkpoint = os.path.join(ROOT, config.checkpoint)
             if os.path.isdir(config.checkpoint) or not config.checkpoint:
-                plans.parse_config(config)
+                plans.make_plan(EvalParams.from_config(config))
         elif line.startswith("make "):
             run = subprocess.run(["make", "-n", *line.split()[1:]], cwd=ROOT, capture_output=True)
             assert run.returncode == 0, (line, run.stderr)

@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 
-import ml_collections
 import numpy as np
 import pytest
 
@@ -44,19 +43,21 @@ CORE_KEYS = {
 }
 
 
-def tiny_config(**overrides) -> ml_collections.ConfigDict:
+def tiny_params(**overrides) -> EvalParams:
+    """hop0 at N = 6, ρ = 1: 2 simulations of 10 steps; `overrides` of the config's fields
+    (configs/evaluate.py), validated as the command line validates them."""
     config = evaluate_config.get_config()
     config.update(policies="hop0", n_agents="6", density="1.0", num_sims=2, horizon=10, gif=False)
     config.update(**overrides)
-    return config
+    return EvalParams.from_config(config)
 
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
     """hop0 on a 2×2 grid (N=6, 8 × ρ=0.5, 1), with an animation of the first cell."""
     workdir = str(tmp_path_factory.mktemp("grid"))
-    config = tiny_config(n_agents="6,8", density="0.5,1", gif=True)
-    return workdir, evaluation.evaluate(config, workdir, log=lambda *a: None)
+    params = tiny_params(n_agents="6,8", density="0.5,1", gif=True)
+    return workdir, evaluation.evaluate(params, workdir, log=lambda *a: None)
 
 
 def test_results_json_rows_hold_the_core_fields(grid):
@@ -119,9 +120,9 @@ def test_a_grid_writes_tables_figures_and_curves(grid):
 
 
 def _rows(tmp_path, **overrides):
-    config = tiny_config(num_sims=1, **overrides)
+    params = tiny_params(num_sims=1, **overrides)
     workdir = tmp_path / "_".join(f"{k}{v}" for k, v in overrides.items())
-    results = evaluation.evaluate(config, str(workdir), log=lambda *a: None)
+    results = evaluation.evaluate(params, str(workdir), log=lambda *a: None)
     return [{k: v for k, v in r.items() if "seconds" not in k} for r in results["rows"]]
 
 
@@ -143,7 +144,7 @@ def test_the_intervals_are_a_seeded_bootstrap_of_the_simulations(tmp_path):
     (with replacement) of the cell's simulations, drawn from default_rng(seed)."""
     num_sims, seed = 7, 5
     results = evaluation.evaluate(
-        tiny_config(num_sims=num_sims, seed=seed), str(tmp_path), log=lambda *a: None
+        tiny_params(num_sims=num_sims, seed=seed), str(tmp_path), log=lambda *a: None
     )
     (row,) = results["rows"]
     params = WorldParams(n_agents=6, density=1.0, horizon=10)
@@ -175,8 +176,8 @@ def test_a_cell_runs_in_equal_chunks_compiled_once(tmp_path):
     later cell of 3 simulations in one call of 3 finds it compiled."""
 
     def row(name, **overrides):
-        config = tiny_config(n_agents="7", **overrides)
-        (row,) = evaluation.evaluate(config, str(tmp_path / name), log=lambda *a: None)["rows"]
+        params = tiny_params(n_agents="7", **overrides)
+        (row,) = evaluation.evaluate(params, str(tmp_path / name), log=lambda *a: None)["rows"]
         return row
 
     first = row("a", num_sims=5, chunk=4)
@@ -188,7 +189,7 @@ def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
     """Paired comparison: every policy of a cell starts from the same worlds, so the mean
     c(0) is the same for all."""
     workdir = str(tmp_path)
-    results = evaluation.evaluate(tiny_config(policies="lsap,hop0"), workdir, log=lambda *a: None)
+    results = evaluation.evaluate(tiny_params(policies="lsap,hop0"), workdir, log=lambda *a: None)
     rows = {r["policy"]: r for r in results["rows"]}
     assert set(rows) == {"lsap", "hop0"}
     assert rows["lsap"]["solver_converged"] == 1.0
@@ -197,7 +198,7 @@ def test_the_lsap_expert_faces_the_same_worlds_as_hop0_and_converges(tmp_path):
     np.testing.assert_allclose(c0, c0[0])
 
 
-# (overrides of tiny_config, what the one-line error must name)
+# (overrides of tiny_params, what the one-line error must name)
 BAD_EVALUATION_FIELDS = [
     (dict(policies="hop0,astar"), "astar"),
     (dict(policies=""), "policies"),
@@ -238,7 +239,7 @@ BAD_EVALUATION_FIELDS = [
 @pytest.mark.parametrize("overrides, named", BAD_EVALUATION_FIELDS)
 def test_bad_configs_are_refused_naming_the_value(overrides, named):
     with pytest.raises(ValueError) as error:
-        plans.parse_config(tiny_config(**overrides))
+        plans.make_plan(tiny_params(**overrides))
     message = str(error.value)
     assert named in message and "\n" not in message, message
 
@@ -249,13 +250,21 @@ def test_the_settings_are_one_typed_block_with_the_training_validators():
     assert evaluate_config.get_config().to_dict() == params.to_config_dict()
     with pytest.raises(ValueError, match=r"^num_sims=0: must be an integer >= 1$"):
         dataclasses.replace(params, num_sims=0)  # hparams.COUNT, as il.epochs=0
-    assert plans.parse_config(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
+    assert plans.make_plan(params).grid.cells == [(100, 1.0, "uniform", 0.0)]
+
+
+def test_evaluate_takes_the_validated_params_not_a_config(tmp_path):
+    """A config is validated once, at the command line (`EvalParams.from_config`)."""
+    message = r"^params=ConfigDict: not an EvalParams; validate a config with EvalParams\.from"
+    with pytest.raises(TypeError, match=message):
+        evaluation.evaluate(evaluate_config.get_config(), str(tmp_path), log=lambda *a: None)
+    assert os.listdir(tmp_path) == []
 
 
 def test_config_variants():
-    plan = plans.parse_config(evaluate_config.get_config())
+    plan = plans.make_plan(EvalParams.from_config(evaluate_config.get_config()))
     assert plan.grid.cells == [(100, 1.0, "uniform", 0.0)]
-    plan = plans.parse_config(evaluate_config.get_config("grid"))
+    plan = plans.make_plan(EvalParams.from_config(evaluate_config.get_config("grid")))
     grid = plan.grid
     assert grid.n_agents == (20, 50, 100, 200, 500)
     assert grid.densities == (0.2, 0.5, 1.0, 2.0, 5.0) and len(grid.cells) == 25
@@ -352,9 +361,9 @@ def test_rolling_mean_is_trailing():
 def test_successive_runs_merge_their_rows_into_results_json(tmp_path):
     workdir = str(tmp_path)
     quiet = dict(log=lambda *a: None)
-    first = evaluation.evaluate(tiny_config(num_sims=1), workdir, **quiet)["rows"]
-    evaluation.evaluate(tiny_config(num_sims=1, policies="lsap"), workdir, **quiet)
-    again = evaluation.evaluate(tiny_config(num_sims=1), workdir, **quiet)["rows"]  # replaced
+    first = evaluation.evaluate(tiny_params(num_sims=1), workdir, **quiet)["rows"]
+    evaluation.evaluate(tiny_params(num_sims=1, policies="lsap"), workdir, **quiet)
+    again = evaluation.evaluate(tiny_params(num_sims=1), workdir, **quiet)["rows"]  # replaced
     assert [(r["policy"], r["n_agents"]) for r in again] == [("hop0", 6), ("lsap", 6)]
     assert again[0]["discounted_coverage"] == first[0]["discounted_coverage"]
     curves = np.load(os.path.join(workdir, "coverage.npz"))
@@ -364,17 +373,17 @@ def test_successive_runs_merge_their_rows_into_results_json(tmp_path):
 
 def test_results_of_another_world_are_not_merged(tmp_path):
     workdir = str(tmp_path)
-    evaluation.evaluate(tiny_config(num_sims=1), workdir, log=lambda *a: None)
+    evaluation.evaluate(tiny_params(num_sims=1), workdir, log=lambda *a: None)
     before = open(os.path.join(workdir, "results.json")).read()
     with pytest.raises(ValueError, match=r"another config: horizon=12 \(was 10\); use a new"):
-        evaluation.evaluate(tiny_config(num_sims=1, horizon=12), workdir, log=lambda *a: None)
+        evaluation.evaluate(tiny_params(num_sims=1, horizon=12), workdir, log=lambda *a: None)
     assert open(os.path.join(workdir, "results.json")).read() == before
 
 
 def test_an_evaluation_workdir_in_use_is_refused(tmp_path):
     (tmp_path / ".lock").write_text(f"{os.getpid()}\n")
     with pytest.raises(ValueError, match=f"in use by process {os.getpid()}"):
-        evaluation.evaluate(tiny_config(num_sims=1), str(tmp_path), log=lambda *a: None)
+        evaluation.evaluate(tiny_params(num_sims=1), str(tmp_path), log=lambda *a: None)
     assert os.listdir(tmp_path) == [".lock"]
 
 
@@ -390,7 +399,7 @@ def _checkpoint_config(tmp_path, text=None, **world):
 def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, k=2)
     with pytest.raises(ValueError) as error:
-        plans.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+        plans.make_plan(tiny_params(policies="gnn", checkpoint=checkpoint))
     assert str(error.value) == (
         f"k=3: the policies in checkpoint={checkpoint!r} were trained "
         f"with world.k=2; evaluate with --config.k=2"
@@ -400,15 +409,15 @@ def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
 def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, text="garbage")
     with pytest.raises(ValueError, match=str(tmp_path / "config.json")):
-        plans.parse_config(tiny_config(policies="gnn", checkpoint=checkpoint))
+        plans.make_plan(tiny_params(policies="gnn", checkpoint=checkpoint))
 
 
 @pytest.fixture(scope="module")
 def axes(tmp_path_factory):
     """hop0 over two scenarios × two communication intervals (N = 6, ρ = 1)."""
     workdir = str(tmp_path_factory.mktemp("axes"))
-    config = tiny_config(scenario="uniform,two_lines", comm_interval="0,0.2")
-    return workdir, evaluation.evaluate(config, workdir, log=lambda *a: None)
+    params = tiny_params(scenario="uniform,two_lines", comm_interval="0,0.2")
+    return workdir, evaluation.evaluate(params, workdir, log=lambda *a: None)
 
 
 def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid):

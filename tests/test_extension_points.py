@@ -16,7 +16,7 @@ import pytest
 from tiny_configs import tiny_config
 from umpjax import training
 from umpjax.evaluation import evaluation
-from umpjax.evaluation.params import default_config
+from umpjax.evaluation.params import EvalParams
 from umpjax.learning import hparams, stages
 from umpjax.policies import gnn, policy_names
 from umpjax.policies.policies import Policy
@@ -107,17 +107,18 @@ def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(regist
     training.train_and_evaluate(config, workdir)
     assert checkpoints.trained_stages(workdir) == ["toy"]
 
-    plan = default_config()
-    plan.update(
-        policies="stay,gnn_toy",
-        checkpoint=workdir,
-        n_agents="6",
-        scenario="corner",
-        horizon=config.world.horizon,
-        num_sims=2,
-        gif=False,
+    params = EvalParams.from_config(
+        dict(
+            policies="stay,gnn_toy",
+            checkpoint=workdir,
+            n_agents="6",
+            scenario="corner",
+            horizon=config.world.horizon,
+            num_sims=2,
+            gif=False,
+        )
     )
-    evaluation.evaluate(plan, str(tmp_path / "eval"), log=lambda *a: None)
+    evaluation.evaluate(params, str(tmp_path / "eval"), log=lambda *a: None)
     with open(tmp_path / "eval" / "results.json") as f:
         results = json.load(f)
     rows = {r["policy"]: r for r in results["rows"]}

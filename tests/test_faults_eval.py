@@ -2,6 +2,7 @@
 that counts the simulations and seeds, checkpoint identity by resolved path, the stage and
 epoch of every learned row, a checkpoint that is still training."""
 
+import dataclasses
 import errno
 import glob
 import json
@@ -10,7 +11,7 @@ import shutil
 
 import numpy as np
 import pytest
-from test_evaluation import tiny_config
+from test_evaluation import tiny_params
 
 from tiny_configs import tiny_config as training_config
 from umpjax.evaluation import evaluation, memory, plans
@@ -28,7 +29,7 @@ def _quiet(*args):
 def workdir(tmp_path_factory):
     """hop0 evaluated once (N = 6, ρ = 1, 2 simulations: shapes test_evaluation.py compiled)."""
     path = str(tmp_path_factory.mktemp("faults"))
-    evaluation.evaluate(tiny_config(), path, log=_quiet)
+    evaluation.evaluate(tiny_params(), path, log=_quiet)
     return path
 
 
@@ -55,7 +56,7 @@ def test_a_full_disk_changes_nothing_and_the_next_run_works(workdir, tmp_path, m
 
     monkeypatch.setattr(reporting.np, "savez", full)  # coverage.npz, after results.json
     with pytest.raises(OSError) as error:
-        evaluation.evaluate(tiny_config(policies="lsap"), path, log=_quiet)
+        evaluation.evaluate(tiny_params(policies="lsap"), path, log=_quiet)
     assert str(error.value) == (
         f"[Errno 28] workdir={path!r}: writing the results of lsap N=6 ρ=1 failed (No space "
         f"left on device); nothing of it was written: the workdir holds what it held before"
@@ -63,7 +64,7 @@ def test_a_full_disk_changes_nothing_and_the_next_run_works(workdir, tmp_path, m
     assert _files(path) == before  # results.json, coverage.npz, table.md, figures
     assert sorted(os.listdir(path)) == sorted(before)  # no temporaries, no lock
     monkeypatch.undo()
-    rows = evaluation.evaluate(tiny_config(policies="lsap"), path, log=_quiet)["rows"]
+    rows = evaluation.evaluate(tiny_params(policies="lsap"), path, log=_quiet)["rows"]
     assert [r["policy"] for r in rows] == ["hop0", "lsap"]
     assert len(reporting.load_curves(path)) == 2
 
@@ -92,7 +93,7 @@ def test_a_damaged_file_is_named_and_set_aside_never_overwritten(workdir, tmp_pa
         os.makedirs(os.path.dirname(os.path.join(path, leftover)), exist_ok=True)
         open(os.path.join(path, leftover), "w").close()
     lines = []
-    rows = evaluation.evaluate(tiny_config(policies="lsap"), path, log=lines.append)["rows"]
+    rows = evaluation.evaluate(tiny_params(policies="lsap"), path, log=lines.append)["rows"]
     warnings = [line for line in lines if line.startswith("warning")]
     assert len(warnings) == 1 and message in warnings[0] and "\n" not in warnings[0]
     assert "moved to" in warnings[0] and "starts the workdir afresh" in warnings[0]
@@ -115,7 +116,7 @@ def test_redrawing_a_damaged_workdir_names_the_file(workdir, tmp_path):
 
 def _fake_checkpoint(path, num_seeds=1):
     """A training workdir's config.json and an (empty) exported IL policy: enough for
-    parse_config, which loads nothing."""
+    make_plan, which loads nothing."""
     config = training_config()
     config.num_seeds = num_seeds
     os.makedirs(path, exist_ok=True)
@@ -128,11 +129,11 @@ def _fake_checkpoint(path, num_seeds=1):
 
 def test_the_memory_gate_counts_the_seeds_of_a_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(memory, "available_bytes", lambda: (100_000_000, "test RAM"))
-    config = tiny_config(policies="gnn_il", checkpoint=_fake_checkpoint(str(tmp_path / "one")))
-    plans.parse_config(config)  # 2 simulations of one seed fit
-    config.checkpoint = _fake_checkpoint(str(tmp_path / "many"), num_seeds=1000)
+    params = tiny_params(policies="gnn_il", checkpoint=_fake_checkpoint(str(tmp_path / "one")))
+    plans.make_plan(params)  # 2 simulations of one seed fit
+    many = _fake_checkpoint(str(tmp_path / "many"), num_seeds=1000)
     with pytest.raises(ValueError) as error:
-        plans.parse_config(config)
+        plans.make_plan(dataclasses.replace(params, checkpoint=many))
     assert "num_sims=2 of each of 1000 seeds (num_seeds of the checkpoint)" in str(error.value)
     assert "more than the 0.1 GB of test RAM; lower num_sims" in str(error.value)
 
@@ -142,7 +143,7 @@ def test_a_checkpoint_is_one_identity_however_it_is_written(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     resolved = str(tmp_path / "runs" / "rel")
     for written in ("runs/rel", "runs/rel/", "./runs//rel", resolved, resolved + "/"):
-        plan = plans.parse_config(tiny_config(policies="gnn_il", checkpoint=written))
+        plan = plans.make_plan(tiny_params(policies="gnn_il", checkpoint=written))
         assert plan.checkpoint == resolved, written
     # an evaluation workdir that holds rows of another training, or of a path recorded
     # relative to an unknown directory, is refused; the same one written otherwise is not
@@ -166,13 +167,12 @@ def test_learned_rows_record_their_stage_and_epoch_and_training_is_said(tmp_path
     shutil.copytree(SHIPPED, checkpoint)
     (tmp_path / "cpu" / ".lock").write_text(f"{os.getpid()}\n")  # as if training now
     out, lines = str(tmp_path / "eval"), []
-    config = tiny_config(policies="gnn", checkpoint=checkpoint)
-    evaluation.evaluate(config, out, log=lines.append)
+    params = tiny_params(policies="gnn", checkpoint=checkpoint)
+    evaluation.evaluate(params, out, log=lines.append)
     assert f"gnn: apg epoch 200 of {checkpoint} (still training, process {os.getpid()}: " in (
         "\n".join(lines)
     )
-    config.policies = "gnn_il"
-    results = evaluation.evaluate(config, out, log=_quiet)
+    results = evaluation.evaluate(dataclasses.replace(params, policies="gnn_il"), out, log=_quiet)
     assert results["config"]["stages"] == {"gnn": "apg", "gnn_il": "il"}
     stages = [(r["policy"], r["stage"], r["epoch"]) for r in results["rows"]]
     assert stages == [("gnn", "apg", 200), ("gnn_il", "il", 70)]

@@ -8,7 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
-from test_evaluation import tiny_config
+from test_evaluation import tiny_params
 
 from umpjax.evaluation import evaluation, plans
 from umpjax.reporting import reporting
@@ -22,8 +22,8 @@ QUIET = dict(log=lambda *a: None)
 def paired(tmp_path_factory):
     """hop0 against the reference lsap (N = 6, ρ = 1, 2 simulations)."""
     workdir = str(tmp_path_factory.mktemp("paired"))
-    config = tiny_config(policies="hop0,lsap", reference="lsap", num_sims=SIMS, seed=SEED)
-    return workdir, evaluation.evaluate(config, workdir, **QUIET)
+    params = tiny_params(policies="hop0,lsap", reference="lsap", num_sims=SIMS, seed=SEED)
+    return workdir, evaluation.evaluate(params, workdir, **QUIET)
 
 
 def test_rows_keep_their_per_simulation_metrics(paired):
@@ -77,8 +77,8 @@ def test_rows_of_older_files_without_per_simulation_metrics_stay_readable(paired
         for row in results["rows"]
     ]
     (tmp_path / "results.json").write_text(json.dumps(results))
-    config = tiny_config(policies="lsap", reference="lsap", num_sims=SIMS, seed=SEED)
-    rows = evaluation.evaluate(config, str(tmp_path), **QUIET)["rows"]
+    params = tiny_params(policies="lsap", reference="lsap", num_sims=SIMS, seed=SEED)
+    rows = evaluation.evaluate(params, str(tmp_path), **QUIET)["rows"]
     # the old hop0 row has no per-simulation metrics: no paired fields against lsap
     assert [r["policy"] for r in rows] == ["hop0", "lsap"]
     assert not any("paired" in key for row in rows for key in row)
@@ -87,7 +87,7 @@ def test_rows_of_older_files_without_per_simulation_metrics_stay_readable(paired
 
 def test_a_reference_outside_the_policies_is_refused_in_one_line():
     with pytest.raises(ValueError) as error:
-        plans.parse_config(tiny_config(policies="hop0", reference="capt"))
+        plans.make_plan(tiny_params(policies="hop0", reference="capt"))
     assert str(error.value) == (
         "reference='capt': not one of policies='hop0'; give one of them, or '' for no "
         "paired differences"

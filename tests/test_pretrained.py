@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from umpjax.evaluation import evaluation
-from umpjax.evaluation.params import default_config
+from umpjax.evaluation.params import EvalParams
 from umpjax.policies.rollout import rollout_batch, summarize
 from umpjax.sim.world import WorldParams
 from umpjax.storage import checkpoints, pretrained, trained
@@ -45,10 +45,10 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     with open(os.path.join(shipped, "README.md")) as f:
         assert f"{card['discounted_coverage']:.3f}" in f.read()
 
-    config = default_config()
-    config.policies, config.checkpoint = "gnn_apg", shipped
-    config.num_sims, config.gif = 4, False
-    rows = evaluation.evaluate(config, str(tmp_path), log=lambda *a: None)["rows"]
+    params = EvalParams.from_config(
+        dict(policies="gnn_apg", checkpoint=shipped, num_sims=4, gif=False)
+    )
+    rows = evaluation.evaluate(params, str(tmp_path), log=lambda *a: None)["rows"]
     got = rows[0]["per_simulation"]
     # The rollouts are chaotic: another batch shape rounds differently, and a world's
     # trajectory drifts by ~1e-4 of coverage (the spread over worlds is 0.023).

@@ -150,7 +150,7 @@ def write_report(
         EvalParams.from_config(config) for config in (table1, grid, scenarios, delay)
     )
     for params in (table1, grid, scenarios, delay):  # all refused before any runs
-        plans.parse_config(params)
+        plans.make_plan(params)
 
     log(
         f"Table I: {table1.policies} at N={table1.n_agents}, ρ={table1.density}, "

@@ -2,7 +2,7 @@
 Tables I–II, Figs. 3–6, the scenarios table and the delay plot.
 
 The settings are `umpjax.evaluation.params.EvalParams` (`default_config`, the
-ConfigDict of configs/evaluate.py, holds their defaults); `plans.parse_config` makes the
+ConfigDict of configs/evaluate.py, holds their defaults); `plans.make_plan` makes the
 run's `Plan` of them, and `evaluate` runs every (policy, N, ρ) cell of it into a workdir.
 A cell runs all its simulations as one jitted, vmapped rollout (in chunks of `chunk`,
 `cells.run_cell`). The initial conditions of simulation i of a cell depend on (seed, N,
@@ -28,6 +28,7 @@ from collections.abc import Callable
 from typing import Any
 
 from umpjax.evaluation import cells, plans, results
+from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import reporting, stats
 from umpjax.runtime import devices, progress
@@ -48,16 +49,17 @@ def _print(*args):
         print(*args, flush=True)
 
 
-def evaluate(config, workdir: str, log=_print) -> dict:
-    """Runs every (policy, N, ρ) cell of `config` (an `EvalParams`, or a mapping of its
-    fields: `plans.parse_config`) and writes the reports into `workdir`.
+def evaluate(params: EvalParams, workdir: str, log=_print) -> dict:
+    """Runs every (policy, N, ρ) cell of the validated settings `params` (a config is
+    validated at the command line: `EvalParams.from_config`) and writes the reports into
+    `workdir`.
 
     results.json, coverage.npz and table.md are rewritten after every cell, so a killed
     run keeps what it finished; rows of earlier runs in `workdir` are kept unless this
     run replaces their (policy, N, ρ). One run at a time holds the workdir. Returns the
-    contents of results.json. Raises ValueError on a bad config.
+    contents of results.json. Raises ValueError on bad settings (`plans.make_plan`).
     """
-    plan = plans.parse_config(config)
+    plan = plans.make_plan(params)
     learned_policies = plans.load_learned(plan, log)
     with workdirs.lock(workdir, hold=devices.is_writer()):
         if devices.is_writer():

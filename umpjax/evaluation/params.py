@@ -7,7 +7,7 @@ in its declaration, the checks between fields in `_check_fields`).
 a field the config lacks takes its default. Every world of the grid is built here, so a
 bad N, ρ or k fails before anything runs; a bad value is one line naming it and what is
 allowed. What needs the files (the checkpoint's stages, the memory gate) is checked by
-`plans.parse_config`, which makes the run's `Plan` from the params.
+`plans.make_plan`, which makes the run's `Plan` from the params.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""What an evaluation runs: `parse_config` checks the settings (`EvalParams`, or a mapping
-of their fields) against the checkpoint and the memory and makes the run's `Plan`, and
+"""What an evaluation runs: `make_plan` checks the validated settings (`EvalParams`)
+against the checkpoint and the memory and makes the run's `Plan` of them, and
 `load_learned` reads the learned policies of its checkpoint before any cell runs."""
 
 from __future__ import annotations
@@ -97,13 +97,17 @@ def seed_workdirs(checkpoint: str) -> list[str]:
     return checkpoints.seed_workdirs(checkpoint, checkpoints.read_config(checkpoint))
 
 
-def parse_config(config) -> Plan:
-    """The `Plan` of an evaluation: `config` an `EvalParams`, or a mapping of its fields
-    (configs/evaluate.py) that is validated into one here (`EvalParams.from_config`); then
-    the checkpoint of its learned policies and the memory of its cells. Raises ValueError
-    with one line naming the bad value and what is allowed.
+def make_plan(params: EvalParams) -> Plan:
+    """The `Plan` of the validated settings `params` (a config is validated once, at the
+    command line: `EvalParams.from_config`), once the checkpoint of its learned policies
+    and the memory of its cells are checked. Raises ValueError with one line naming the
+    bad value and what is allowed, TypeError in one line for anything but an `EvalParams`.
     """
-    params = config if isinstance(config, EvalParams) else EvalParams.from_config(config)
+    if not isinstance(params, EvalParams):
+        raise TypeError(
+            f"params={type(params).__name__}: not an EvalParams; validate a config with "
+            f"EvalParams.from_config(config)"
+        )
     names, ns, world = params.policy_names, params.team_sizes, params.world
     num_sims, gif = params.num_sims, params.gif
     checkpoint = os.path.realpath(params.checkpoint) if params.checkpoint else ""
