@@ -112,3 +112,42 @@ def test_importing_the_report_and_the_export_defines_no_flags():
     for module in (report, export):
         importlib.reload(module)  # a flag defined at import would be defined again here
         assert module.__name__ not in flags.FLAGS.flags_by_module_dict(), module.__name__
+
+
+def _calls_on_import(tree: ast.Module) -> list[ast.Call]:
+    """The calls that run when the module is imported: outside its functions and its
+    `if __name__ == "__main__":` block."""
+    calls = []
+
+    class Visitor(ast.NodeVisitor):
+        def visit_FunctionDef(self, node):  # its body runs when called
+            pass
+
+        visit_AsyncFunctionDef = visit_Lambda = visit_FunctionDef
+
+        def visit_If(self, node):
+            if "__main__" not in ast.unparse(node.test):
+                self.generic_visit(node)
+
+        def visit_Call(self, node):
+            calls.append(node)
+            self.generic_visit(node)
+
+    Visitor().visit(tree)
+    return calls
+
+
+def test_importing_any_module_defines_no_flag():
+    """A command defines its flags when it runs (`commands`, `report.main`, `export.main`;
+    `cli.run` defines --compile_cache), so that importing a module defines none."""
+    defining = re.compile(r"^(DEFINE|define_|mark_flag|declare_key_flag|adopt_module_key_flags)")
+    found = []
+    for module, path in sorted(MODULES.items()):
+        with open(path, encoding="utf-8") as f:
+            tree = ast.parse(f.read())
+        for call in _calls_on_import(tree):
+            name = call.func.attr if isinstance(call.func, ast.Attribute) else ""
+            name = call.func.id if isinstance(call.func, ast.Name) else name
+            if defining.match(name):
+                found.append(f"{module}:{call.lineno}: {ast.unparse(call.func)}")
+    assert not found, found

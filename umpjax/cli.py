@@ -1,7 +1,8 @@
 """The command lines' frame: every expected failure (a bad flag, config file or field, a
 bad workdir or checkpoint) is one line `error: ...` on stderr and exit status 1, no
 traceback, and an interrupt one line too (`workdirs.Interrupted`); and JAX's persistent
-compilation cache, on by default (docs/design.md §17).
+compilation cache, on by default (docs/design.md §17). Its flags are defined when a
+command calls for them (`run` defines --compile_cache), none on import.
 """
 
 from __future__ import annotations
@@ -147,12 +148,16 @@ def _checked_file_cache(path: str):
     return None if found is None else (CheckedCache(found[0]), found[1])
 
 
-flags.DEFINE_string(
-    "compile_cache",
-    default_compile_cache(),
-    f"Directory of JAX's persistent compilation cache (default ${COMPILE_CACHE_ENV} or "
-    f"<user cache dir>/umpjax/jax); off disables it.",
-)
+def _define_compile_cache_flag() -> None:
+    """--compile_cache, which `run` reads: every command has it, defined by the command's
+    first `run` (importing this module defines no flag)."""
+    if "compile_cache" not in flags.FLAGS:  # a second run in one process (a test) has it
+        flags.DEFINE_string(
+            "compile_cache",
+            default_compile_cache(),
+            f"Directory of JAX's persistent compilation cache (default ${COMPILE_CACHE_ENV} "
+            f"or <user cache dir>/umpjax/jax); off disables it.",
+        )
 
 
 def _last_line(error: BaseException) -> str:
@@ -246,10 +251,13 @@ def parse_flags(argv):
 
 
 def run(main) -> None:
-    """app.run(main) with one-line errors, the compile cache enabled first; SIGINT and
-    SIGTERM stop it between two writes with one line and exit status 128 + the signal
-    (130 for Ctrl-C), as a shell reports a process the signal killed."""
+    """app.run(main) with one-line errors, the compile cache enabled first (the flag
+    --compile_cache defined here); SIGINT and SIGTERM stop it between two writes with one
+    line and exit status 128 + the signal (130 for Ctrl-C), as a shell reports a process
+    the signal killed."""
     from umpjax.runtime import devices
+
+    _define_compile_cache_flag()
 
     def checked(argv):
         workdirs.handle_interrupts()
