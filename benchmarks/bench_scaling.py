@@ -1,10 +1,11 @@
 """Scaling with the team size N: time per simulated step and peak memory of one simulation
 for the shipped GNN policy, hop1, LSAP and CAPT, N = 100 … 10,000 at ρ = 1, with the
 fitted exponent k of time ∝ N^k; and the world's neighbour search (sensing and scores of
-one step) on all-pairs against the cell list, which decides `CELL_LIST_MIN_N`.
+one step) on all-pairs against the cell list, which decides `CELL_LIST_MIN_N`; and the
+cell list's kNN at `--knn_sizes` (up to 10⁶), with the rows each of its passes took.
 
     python benchmarks/bench_scaling.py [--max_n 10000] [--steps 20] [--budget 150]
-        [--out FILE.json]
+        [--knn_sizes 10000,100000] [--out FILE.json]
 
 A step is what `rollout.rollout` does per step: sense (kNN), act, move, score (coverage
 and collision counts); its time is that of a `steps`-step rollout started from the
@@ -26,6 +27,7 @@ import platform
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from umpjax.policies import policies, rollout
@@ -139,6 +141,32 @@ def bench_sampling(n: int, repeats: int, all_pairs_max_n: int = 2000) -> dict:
     return out
 
 
+def bench_knn(n: int, repeats: int, k: int = 3) -> dict:
+    """The two kNN calls of a step on the cell list (robots -> robots, robots -> goals) at
+    uniform points of density 1, and how many rows went to the middle pass and to the
+    all-points fallback of `neighbors.k_nearest_passes`."""
+    rng = np.random.default_rng(0)
+    robots, goals = (jnp.asarray(rng.uniform(0, np.sqrt(n), (n, 2)), jnp.float32) for _ in "rg")
+
+    def both(robots, goals):
+        out = []
+        for points, exclude_self in ((robots, True), (goals, False)):
+            cover = points if exclude_self else jnp.concatenate([points, robots])
+            grid = neighbors.build_grid(points, cover)
+            out.append(neighbors.k_nearest_passes(points, robots, k, exclude_self, grid))
+        return out
+
+    fn = jax.jit(both).lower(robots, goals).compile()
+    seconds, cpu, out = _timed(fn, robots, goals, repeats=repeats)
+    return {
+        "n_agents": n,
+        "knn_ms": 1e3 * seconds,
+        "knn_cpu_ms": 1e3 * cpu,
+        "middle_rows": sum(int(middle.sum()) for _, middle, _ in out),
+        "fallback_rows": sum(int(fallback.sum()) for _, _, fallback in out),
+    }
+
+
 def fit_exponent(rows: list[dict], key: str, low: int, high: int) -> float | None:
     """Least-squares k of value ∝ N^k over the rows with low <= N <= high (None: < 2)."""
     points = [(r["n_agents"], r[key]) for r in rows if low <= r["n_agents"] <= high and r[key] > 0]
@@ -156,6 +184,7 @@ def main():
     parser.add_argument("--budget", type=float, default=150.0)
     parser.add_argument("--policies", default="gnn,hop1,lsap,capt")
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)), help="N of the policies")
+    parser.add_argument("--knn_sizes", default="10000,100000", help="N of the kNN table")
     parser.add_argument("--out", default="benchmarks/results/scaling.json")
     args = parser.parse_args()
     sizes = [n for n in map(int, args.sizes.split(",")) if n <= args.max_n]
@@ -173,6 +202,21 @@ def main():
         print(
             f"| {n} | {row['all_pairs_ms']:.2f} | {row['cell_list_ms']:.2f} | "
             f"{row['all_pairs_cpu_ms']:.2f} | {row['cell_list_cpu_ms']:.2f} |",
+            flush=True,
+        )
+
+    knn = []
+    print(
+        "\n| N | kNN of a step (ms) | CPU ms | rows to the 5 × 5 pass | rows to all points |"
+        "\n|---|---|---|---|---|",
+        flush=True,
+    )
+    for n in map(int, args.knn_sizes.split(",")):
+        knn.append(bench_knn(n, args.repeats))
+        row = knn[-1]
+        print(
+            f"| {n} | {row['knn_ms']:.1f} | {row['knn_cpu_ms']:.1f} | {row['middle_rows']} | "
+            f"{row['fallback_rows']} |",
             flush=True,
         )
 
@@ -238,6 +282,7 @@ def main():
         "settings": vars(args),
         "cell_list_min_n": neighbors.CELL_LIST_MIN_N,
         "neighbor_search": search,
+        "knn": knn,
         "sampling": sampling,
         "sampling_exponent_cpu": sampler_k,
         "rows": rows,

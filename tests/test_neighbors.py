@@ -97,3 +97,53 @@ def test_the_dispatch_uses_the_cell_list_from_the_threshold_and_agrees_with_all_
     np.testing.assert_array_equal(got[1], nb.k_nearest(nb.pairwise_distances(robots, goals), K))
     np.testing.assert_array_equal(got[2], jnp.sum(d_rr < 0.2, axis=1))
     np.testing.assert_array_equal(got[3], jnp.sum(d_rg < 0.2, axis=1))
+
+
+def _passes_layout(rng):
+    """Points in [0, 64]² on a 16 × 16 grid (cells of side 4): a dense block (exact in
+    the 3 × 3 cells), a lattice of spacing 6 (k-th neighbour between one and two sides:
+    the middle pass, 4-way ties), one of spacing 10 (beyond two sides: the fallback,
+    ties too); queries: some of each, the centres of the lattices' squares (ties at
+    3√2 and 5√2) and a band far from every point (more than one fallback iteration)."""
+    dense = rng.uniform(0, 16, (720, 2))
+    middle = np.stack(np.meshgrid(4 + 6 * np.arange(10), 40 + 6 * np.arange(4)), -1)
+    far = np.stack(np.meshgrid(30 + 10 * np.arange(4), 2 + 10 * np.arange(2)), -1)
+    corners = [[0.0, 0.0], [64.0, 64.0]]
+    points = np.concatenate([dense, middle.reshape(-1, 2), far.reshape(-1, 2), corners])
+    queries = np.concatenate(
+        [
+            rng.uniform(0, 16, (100, 2)),
+            (middle[:-1, :-1] + 3).reshape(-1, 2),
+            (far[:-1, :-1] + 5).reshape(-1, 2),
+            rng.uniform([20, 27], [64, 29], (80, 2)),
+            corners,
+        ]
+    )
+    return points.astype(np.float32), queries.astype(np.float32)
+
+
+@pytest.mark.parametrize("exclude_self", [True, False])
+def test_rows_of_the_middle_pass_and_the_fallback_equal_all_pairs_ties_included(exclude_self):
+    points, queries = (jnp.asarray(a) for a in _passes_layout(np.random.default_rng(2)))
+    if exclude_self:
+        queries = points
+    cover = points if exclude_self else jnp.concatenate([points, queries])
+    grid = nb.build_grid(points, cover)
+    assert grid.size == 16 and np.isclose(grid.cell, 4.0)
+    got, middle, fallback = jax.jit(nb.k_nearest_passes, static_argnums=(2, 3))(
+        points, queries, K, exclude_self, grid
+    )
+    d = nb.pairwise_distances(queries, points)
+    if exclude_self:
+        d = d + jnp.where(jnp.eye(points.shape[0], dtype=bool), jnp.inf, 0.0)
+    np.testing.assert_array_equal(got, nb.k_nearest(d, K))
+    # Both passes ran (without exclude_self, more than one iteration of each), on rows
+    # with ties at the k-th distance (the lower index chosen).
+    middle, fallback = np.asarray(middle), np.asarray(fallback)
+    kth = np.sort(np.asarray(d), axis=1)[:, K - 1 : K + 1]
+    tied = kth[:, 0] == kth[:, 1]
+    assert not np.any(fallback & ~middle)
+    assert np.sum(middle & ~fallback) >= 30 and np.any(tied & middle & ~fallback)
+    assert np.any(tied & fallback)
+    if not exclude_self:
+        assert np.sum(middle) > nb._MIDDLE_ROWS and np.sum(fallback) > nb._FALLBACK_ROWS

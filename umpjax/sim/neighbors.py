@@ -12,9 +12,11 @@ all-pairs ones exactly, ties included (nearest first, ties to the lower index):
 
 - a count within r uses cells of side >= r, so every point closer than r is in the block;
 - a k-nearest answer is accepted where its k-th distance is below the cell side (every
-  point outside the block is at least that far); the rows where it is not (a sparse
-  corner, a far-away set) are recomputed against all points, a few rows at a time, in
-  a loop that does not run at all when no row needs it.
+  point outside the block is at least that far); the rows where it is not (about 0.5 %
+  of them at the grid's occupancy of 3, more in a sparse corner) search the 5 × 5 cells
+  around their own, a few rows at a time, accepted where the k-th distance is below two
+  cell sides; the rows still open (a far-away set) are recomputed against all points.
+  Both loops do not run at all when no row needs them.
 
 Nothing has a capacity: a grid with all points in one cell is slow, never wrong.
 """
@@ -35,6 +37,8 @@ CELL_LIST_MIN_N = 1000
 _OCCUPANCY = 3.0
 # Relative slack on the cell side against rounding of the cell assignment.
 _SLACK = 1e-3
+# Rows of a k-nearest answer searched per iteration of the middle pass (the 5 × 5 block).
+_MIDDLE_ROWS = 64
 # Rows of a k-nearest answer recomputed against all points per iteration of the fallback.
 _FALLBACK_ROWS = 64
 _NO_INDEX = jnp.iinfo(jnp.int32).max
@@ -117,16 +121,32 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
     return empty._replace(order=order, starts=jnp.cumsum(counts) - counts, counts=counts)
 
 
-# The 3 × 3 cells around a cell. NumPy, not jnp: a jnp constant at import would start the
-# XLA backend before jax.distributed.initialize can run (umpjax.runtime.devices).
-NEIGHBOR_CELLS = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)
+def _block(reach: int) -> np.ndarray:
+    """(c, 2) offsets of the (2·reach + 1)² cells around a cell. NumPy, not jnp: a jnp
+    constant at import would start the XLA backend before jax.distributed.initialize can
+    run (umpjax.runtime.devices)."""
+    steps = range(-reach, reach + 1)
+    return np.array([(dx, dy) for dx in steps for dy in steps], np.int32)
 
 
-def _scan_block(grid: Grid, points: jax.Array, queries: jax.Array, visit, init):
-    """Folds `visit(acc, index (M, 9), valid (M, 9), distance (M, 9))` over the points in
-    the 3 × 3 cells around each query, one slot of each cell at a time."""
+# The 3 × 3 cells around a cell.
+NEIGHBOR_CELLS = _block(1)
+# The middle pass's block: every point outside it is at least `_MIDDLE_REACH` cell sides
+# from a query in its centre cell. 2 (5 × 5 cells) resolves every row of a uniform set
+# (docs/experiments.md, "A million robots": no row of 10⁶ at density 1 is left for the
+# fallback); 3 (7 × 7) would cost twice the cells per row.
+_MIDDLE_REACH = 2
+_MIDDLE_CELLS = _block(_MIDDLE_REACH)
+
+
+def _scan_block(
+    grid: Grid, points: jax.Array, queries: jax.Array, visit, init, cells=NEIGHBOR_CELLS
+):
+    """Folds `visit(acc, index (M, c), valid (M, c), distance (M, c))` over the points in
+    the c cells at offsets `cells` (c, 2) around each query's (by default its 3 × 3),
+    one slot of each cell at a time."""
     n = points.shape[0]
-    around = _cell_of(queries, grid)[:, None, :] + NEIGHBOR_CELLS[None]  # (M, 9, 2)
+    around = _cell_of(queries, grid)[:, None, :] + cells[None]  # (M, c, 2)
     inside = jnp.all((around >= 0) & (around < grid.size), axis=-1)
     cells = jnp.clip(around[..., 0], 0, grid.size - 1) * grid.size + jnp.clip(
         around[..., 1], 0, grid.size - 1
@@ -163,19 +183,57 @@ def grid_k_nearest(
 ) -> jax.Array:
     """(M, k) indices of the k nearest points of each query, nearest first, ties to the
     lower index: `k_nearest` of the all-pairs distances, exactly. exclude_self: queries
-    are the points themselves, and a point is not its own neighbour."""
+    are the points themselves, and a point is not its own neighbour.
+
+    Three passes, each exact where it accepts a row: the 3 × 3 cells around every query
+    (accepted where the k-th distance is below one cell side), the 5 × 5 cells around
+    the rows it left, `_MIDDLE_ROWS` of them per iteration (below two sides), and all
+    points for the rows still open, `_FALLBACK_ROWS` per iteration."""
+    return k_nearest_passes(points, queries, k, exclude_self, grid)[0]
+
+
+def k_nearest_passes(
+    points: jax.Array, queries: jax.Array, k: int, exclude_self: bool, grid: Grid
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`grid_k_nearest`'s answer (M, k), and which rows (M,) bool went to its middle
+    pass and which to the all-points fallback (for tests and benchmarks)."""
     m, n = queries.shape[0], points.shape[0]
-    rows = jnp.arange(m)[:, None]
 
-    def visit(acc, index, valid, distance):
-        valid = valid & (index != rows) if exclude_self else valid
-        d = jnp.concatenate([acc[0], jnp.where(valid, distance, jnp.inf)], axis=1)
-        i = jnp.concatenate([acc[1], jnp.where(valid, index, _NO_INDEX)], axis=1)
-        return _smallest(d, i, k)
+    def in_block(rows, at, cells):
+        """(R, k) distances and indices of the k nearest points to `at` (R, 2), queries
+        `rows` (R,), in the `cells` around each."""
 
-    init = (jnp.full((m, k), jnp.inf), jnp.full((m, k), _NO_INDEX, jnp.int32))
-    distance, index = _scan_block(grid, points, queries, visit, init)
+        def visit(acc, index, valid, distance):
+            valid = valid & (index != rows[:, None]) if exclude_self else valid
+            d = jnp.concatenate([acc[0], jnp.where(valid, distance, jnp.inf)], axis=1)
+            i = jnp.concatenate([acc[1], jnp.where(valid, index, _NO_INDEX)], axis=1)
+            return _smallest(d, i, k)
+
+        r = rows.shape[0]
+        init = (jnp.full((r, k), jnp.inf), jnp.full((r, k), _NO_INDEX, jnp.int32))
+        return _scan_block(grid, points, at, visit, init, cells)
+
+    distance, index = in_block(jnp.arange(m), queries, NEIGHBOR_CELLS)
     exact = distance[:, k - 1] < grid.cell * (1 - _SLACK)
+
+    # The middle pass: the open rows, listed once (padded with m to whole iterations).
+    middle = ~exact
+    padded = -(-m // _MIDDLE_ROWS) * _MIDDLE_ROWS
+    open_rows = jnp.nonzero(middle, size=padded, fill_value=m)[0].astype(jnp.int32)
+    n_open = jnp.sum(middle)
+
+    def widen(state):
+        start, index, exact = state
+        todo = jax.lax.dynamic_slice(open_rows, (start,), (_MIDDLE_ROWS,))
+        d, i = in_block(todo, queries[jnp.minimum(todo, m - 1)], _MIDDLE_CELLS)
+        done = jnp.where(d[:, k - 1] < _MIDDLE_REACH * grid.cell * (1 - _SLACK), todo, m)
+        index = index.at[done].set(i, mode="drop")
+        return start + _MIDDLE_ROWS, index, exact.at[done].set(True, mode="drop")
+
+    _, index, exact = jax.lax.while_loop(
+        lambda s: s[0] < n_open, widen, (jnp.int32(0), index, exact)
+    )
+    fallback = ~exact
 
     def recompute(state):
         index, exact = state
@@ -187,7 +245,7 @@ def grid_k_nearest(
         return index, exact.at[todo].set(True, mode="drop")
 
     index, _ = jax.lax.while_loop(lambda s: ~jnp.all(s[1]), recompute, (index, exact))
-    return index
+    return index, middle, fallback
 
 
 def grid_count_within(
