@@ -5,7 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WORKDIR ?= runs/demo
 
-# Demo training overrides (the tests shrink it: DEMO_TRAIN="--config.il.epochs=1 ...").
+# Demo overrides, e.g. DEMO_TRAIN="--config.il.epochs=5 --config.apg.epochs=10" for a
+# quick look (its policy is then far below the baselines).
 DEMO_TRAIN ?=
 DEMO_EVAL ?=
 
@@ -28,18 +29,22 @@ constraints: $(STAMP)
 	  > constraints.txt.new
 	mv constraints.txt.new constraints.txt
 
-# The main job (about 26 min on 2 idle cores): the shipped policy's pipeline,
-# configs/il_rl.py:cpu (IL, then APG), then Table I against the baselines, then the shipped
-# policy (pretrained/cpu) on the same 50 worlds, to compare with.
+# The main job (about 27 min on 2 idle cores): the shipped policy's pipeline,
+# configs/il_rl.py:edge (IL, then APG), then Table I against the baselines (paired with
+# CAPT), the shipped policy (pretrained/edge) on the same 50 worlds, and the run's APG
+# policy paired with the shipped one. No GIFs, for time (evaluate.py draws them by default).
 demo: $(STAMP)
-	$(PY) train.py --config=configs/il_rl.py:cpu --workdir=$(WORKDIR) $(DEMO_TRAIN)
+	$(PY) train.py --config=configs/il_rl.py:edge --workdir=$(WORKDIR) $(DEMO_TRAIN)
 	$(PY) evaluate.py --config=configs/evaluate.py \
 	  --config.policies=lsap,capt,gnn_il,gnn_apg,hop0,hop1 --config.checkpoint=$(WORKDIR) \
-	  --workdir=$(WORKDIR)/table1 $(DEMO_EVAL)
-	@echo; echo "The shipped policy (pretrained/cpu) on the same worlds, to compare with:"
-	$(PY) evaluate.py --config=configs/evaluate.py --config.policies=gnn_il,gnn_apg \
-	  --config.checkpoint=pretrained/cpu --config.gif=False \
+	  --config.reference=capt --config.gif=False --workdir=$(WORKDIR)/table1 $(DEMO_EVAL)
+	@echo; echo "The shipped policy (pretrained/edge) on the same worlds:"
+	$(PY) evaluate.py --config=configs/evaluate.py --config.policies=capt,gnn_apg \
+	  --config.checkpoint=pretrained/edge --config.reference=capt --config.gif=False \
 	  --workdir=$(WORKDIR)/table1-shipped $(DEMO_EVAL)
+	@echo
+	$(PY) -m umpjax.compare --a=$(WORKDIR)/table1/results.json:gnn_apg \
+	  --b=$(WORKDIR)/table1-shipped/results.json:gnn_apg
 
 # ruff's lint rules are in pyproject.toml ([tool.ruff.lint]); `make test` runs them first.
 lint: $(STAMP)
