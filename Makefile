@@ -13,11 +13,13 @@ DEMO_EVAL ?=
 .PHONY: install constraints demo lint test test-fast bench gpu-check paper clean
 
 # The exact versions of constraints.txt: those the tests and the shipped policy's numbers
-# were made with.
+# were made with. PYTHONWARNINGS: setuptools warns once per folder of the shipped
+# policies' data (1,000 lines of "absent from the packages configuration"); it is package
+# data, as pyproject.toml lists it.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	PYTHONWARNINGS=ignore $(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
