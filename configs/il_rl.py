@@ -63,6 +63,15 @@ def edge(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+def wide(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """`:edge` at twice the width (docs/experiments.md): 128 features a layer and MLP heads
+    of 256. Its IL stage scores above `:edge`'s (0.723 against 0.708 at seed 0, paired
+    +0.015 [+0.010, +0.020]) in 2.7 times the time; its APG stage is not measured yet."""
+    config = edge(config)
+    config.network.update(features=128, mlp_features=256)
+    return config
+
+
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
     config.stages = "il,rl"
@@ -77,8 +86,10 @@ def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
         return cpu(config)
     if variant == "edge":
         return edge(config)
+    if variant == "wide":
+        return wide(config)
     if variant not in (None, ""):
         raise ValueError(
-            f"variant={variant!r}: configs/il_rl.py knows '', 'quick', 'cpu' and 'edge'"
+            f"variant={variant!r}: configs/il_rl.py knows '', 'quick', 'cpu', 'edge' and 'wide'"
         )
     return config
