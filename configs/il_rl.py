@@ -65,8 +65,8 @@ def edge(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 
 def wide(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """`:edge` at twice the width (docs/experiments.md): 128 features a layer and MLP heads
-    of 256. Its IL stage scores above `:edge`'s (0.723 against 0.708 at seed 0, paired
-    +0.015 [+0.010, +0.020]) in 2.7 times the time; its APG stage is not measured yet."""
+    of 256. Its IL stage scores above `:edge`'s (0.723 at seeds 0 and 1, paired +0.015 and
+    +0.026 over `:edge`'s) in 2.7 times the time; its APG stage is not measured yet."""
     config = edge(config)
     config.network.update(features=128, mlp_features=256)
     return config
