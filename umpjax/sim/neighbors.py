@@ -7,8 +7,11 @@ coverage, §5). All-pairs answers cost N² time and memory; at N = 10,000 one N 
 matrix is 400 MB per simulation. Above `CELL_LIST_MIN_N` robots the world answers them
 on a uniform grid instead: the points are sorted by cell (one `argsort`), and each query
 looks at the 3 × 3 cells around its own, one slot of each cell per iteration of a loop
-that runs as many times as the fullest cell holds points. The answers equal the
-all-pairs ones exactly, ties included (nearest first, ties to the lower index):
+that runs as many times as the fullest cell holds points. The queries are visited in the
+order of their cells too, and the points are read from a copy in cell order, so that
+neighbouring queries read neighbouring memory: at 10⁶ robots, visited in the order of
+their indices (random in space), nearly every read missed the caches. The answers equal
+the all-pairs ones exactly, ties included (nearest first, ties to the lower index):
 
 - a count within r uses cells of side >= r, so every point closer than r is in the block;
 - a k-nearest answer is accepted where its k-th distance is below the cell side (every
@@ -93,6 +96,7 @@ class Grid(NamedTuple):
     starts: jax.Array  # (size², ) position in `order` of each cell's first point
     counts: jax.Array  # (size², ) points per cell
     size: int  # static
+    sorted_points: jax.Array  # (N, 2) points[order]
 
 
 def grid_size(n_points: int) -> int:
@@ -113,12 +117,35 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
     lo = jnp.min(cover, axis=0)
     extent = jnp.max(jnp.max(cover, axis=0) - lo)
     cell = jnp.maximum(extent / size * (1 + 1e-6), max(min_cell * (1 + _SLACK), 1e-6))
-    empty = Grid(lo, cell, None, None, None, size)
-    ij = _cell_of(points, empty)
-    ids = ij[:, 0] * size + ij[:, 1]
+    empty = Grid(lo, cell, None, None, None, size, None)
+    ids = _cell_id(points, empty)
     order = jnp.argsort(ids, stable=True).astype(jnp.int32)
     counts = jnp.zeros(size * size, jnp.int32).at[ids].add(1)
-    return empty._replace(order=order, starts=jnp.cumsum(counts) - counts, counts=counts)
+    return empty._replace(
+        order=order,
+        starts=jnp.cumsum(counts) - counts,
+        counts=counts,
+        sorted_points=points[order],
+    )
+
+
+def _cell_id(x: jax.Array, grid: Grid) -> jax.Array:
+    """(M, 2) -> (M,) int32 row-major id of each point's cell."""
+    ij = _cell_of(x, grid)
+    return ij[:, 0] * grid.size + ij[:, 1]
+
+
+def _query_order(grid: Grid, queries: jax.Array, are_points: bool) -> jax.Array:
+    """(M,) the queries' indices sorted by cell (the grid's `order` when they are its
+    points)."""
+    if are_points:
+        return grid.order
+    return jnp.argsort(_cell_id(queries, grid), stable=True).astype(jnp.int32)
+
+
+def _unsort(values: jax.Array, order: jax.Array) -> jax.Array:
+    """values[j] is the answer of query order[j] -> the answers in query order."""
+    return jnp.zeros_like(values).at[order].set(values, unique_indices=True)
 
 
 def _block(reach: int) -> np.ndarray:
@@ -139,13 +166,11 @@ _MIDDLE_REACH = 2
 _MIDDLE_CELLS = _block(_MIDDLE_REACH)
 
 
-def _scan_block(
-    grid: Grid, points: jax.Array, queries: jax.Array, visit, init, cells=NEIGHBOR_CELLS
-):
-    """Folds `visit(acc, index (M, c), valid (M, c), distance (M, c))` over the points in
-    the c cells at offsets `cells` (c, 2) around each query's (by default its 3 × 3),
-    one slot of each cell at a time."""
-    n = points.shape[0]
+def _scan_block(grid: Grid, queries: jax.Array, visit, init, cells=NEIGHBOR_CELLS):
+    """Folds `visit(acc, index (M, c), valid (M, c), distance (M, c))` over the grid's
+    points in the c cells at offsets `cells` (c, 2) around each query's (by default its
+    3 × 3), one slot of each cell at a time."""
+    n = grid.order.shape[0]
     around = _cell_of(queries, grid)[:, None, :] + cells[None]  # (M, c, 2)
     inside = jnp.all((around >= 0) & (around < grid.size), axis=-1)
     cells = jnp.clip(around[..., 0], 0, grid.size - 1) * grid.size + jnp.clip(
@@ -155,8 +180,9 @@ def _scan_block(
     count = jnp.where(inside, grid.counts[cells], 0)
 
     def body(slot, acc):
-        index = grid.order[jnp.minimum(start + slot, n - 1)]
-        p = points[index]  # (M, 9, 2)
+        at = jnp.minimum(start + slot, n - 1)
+        index = grid.order[at]
+        p = grid.sorted_points[at]  # (M, c, 2)
         dx = queries[:, None, 0] - p[..., 0]
         dy = queries[:, None, 1] - p[..., 1]
         return visit(acc, index, slot < count, jnp.sqrt(dx * dx + dy * dy))
@@ -198,20 +224,24 @@ def k_nearest_passes(
     """`grid_k_nearest`'s answer (M, k), and which rows (M,) bool went to its middle
     pass and which to the all-points fallback (for tests and benchmarks)."""
     m, n = queries.shape[0], points.shape[0]
+    # The passes see the queries in cell order: row j is query order[j].
+    order = _query_order(grid, queries, exclude_self)
+    queries = queries[order]
 
     def in_block(rows, at, cells):
-        """(R, k) distances and indices of the k nearest points to `at` (R, 2), queries
-        `rows` (R,), in the `cells` around each."""
+        """(R, k) distances and indices of the k nearest points to `at` (R, 2), the
+        queries of rows `rows` (R,), in the `cells` around each."""
+        own = order[jnp.minimum(rows, m - 1)][:, None]
 
         def visit(acc, index, valid, distance):
-            valid = valid & (index != rows[:, None]) if exclude_self else valid
+            valid = valid & (index != own) if exclude_self else valid
             d = jnp.concatenate([acc[0], jnp.where(valid, distance, jnp.inf)], axis=1)
             i = jnp.concatenate([acc[1], jnp.where(valid, index, _NO_INDEX)], axis=1)
             return _smallest(d, i, k)
 
         r = rows.shape[0]
         init = (jnp.full((r, k), jnp.inf), jnp.full((r, k), _NO_INDEX, jnp.int32))
-        return _scan_block(grid, points, at, visit, init, cells)
+        return _scan_block(grid, at, visit, init, cells)
 
     distance, index = in_block(jnp.arange(m), queries, NEIGHBOR_CELLS)
     exact = distance[:, k - 1] < grid.cell * (1 - _SLACK)
@@ -240,12 +270,13 @@ def k_nearest_passes(
         todo = jnp.nonzero(~exact, size=_FALLBACK_ROWS, fill_value=m)[0]
         d = pairwise_distances(queries[jnp.minimum(todo, m - 1)], points)
         if exclude_self:
-            d = d + jnp.where(jnp.arange(n)[None, :] == todo[:, None], jnp.inf, 0.0)
+            own = order[jnp.minimum(todo, m - 1)]
+            d = d + jnp.where(jnp.arange(n)[None, :] == own[:, None], jnp.inf, 0.0)
         index = index.at[todo].set(k_nearest(d, k), mode="drop")
         return index, exact.at[todo].set(True, mode="drop")
 
     index, _ = jax.lax.while_loop(lambda s: ~jnp.all(s[1]), recompute, (index, exact))
-    return index, middle, fallback
+    return _unsort(index, order), _unsort(middle, order), _unsort(fallback, order)
 
 
 def grid_count_within(
@@ -253,13 +284,15 @@ def grid_count_within(
 ) -> jax.Array:
     """(M,) int32: points strictly closer than `radius` to each query (the grid's cells
     must have side >= radius, `build_grid(min_cell=radius)`)."""
-    rows = jnp.arange(queries.shape[0])[:, None]
+    order = _query_order(grid, queries, exclude_self)
+    own = order[:, None]
 
     def visit(count, index, valid, distance):
-        close = valid & (distance < radius) & ((index != rows) if exclude_self else True)
+        close = valid & (distance < radius) & ((index != own) if exclude_self else True)
         return count + jnp.sum(close, axis=1, dtype=jnp.int32)
 
-    return _scan_block(grid, points, queries, visit, jnp.zeros(queries.shape[0], jnp.int32))
+    init = jnp.zeros(queries.shape[0], jnp.int32)
+    return _unsort(_scan_block(grid, queries[order], visit, init), order)
 
 
 # --------------------------------------------------------------------------- the dispatch
