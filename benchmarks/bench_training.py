@@ -1,6 +1,6 @@
 """Where the training time goes: one epoch of each training config, part by part.
 
-    python benchmarks/bench_training.py [--configs quick,cpu,paper] [--out FILE.json]
+    python benchmarks/bench_training.py [--configs quick,cpu,edge,paper] [--out FILE.json]
 
 For each config (`configs/il_rl.py:<variant>`; `paper` is the default variant) and each
 of its stages, the parts of one epoch are timed apart, compile excluded (median of the
@@ -17,6 +17,7 @@ peak measured in the same run.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -25,11 +26,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from configs import il_rl
 from umpjax.learning import apg, buffer, imitation, td3
-from umpjax.learning.hparams import APGParams, ILParams, TrainingParams
+from umpjax.learning.hparams import APGParams, TrainingParams
 from umpjax.policies.policies import learned
 from umpjax.policies.rollout import evaluate_actor, rollout_batch
 from umpjax.sim.world import reset
@@ -81,10 +81,12 @@ def part(name, seconds, scale, compile_s, work=None, flop=None):
     return row
 
 
-def bench_il(config, world, actor_params, learner, max_group: int, max_updates: int):
+def bench_il(config, world, learner, max_group: int, max_updates: int):
     il = config.il
     group = min(il.trajectories, max_group)
     key = jax.random.PRNGKey(1)
+    state = learner.init(jax.random.PRNGKey(0))
+    actor_params = state.actor.params
     collect = jax.jit(
         lambda p, k: imitation.collect(
             learner.actor, p, k, 0.0, world, group, config.expert_warm_eps_start, il.action_noise
@@ -100,30 +102,10 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
     collect_s, collect_c = timed(collect, actor_params, key)
     gnn_s, gnn_c = timed(policy_only, actor_params, key)
     scale = il.trajectories / group
-    samples = collect(actor_params, key)
-    replay = buffer.add_batch(
-        buffer.init(jax.tree.map(lambda x: x[0], samples), il.buffer_size), samples
-    )
+    state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     updates = min(il.updates_per_epoch, max_updates)
-    adamw = imitation.optimizer(ILParams.from_config(il))
-
-    def run_updates(params, opt_state, keys):
-        def one(carry, key):
-            params, opt_state = carry
-            batch = buffer.sample(replay, key, il.batch_size)
-            grads = jax.grad(imitation.imitation_loss, argnums=1)(
-                learner.actor, params, batch, world
-            )
-            step, opt_state = adamw.update(grads, opt_state, params)
-            return (optax.apply_updates(params, step), opt_state), None
-
-        return jax.lax.scan(one, (params, opt_state), keys)[0]
-
-    run_updates = jax.jit(run_updates)
-    opt_state = adamw.init(actor_params)
     keys = jax.random.split(key, updates)
-    update_s, update_c = timed(run_updates, actor_params, opt_state, keys)
-    one_flops = flops(run_updates, actor_params, opt_state, keys[:1])
+    update_s, update_c = timed(_updates, learner.update, state, keys)
     eval_keys = jax.random.split(key, config.eval_sims)
     evaluate = jax.jit(lambda p: evaluate_actor(learner.actor, p, eval_keys, world))
     eval_s, eval_c = timed(evaluate, actor_params)
@@ -137,10 +119,16 @@ def bench_il(config, world, actor_params, learner, max_group: int, max_updates: 
             il.updates_per_epoch / updates,
             update_c,
             robot_samples,
-            one_flops * updates,
+            flops(jax.jit(learner.update), state, key) * updates,
         ),
         part("IL evaluation", eval_s, 1.0, eval_c),
     ]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _updates(update, state, keys):
+    """`len(keys)` updates of a learner's `update` (stages.Learner), one scan."""
+    return jax.lax.scan(update, state, keys)[0]
 
 
 def bench_apg(config, world, actor_params):
@@ -169,32 +157,38 @@ def bench_apg(config, world, actor_params):
 
 
 def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
-    """TD3's collection (a group of trajectories, scaled), and its updates as the
-    difference of two one-epoch chunks that differ only in their number of updates (d and
-    d + max_updates, d the policy delay, so that both update the actor; both collect one
-    group and evaluate one simulation)."""
+    """TD3's collection (a group of trajectories, scaled) and its updates: a whole number
+    of actor periods (the critic every update, the actor and the targets every d-th, d
+    the policy delay), on a buffer holding one group's transitions."""
     rl = config.rl
     small = config.copy_and_resolve_references()
     small.rl.trajectories = min(rl.trajectories, max_group)
-    small.eval_sims = 1
     learner = td3.make_td3(TrainingParams.from_config(small))
     collect = jax.jit(
         lambda p, k: td3.collect(learner.actor, p, k, world, small.rl, config.expert_warm_eps_start)
     )
-    collect_s, collect_c = timed(collect, actor_params, jax.random.PRNGKey(3), repeats=1)
-    seconds = {}
-    base = rl.policy_delay
-    for updates in (base, base + max_updates):
-        small.rl.updates_per_epoch = updates
-        # its state carries its own optimizers
-        timed_learner = td3.make_td3(TrainingParams.from_config(small))
-        state = timed_learner.init(jax.random.PRNGKey(4), actor_params)
-        chunk = timed_learner.train_chunk
-        seconds[updates], compile_s = timed(
-            lambda s, chunk=chunk: chunk(jax.tree.map(jnp.copy, s), 1)[1], state, repeats=1
+    key = jax.random.PRNGKey(3)
+    collect_s, collect_c = timed(collect, actor_params, key, repeats=1)
+    state = learner.init(jax.random.PRNGKey(4), actor_params)
+    state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
+    delay = rl.policy_delay
+    updates = max(1, max_updates // delay) * delay
+    update_s, update_c = timed(_updates, learner.update, state, jax.random.split(key, updates))
+    # XLA's count of one update at a known step, where its conditional actor update is
+    # folded away: without it (the critic alone) and with it.
+    counts = [
+        flops(
+            jax.jit(
+                lambda s, k, at=at: learner.update(
+                    s._replace(critic=s.critic.replace(step=jnp.int32(at))), k
+                )
+            ),
+            state,
+            key,
         )
-    update_s = max(seconds[base + max_updates] - seconds[base], 1e-9)
-    robot_samples = max_updates * rl.batch_size * world.n_agents
+        for at in (0, delay - 1)
+    ]
+    robot_samples = updates * rl.batch_size * world.n_agents
     return [
         part(
             "TD3 collection (actor + expert reward)",
@@ -202,13 +196,20 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
             rl.trajectories / small.rl.trajectories,
             collect_c,
         ),
-        part("TD3 updates", update_s, rl.updates_per_epoch / max_updates, compile_s, robot_samples),
+        part(
+            "TD3 updates",
+            update_s,
+            rl.updates_per_epoch / updates,
+            update_c,
+            robot_samples,
+            updates * counts[0] + (updates // delay) * (counts[1] - counts[0]),
+        ),
     ]
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--configs", default="quick,cpu,paper")
+    parser.add_argument("--configs", default="quick,cpu,edge,paper")
     parser.add_argument("--out", default="benchmarks/results/training.json")
     parser.add_argument(
         "--max_group",
@@ -228,7 +229,7 @@ def main():
         world = world_from_config(config)
         learner = imitation.make_imitation(TrainingParams.from_config(config))
         actor_params = learner.init(jax.random.PRNGKey(0)).actor.params
-        rows = bench_il(config, world, actor_params, learner, args.max_group, args.max_updates)
+        rows = bench_il(config, world, learner, args.max_group, args.max_updates)
         stages = [s.strip() for s in config.stages.split(",")]
         if "apg" in stages:
             rows += bench_apg(config, world, actor_params)

@@ -207,7 +207,11 @@ def make_imitation(params: TrainingParams) -> stages.Learner:
         metrics.update(loss=jnp.mean(losses), expert_prob=beta)
         return ILState(train_state, policy_params, replay, key, state.epoch + 1), metrics
 
-    return stages.Learner(actor, init, stages.chunk(epoch), il.epochs)
+    def update_state(state: ILState, key):
+        (train_state, replay), loss = update((state.actor, state.buffer), key)
+        return state._replace(actor=train_state, buffer=replay), loss
+
+    return stages.Learner(actor, init, stages.chunk(epoch), il.epochs, update_state)
 
 
 STAGE = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))

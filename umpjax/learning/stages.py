@@ -69,6 +69,10 @@ class Learner(NamedTuple):
     # (state, epochs static) -> (state, metrics name -> (epochs,)); donates `state`.
     train_chunk: Callable[..., Any]
     epochs: int  # the stage's last epoch
+    # (state, key) -> (state, losses): one update of the parameters on a batch drawn from
+    # the state's buffer, as the epochs run it (the benchmarks time it and count its
+    # flops); None for a stage whose epoch has no such update (APG).
+    update: Callable[..., Any] | None = None
 
 
 def chunk(epoch: Callable[[Any, None], tuple[Any, dict]]) -> Callable[..., Any]:

@@ -316,7 +316,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         )
         return state._replace(epoch=state.epoch + 1), scores
 
-    return stages.Learner(actor, init, stages.chunk(epoch), rl.epochs)
+    return stages.Learner(actor, init, stages.chunk(epoch), rl.epochs, update)
 
 
 STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))
