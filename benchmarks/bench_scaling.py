@@ -35,7 +35,7 @@ from umpjax.sim import neighbors
 from umpjax.sim.world import WorldParams, reset, sense
 from umpjax.storage import trained
 
-SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
+SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "edge")
 SIZES = (100, 200, 500, 1000, 2000, 5000, 10000)
 # How a policy's time grows with N (for skipping sizes over the budget): the auction of
 # LSAP and CAPT is about cubic, the others about linear above the cell list's threshold.

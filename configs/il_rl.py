@@ -65,8 +65,9 @@ def edge(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 
 def wide(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """`:edge` at twice the width (docs/experiments.md): 128 features a layer and MLP heads
-    of 256. Its IL stage scores above `:edge`'s (0.723 at seeds 0 and 1, paired +0.015 and
-    +0.026 over `:edge`'s) in 2.7 times the time; its APG stage is not measured yet."""
+    of 256, in 2.7 times the time. Its IL stage scores 0.723 at seeds 0 and 1 (paired
+    +0.015 and +0.026 over `:edge`'s), its APG stage 0.760 and 0.761 with 0.00 and 0.04
+    collisions (+0.012 and +0.018 over `:edge`'s on the same machine): the paper's GNN rows."""
     config = edge(config)
     config.network.update(features=128, mlp_features=256)
     return config

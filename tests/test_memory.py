@@ -37,7 +37,7 @@ def _xla_bytes(make_policy, n: int) -> int:
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [2000, 8000])
 def test_gnn_estimate_within_2x_of_xla(n):
-    policy = trained.load_policy(shipped_path("cpu"))
+    policy = trained.load_policy(shipped_path("edge"))
     measured = _xla_bytes(lambda world: policy, n)
     estimate = memory.rollout_bytes(n, 1, HORIZON, all_pairs=False)
     assert measured / 2 <= estimate <= 2 * measured, (n, estimate, measured)
