@@ -72,8 +72,12 @@ def tiny_apg():
 
 @pytest.fixture(scope="module")
 def tiny_learner(tiny_apg):
-    """The APG learner of `tiny_apg`, its chunk traced and compiled once for the tests."""
+    """The APG learner of `tiny_apg` over two team sizes (`apg.team_sizes`: each epoch
+    runs its trajectories at each size in turn), its chunk traced and compiled once for
+    the tests."""
     config, _, _ = tiny_apg
+    config = config.copy_and_resolve_references()
+    config.apg.team_sizes = "4,6"
     return apg.make_apg(TrainingParams.from_config(config))
 
 
@@ -168,14 +172,12 @@ def test_a_density_too_dense_to_sample_is_refused_before_training(tiny_apg):
         apg.make_apg(TrainingParams.from_config(config))
 
 
-def test_team_sizes_run_every_size_in_turn_each_epoch(tiny_apg):
+def test_team_sizes_run_every_size_in_turn_each_epoch(tiny_apg, tiny_learner):
     config, world, actor_params = tiny_apg
-    config = config.copy_and_resolve_references()
-    config.apg.team_sizes = "4,6"
-    learner = apg.make_apg(TrainingParams.from_config(config))
-    state, metrics = learner.train_chunk(learner.init(jax.random.PRNGKey(1), actor_params), 1)
+    state = tiny_learner.init(jax.random.PRNGKey(1), actor_params)
+    state, metrics = tiny_learner.train_chunk(state, 2)  # the chunk of the tests above
     windows = world.horizon // config.apg.window
-    assert int(state.actor.step) == 2 * windows  # one Adam step per window of each size
+    assert int(state.actor.step) == 2 * 2 * windows  # an Adam step per window of each size
     assert all(np.all(np.isfinite(v)) for v in metrics.values())
 
 
