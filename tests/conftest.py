@@ -3,7 +3,15 @@ persistent compile cache of the command lines, so a second run loads what the fi
 compiled (UMPJAX_COMPILE_CACHE=off disables it), and the subprocess runs that start with
 the session, in the background (`background`)."""
 
+import os
 from concurrent import futures
+
+# The suite compiles far more than it runs: without LLVM's optimizations (level 0) the
+# tiny programs compile about a sixth faster (tests/test_apg.py cold: 60 s -> 50 s).
+# Set before XLA starts; the suite's subprocesses inherit it.
+os.environ["XLA_FLAGS"] = " ".join(
+    [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]
+).strip()
 
 import chex
 import jax
