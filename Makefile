@@ -53,15 +53,20 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
+# The suite on every core (pytest-xdist), each test file on one worker, so that a file's
+# compiled fixtures are compiled once.
+PYTEST := $(PY) -m pytest -q -n auto --dist loadfile
+
 test: lint
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 # The suite without the end-to-end tests marked slow.
 test-fast: lint
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 # Simulator peers, solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
-# benchmarks/results/.
+# benchmarks/results/. The shipped config's training is timed again on one core, as the
+# shipped policies were trained.
 # PEERS_PYTHON: an interpreter with the optional extra `peers` (jaxmarl, vmas, lapx), in a
 # venv of its own: `python3 -m venv ../peers-venv && ../peers-venv/bin/pip install
 # torch==2.13.0 -e '.[peers]'`; without them the peers' columns say so in one line.
@@ -71,6 +76,8 @@ bench: $(STAMP)
 	$(PEERS_PYTHON) benchmarks/bench_assignment.py --out benchmarks/results/assignment.json
 	$(PY) benchmarks/bench_rollout.py --out benchmarks/results/rollout.json
 	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
+	$(PY) benchmarks/bench_training.py --configs edge --cores 1 \
+	  --out benchmarks/results/training_one_core.json
 	$(PY) benchmarks/bench_scaling.py --out benchmarks/results/scaling.json
 
 # On an accelerator machine: devices, solver, rollout and training timings (<= 8 min), as

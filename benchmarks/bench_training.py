@@ -1,6 +1,7 @@
 """Where the training time goes: one epoch of each training config, part by part.
 
-    python benchmarks/bench_training.py [--configs quick,cpu,edge,paper] [--out FILE.json]
+    python benchmarks/bench_training.py [--configs quick,cpu,edge,paper] [--cores N]
+                                        [--out FILE.json]
 
 For each config (`configs/il_rl.py:<variant>`; `paper` is the default variant) and each
 of its stages, the parts of one epoch are timed apart, compile excluded (median of the
@@ -11,7 +12,10 @@ stage's windows (forward and backward through the world); the TD3 stage's collec
 updates. Parts too slow to run whole are timed on a slice (a group of trajectories, a few
 updates) and scaled to the epoch, which the table says. The achieved GFLOP/s of an update
 (XLA's own flop count of the compiled step over its time) is set against a float32 matmul
-peak measured in the same run.
+peak measured just before and just after it (the higher of the two): on a shared machine
+the cores' speed drifts within a run, and a peak measured once at the start can be far
+from the one the update met. `--cores 1` runs on one core (the first of this process's),
+as the shipped policies were trained.
 """
 
 from __future__ import annotations
@@ -66,7 +70,15 @@ def matmul_peak(size: int = 2048) -> float:
     return 2 * size**3 / best / 1e9
 
 
-def part(name, seconds, scale, compile_s, work=None, flop=None):
+def timed_beside_peak(fn, *args) -> tuple[float, float, float]:
+    """`timed(fn, *args)` and the matmul peak beside it: (seconds, compile seconds, the
+    higher of the peaks measured just before and just after)."""
+    before = matmul_peak()
+    seconds, compile_s = timed(fn, *args)
+    return seconds, compile_s, max(before, matmul_peak())
+
+
+def part(name, seconds, scale, compile_s, work=None, flop=None, peak=None):
     row = {
         "part": name,
         "seconds_per_epoch": seconds * scale,
@@ -78,6 +90,7 @@ def part(name, seconds, scale, compile_s, work=None, flop=None):
         row["robot_samples_per_s"] = work / seconds
     if flop is not None:
         row["gflops_per_s"] = flop / seconds / 1e9
+        row["matmul_peak_gflops"] = peak
     return row
 
 
@@ -105,7 +118,7 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     updates = min(il.updates_per_epoch, max_updates)
     keys = jax.random.split(key, updates)
-    update_s, update_c = timed(_updates, learner.update, state, keys)
+    update_s, update_c, update_peak = timed_beside_peak(_updates, learner.update, state, keys)
     eval_keys = jax.random.split(key, config.eval_sims)
     evaluate = jax.jit(lambda p: evaluate_actor(learner.actor, p, eval_keys, world))
     eval_s, eval_c = timed(evaluate, actor_params)
@@ -120,6 +133,7 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
             update_c,
             robot_samples,
             flops(jax.jit(learner.update), state, key) * updates,
+            update_peak,
         ),
         part("IL evaluation", eval_s, 1.0, eval_c),
     ]
@@ -140,7 +154,7 @@ def bench_apg(config, world, actor_params):
     window = jax.jit(
         jax.grad(lambda p, s: apg.window_cost(learner.actor, p, s, None, world, a, a.window)[0])
     )
-    seconds, compile_s = timed(window, actor_params, states)
+    seconds, compile_s, peak = timed_beside_peak(window, actor_params, states)
     robot_steps = a.trajectories * a.window * world.n_agents
     return [
         part(
@@ -152,6 +166,7 @@ def bench_apg(config, world, actor_params):
             # XLA's cost analysis counts a loop body once; the window's scan runs it
             # `window` times.
             flops(window, actor_params, states) * a.window,
+            peak,
         )
     ]
 
@@ -173,7 +188,9 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     delay = rl.policy_delay
     updates = max(1, max_updates // delay) * delay
-    update_s, update_c = timed(_updates, learner.update, state, jax.random.split(key, updates))
+    update_s, update_c, update_peak = timed_beside_peak(
+        _updates, learner.update, state, jax.random.split(key, updates)
+    )
     # XLA's count of one update at a known step, where its conditional actor update is
     # folded away: without it (the critic alone) and with it.
     counts = [
@@ -203,6 +220,7 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
             update_c,
             robot_samples,
             updates * counts[0] + (updates // delay) * (counts[1] - counts[0]),
+            update_peak,
         ),
     ]
 
@@ -220,9 +238,18 @@ def main():
     parser.add_argument(
         "--max_updates", type=int, default=20, help="updates per timed call (scaled to the epoch)"
     )
+    parser.add_argument(
+        "--cores",
+        type=int,
+        default=0,
+        help="run on this many of this process's cores (0: all of them); set before JAX starts",
+    )
     args = parser.parse_args()
+    if args.cores:
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
+    cores = len(os.sched_getaffinity(0))
     peak = matmul_peak()
-    print(f"float32 matmul peak (2048²): {peak:.1f} GFLOP/s", flush=True)
+    print(f"float32 matmul peak (2048², {cores} cores): {peak:.1f} GFLOP/s", flush=True)
     results = {}
     for name in args.configs.split(","):
         config = il_rl.get_config("" if name == "paper" else name)
@@ -252,16 +279,20 @@ def main():
                 f"{row['seconds_per_epoch']:.2f}",
                 "the epoch" if row["scaled_by"] == 1 else f"1/{row['scaled_by']:.3g} of it",
                 "-" if rate is None else f"{rate:,.0f}",
-                "-" if gf is None else f"{gf:.1f} ({100 * gf / peak:.0f}%)",
+                "-" if gf is None else f"{gf:.1f} ({100 * gf / row['matmul_peak_gflops']:.0f}%)",
             ]
             lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
-    print(f"\none epoch, compile excluded; matmul peak {peak:.1f} GFLOP/s\n{table}")
+    print(
+        f"\none epoch, compile excluded, {cores} cores; % of the matmul peak measured beside "
+        f"each update (at the start: {peak:.1f} GFLOP/s)\n{table}"
+    )
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     meta = {
         "jax": jax.__version__,
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
+        "cores": cores,
         "loadavg_at_end": os.getloadavg(),
         "matmul_peak_gflops": peak,
     }

@@ -1,7 +1,8 @@
 """Shared, compiled-once rollouts (JAX compile time dominates these tests), the
 persistent compile cache of the command lines, so a second run loads what the first
-compiled (UMPJAX_COMPILE_CACHE=off disables it), and the subprocess runs that start with
-the session, in the background (`background`)."""
+compiled (UMPJAX_COMPILE_CACHE=off disables it), and the subprocess runs in the
+background (`background`). `make test` runs the suite on every core (`pytest -n auto
+--dist loadfile`: each file's tests on one worker, so its fixtures compile once)."""
 
 import os
 from concurrent import futures
@@ -43,15 +44,33 @@ def pytest_collection_modifyitems(items):
 def background(request, tmp_path_factory):
     """{run: its Future} for every run that a selected test marks background(run): a
     function of tmp_path_factory that runs subprocesses and returns what its tests check,
-    called once as the session starts, on a thread of its own, so that its subprocesses
-    use the core that this session (one thread, mostly compiling) leaves idle. The
-    session ends once they have."""
+    called once, on a thread of its own. In one process (`pytest`), each starts as the
+    session starts, so that its subprocesses use the core that the session (one thread,
+    mostly compiling) leaves idle; under `pytest -n` (`make test`), when a test first
+    asks for it. The session ends once they have."""
     runs = {
         mark.args[0] for item in request.session.items for mark in item.iter_markers("background")
     }
     tmp_path_factory.getbasetemp()  # made here, not by the threads at once
     with futures.ThreadPoolExecutor(max(1, len(runs))) as pool:
-        yield {run: pool.submit(run, tmp_path_factory) for run in runs}
+        if os.environ.get("PYTEST_XDIST_WORKER"):
+            # A worker of `pytest -n` collects every test but runs some, and the other
+            # workers keep the other cores busy: each run starts when a test first asks.
+            yield _StartedOnFirstUse(pool, tmp_path_factory)
+        else:
+            yield {run: pool.submit(run, tmp_path_factory) for run in runs}
+
+
+class _StartedOnFirstUse(dict):
+    """{run: its Future}, each run submitted to `pool` when first looked up."""
+
+    def __init__(self, pool, tmp_path_factory):
+        super().__init__()
+        self.pool, self.tmp_path_factory = pool, tmp_path_factory
+
+    def __missing__(self, run):
+        self[run] = future = self.pool.submit(run, self.tmp_path_factory)
+        return future
 
 
 # w ≈ 3.2: every robot reaches its goal well before T = 100 (0.5 m/s, d ≤ 4.5 m).
