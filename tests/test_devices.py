@@ -43,7 +43,13 @@ class Subprocesses:
         env = dict(
             self.environ,
             JAX_PLATFORMS="cpu",
-            XLA_FLAGS=f"--xla_force_host_platform_device_count={device_count}",
+            # The suite's flags (tests/conftest.py) and the device count.
+            XLA_FLAGS=" ".join(
+                [
+                    self.environ.get("XLA_FLAGS", ""),
+                    f"--xla_force_host_platform_device_count={device_count}",
+                ]
+            ).strip(),
             PYTHONPATH=os.path.dirname(HERE),
             **env,
         )
