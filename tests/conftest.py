@@ -34,10 +34,30 @@ def pytest_configure(config):
     )
 
 
+# The files that take longest (`pytest --durations=0`, summed by file), longest first.
+LONGEST_FILES = (
+    "test_devices.py",
+    "test_training.py",
+    "test_docs.py",
+    "test_imitation.py",
+    "test_world.py",
+)
+
+
 def pytest_collection_modifyitems(items):
-    """The tests that wait for a background run last (each group in its order), so that
-    the run has the rest of the session to end in."""
-    items.sort(key=lambda item: item.get_closest_marker("background") is not None)
+    """In one process, the tests that wait for a background run last (each group in its
+    order), so that the run has the rest of the session to end in. Under `pytest -n`,
+    the longest files first (a worker takes a file at a time, in this order), so that the
+    workers end together rather than one of them alone with a long file."""
+
+    def waits(item):
+        return item.get_closest_marker("background") is not None
+
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+        items.sort(key=lambda item: (rank.get(item.path.name, len(rank)), waits(item)))
+    else:
+        items.sort(key=waits)
 
 
 @pytest.fixture(scope="session", autouse=True)
