@@ -118,7 +118,9 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     updates = min(il.updates_per_epoch, max_updates)
     keys = jax.random.split(key, updates)
-    update_s, update_c, update_peak = timed_beside_peak(_updates, learner.update, state, keys)
+    update_s, update_c, update_peak = timed_beside_peak(
+        scanned_updates, learner.update, state, keys
+    )
     eval_keys = jax.random.split(key, config.eval_sims)
     evaluate = jax.jit(lambda p: evaluate_actor(learner.actor, p, eval_keys, world))
     eval_s, eval_c = timed(evaluate, actor_params)
@@ -140,7 +142,7 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _updates(update, state, keys):
+def scanned_updates(update, state, keys):
     """`len(keys)` updates of a learner's `update` (stages.Learner), one scan."""
     return jax.lax.scan(update, state, keys)[0]
 
@@ -189,7 +191,7 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     delay = rl.policy_delay
     updates = max(1, max_updates // delay) * delay
     update_s, update_c, update_peak = timed_beside_peak(
-        _updates, learner.update, state, jax.random.split(key, updates)
+        scanned_updates, learner.update, state, jax.random.split(key, updates)
     )
     # XLA's count of one update at a known step, where its conditional actor update is
     # folded away: without it (the critic alone) and with it.
