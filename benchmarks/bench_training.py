@@ -12,9 +12,10 @@ stage's windows (forward and backward through the world); the TD3 stage's collec
 updates. Parts too slow to run whole are timed on a slice (a group of trajectories, a few
 updates) and scaled to the epoch, which the table says. The achieved GFLOP/s of an update
 (XLA's own flop count of the compiled step over its time) is set against a float32 matmul
-peak measured just before and just after it (the higher of the two): on a shared machine
-the cores' speed drifts within a run, and a peak measured once at the start can be far
-from the one the update met. `--cores 1` runs on one core (the first of this process's),
+peak: each timed call (five, or two of a slow part) between two peaks, read against the
+higher of the two, and the table gives the median share and its range. On a shared
+machine the cores' speed drifts within a run, and a peak measured once at the start can
+be far from the one the update met. `--cores 1` runs on one core (the first of this process's),
 as the shipped policies were trained.
 """
 
@@ -61,24 +62,38 @@ def flops(fn, *args) -> float:
     return float(analysis.get("flops", float("nan")))
 
 
+_SQUARE = jax.jit(lambda a: a @ a)
+
+
 def matmul_peak(size: int = 2048) -> float:
     """GFLOP/s of a float32 (size × size) matmul, best of five."""
     a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
-    f = jax.jit(lambda a: a @ a)
-    jax.block_until_ready(f(a))
-    best = min(timed(f, a, repeats=1)[0] for _ in range(5))
+    jax.block_until_ready(_SQUARE(a))
+    best = min(timed(_SQUARE, a, repeats=1)[0] for _ in range(5))
     return 2 * size**3 / best / 1e9
 
 
-def timed_beside_peak(fn, *args) -> tuple[float, float, float]:
-    """`timed(fn, *args)` and the matmul peak beside it: (seconds, compile seconds, the
-    higher of the peaks measured just before and just after)."""
-    before = matmul_peak()
-    seconds, compile_s = timed(fn, *args)
-    return seconds, compile_s, max(before, matmul_peak())
+def timed_beside_peak(fn, *args, pairs: int = 5, budget_s: float = 10.0):
+    """Calls of a jitted `fn(*args)`, each between two matmul peaks: (median seconds of a
+    call, compile seconds, [(seconds, peak)] of each call with the higher of its two
+    peaks). `pairs` calls, or 2 once the calls have taken `budget_s`. On a shared machine
+    the cores' speed drifts within a run: each call is read against its own moment's peak,
+    and the spread of the shares says how far one reading is to be trusted."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - start
+    peaks, samples = [matmul_peak()], []
+    while len(samples) < pairs and (len(samples) < 2 or sum(s for s, _ in samples) < budget_s):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        seconds = time.perf_counter() - start
+        peaks.append(matmul_peak())
+        samples.append((seconds, max(peaks[-2:])))
+    seconds = float(np.median([s for s, _ in samples]))
+    return seconds, max(0.0, first - seconds), samples
 
 
-def part(name, seconds, scale, compile_s, work=None, flop=None, peak=None):
+def part(name, seconds, scale, compile_s, work=None, flop=None, samples=None):
     row = {
         "part": name,
         "seconds_per_epoch": seconds * scale,
@@ -89,9 +104,22 @@ def part(name, seconds, scale, compile_s, work=None, flop=None, peak=None):
     if work is not None:
         row["robot_samples_per_s"] = work / seconds
     if flop is not None:
+        shares = [flop / s / 1e9 / peak for s, peak in samples]
         row["gflops_per_s"] = flop / seconds / 1e9
-        row["matmul_peak_gflops"] = peak
+        row["matmul_peak_gflops"] = float(np.median([peak for _, peak in samples]))
+        row["share_of_peak"] = float(np.median(shares))  # each call against its own peak
+        row["share_range"] = [min(shares), max(shares)]
+        row["calls"] = len(samples)
     return row
+
+
+def share_cell(row) -> str:
+    """`47%, 41–53% of 5 calls`: the median share of the peak and its range."""
+    low, high = row["share_range"]
+    return (
+        f"{100 * row['share_of_peak']:.0f}%, {100 * low:.0f}–{100 * high:.0f}% "
+        f"of {row['calls']} calls"
+    )
 
 
 def bench_il(config, world, learner, max_group: int, max_updates: int):
@@ -118,7 +146,7 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     updates = min(il.updates_per_epoch, max_updates)
     keys = jax.random.split(key, updates)
-    update_s, update_c, update_peak = timed_beside_peak(
+    update_s, update_c, update_samples = timed_beside_peak(
         scanned_updates, learner.update, state, keys
     )
     eval_keys = jax.random.split(key, config.eval_sims)
@@ -135,7 +163,7 @@ def bench_il(config, world, learner, max_group: int, max_updates: int):
             update_c,
             robot_samples,
             flops(jax.jit(learner.update), state, key) * updates,
-            update_peak,
+            update_samples,
         ),
         part("IL evaluation", eval_s, 1.0, eval_c),
     ]
@@ -156,7 +184,7 @@ def bench_apg(config, world, actor_params):
     window = jax.jit(
         jax.grad(lambda p, s: apg.window_cost(learner.actor, p, s, None, world, a, a.window)[0])
     )
-    seconds, compile_s, peak = timed_beside_peak(window, actor_params, states)
+    seconds, compile_s, samples = timed_beside_peak(window, actor_params, states)
     robot_steps = a.trajectories * a.window * world.n_agents
     return [
         part(
@@ -168,7 +196,7 @@ def bench_apg(config, world, actor_params):
             # XLA's cost analysis counts a loop body once; the window's scan runs it
             # `window` times.
             flops(window, actor_params, states) * a.window,
-            peak,
+            samples,
         )
     ]
 
@@ -190,7 +218,7 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
     delay = rl.policy_delay
     updates = max(1, max_updates // delay) * delay
-    update_s, update_c, update_peak = timed_beside_peak(
+    update_s, update_c, update_samples = timed_beside_peak(
         scanned_updates, learner.update, state, jax.random.split(key, updates)
     )
     # XLA's count of one update at a known step, where its conditional actor update is
@@ -222,7 +250,7 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
             update_c,
             robot_samples,
             updates * counts[0] + (updates // delay) * (counts[1] - counts[0]),
-            update_peak,
+            update_samples,
         ),
     ]
 
@@ -269,7 +297,8 @@ def main():
             print(name, row, flush=True)
 
     lines = [
-        "| config | part | s / epoch | timed on | robot-samples / s | GFLOP/s (% of peak) |",
+        "| config | part | s / epoch | timed on | robot-samples / s "
+        "| GFLOP/s (% of peak: median, range) |",
         "|---|---|---|---|---|---|",
     ]
     for name, result in results.items():
@@ -281,13 +310,14 @@ def main():
                 f"{row['seconds_per_epoch']:.2f}",
                 "the epoch" if row["scaled_by"] == 1 else f"1/{row['scaled_by']:.3g} of it",
                 "-" if rate is None else f"{rate:,.0f}",
-                "-" if gf is None else f"{gf:.1f} ({100 * gf / row['matmul_peak_gflops']:.0f}%)",
+                "-" if gf is None else f"{gf:.1f} ({share_cell(row)})",
             ]
             lines.append("| " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     print(
-        f"\none epoch, compile excluded, {cores} cores; % of the matmul peak measured beside "
-        f"each update (at the start: {peak:.1f} GFLOP/s)\n{table}"
+        f"\none epoch, compile excluded, {cores} cores; each timed call against the higher of "
+        f"the matmul peaks just before and just after it (at the start: {peak:.1f} GFLOP/s)"
+        f"\n{table}"
     )
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     meta = {
