@@ -66,7 +66,7 @@ test-fast: lint
 
 # Simulator peers, solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
 # benchmarks/results/. The shipped config's training is timed again on one core, as the
-# shipped policies were trained, and its IL update traced op by op on both.
+# shipped policies were trained; its IL update and a cold auction are traced op by op.
 # PEERS_PYTHON: an interpreter with the optional extra `peers` (jaxmarl, vmas, lapx), in a
 # venv of its own: `python3 -m venv ../peers-venv && ../peers-venv/bin/pip install
 # torch==2.13.0 -e '.[peers]'`; without them the peers' columns say so in one line.
@@ -78,8 +78,10 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_training.py --out benchmarks/results/training.json
 	$(PY) benchmarks/bench_training.py --configs edge --cores 1 \
 	  --out benchmarks/results/training_one_core.json
-	$(PY) benchmarks/profile_il.py --out benchmarks/results/profile_il.json
-	$(PY) benchmarks/profile_il.py --cores 1 --out benchmarks/results/profile_il_one_core.json
+	$(PY) benchmarks/profile_ops.py --program il
+	$(PY) benchmarks/profile_ops.py --program il --cores 1 \
+	  --out benchmarks/results/profile_il_one_core.json
+	$(PY) benchmarks/profile_ops.py --program auction
 	$(PY) benchmarks/bench_scaling.py --out benchmarks/results/scaling.json
 
 # On an accelerator machine: devices, solver, rollout and training timings (<= 8 min), as

@@ -75,10 +75,11 @@ SOLVERS = {
     "lapx loop": make_lapx,
     "lapx batch": make_lapx_batch,
 }
-try:  # lapx (`pip install -e '.[peers]'`): without it, one line and the other solvers
+LAPX_MISSING = ""  # why lapx cannot run, said in one line by `main`
+try:  # lapx (`pip install -e '.[peers]'`): without it, the other solvers
     import lap  # noqa: F401
 except ImportError as error:
-    print(f"lapx: not installed ({error}); its columns are left out")
+    LAPX_MISSING = f"lapx: not installed ({error}); its columns are left out"
     del SOLVERS["lapx loop"], SOLVERS["lapx batch"]
 
 
@@ -184,6 +185,8 @@ def main():
         "(or measured) to take longer is skipped",
     )
     args = parser.parse_args()
+    if LAPX_MISSING:
+        print(LAPX_MISSING)
 
     batches = (1, 64) if args.quick else (1, 64, 512)
     sizes = (20, 100) if args.quick else (20, 100, 500)

@@ -1,16 +1,18 @@
-"""Where the IL update's time goes, op by op: a trace of the compiled updates.
+"""Where a compiled program's time goes, op by op: the IL update, or a cold auction.
 
-    python benchmarks/profile_il.py [--config edge] [--updates 20] [--cores N]
-                                    [--out FILE.json]
+    python benchmarks/profile_ops.py [--program il|auction] [--config edge] [--updates 20]
+                                     [--n 100] [--batch 64] [--cores N] [--out FILE.json]
 
-Compiles `--updates` IL updates of `configs/il_rl.py:<config>` in one scan, as training
-runs them, on a buffer of collected states; times the call untraced, then traces it once
-(`jax.profiler`) and sums the trace's op times per update. The dots are grouped by who
-runs them, YNNPACK's fusions or XLA's own dot emitter, each with its flops (2·M·N·K, read
-from the compiled HLO) and GFLOP/s; every other op by the module of the network its HLO
-metadata names (forward or backward), or by its primitive outside the network (AdamW's
-ops, the sampling of the batch, the observation). Under the profiler the ops run slower
-than untraced: read the shares.
+`il`: `--updates` IL updates of `configs/il_rl.py:<config>` in one scan, as training runs
+them, on a buffer of collected states. `auction`: one cold solve of `--batch` paper
+instances of size `--n` (benchmarks/bench_assignment.py's), beside SciPy's loop on the
+same matrices. The program is timed untraced, then traced once (`jax.profiler`), and the
+trace's op times are summed per unit (an update; a bidding round, the runs of the loop
+body's most frequent op). The dots are grouped by who runs them, YNNPACK's fusions or
+XLA's own dot emitter, each with its flops (2·M·N·K, read from the compiled HLO) and
+GFLOP/s; every other op by the module of the network its HLO metadata names (forward or
+backward), or by its kind and primitive. Under the profiler the ops run slower than
+untraced: read the shares.
 """
 
 from __future__ import annotations
@@ -23,14 +25,20 @@ import json
 import os
 import re
 import tempfile
+import time
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import numpy as np
+from bench_assignment import paper_instances
 from bench_training import matmul_peak, scanned_updates, timed
+from scipy.optimize import linear_sum_assignment
 
 from configs import il_rl
 from umpjax.learning import buffer, imitation
 from umpjax.learning.hparams import TrainingParams
+from umpjax.solver.assignment import auction
 from umpjax.training import world_from_config
 
 _INSTRUCTION = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (\w+)\[([\d,]*)\]")
@@ -96,7 +104,7 @@ def hlo_ops(text: str) -> dict[str, dict]:
 
 def group_of(name: str, op: dict) -> str:
     """The row an op's time goes to: its dot kind, else its network module and direction,
-    else its primitive."""
+    else its kind (the instruction's name) and its primitive."""
     if op["flops"]:
         return "dots: YNNPACK (fused)" if name.startswith("ynn_fusion") else "dots: XLA's emitter"
     parts = op["op_name"].split("/")
@@ -104,8 +112,9 @@ def group_of(name: str, op: dict) -> str:
     if "Actor" in parts[0] and module:
         direction = "backward" if parts[0].startswith("transpose(") else "forward"
         return f"{direction}: " + re.sub(r"_\d+", "_#", "/".join(module))
-    label = op["op_name"] or re.sub(r"[.]\d+$", "", name)
-    return "outside the network: " + re.sub(r"_\d+", "_#", label)
+    kind = re.sub(r"[.]\d+$", "", name)
+    primitive = op["op_name"].rpartition("while/body/")[2]
+    return f"{kind} ({re.sub(r'_[0-9]+', '_#', primitive)})" if primitive else kind
 
 
 def trace_ops(fn, *args) -> tuple[dict[str, float], dict[str, int]]:
@@ -125,18 +134,20 @@ def trace_ops(fn, *args) -> tuple[dict[str, float], dict[str, int]]:
     return durations, runs
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", default="edge")
-    parser.add_argument("--updates", type=int, default=20)
-    parser.add_argument("--cores", type=int, default=0, help="0: all of this process's")
-    parser.add_argument("--out", default="benchmarks/results/profile_il.json")
-    args = parser.parse_args()
-    if args.updates < 1:
-        parser.error(f"--updates={args.updates}: must be >= 1")
-    if args.cores:
-        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
-    config = il_rl.get_config("" if args.config == "paper" else args.config)
+class Program(NamedTuple):
+    """A program to profile: the jitted `fn(*args)`, `units(runs)` (how many units one
+    call holds, from the trace's op runs), their name, and a line of context."""
+
+    fn: Callable
+    args: tuple
+    units: Callable[[dict[str, int]], int]
+    unit: str
+    context: str
+
+
+def il_program(config_name: str, updates: int) -> Program:
+    """`updates` IL updates of `configs/il_rl.py:<config_name>`, one scan."""
+    config = il_rl.get_config("" if config_name == "paper" else config_name)
     world = world_from_config(config)
     learner = imitation.make_imitation(TrainingParams.from_config(config))
     state = learner.init(jax.random.PRNGKey(0))
@@ -148,30 +159,76 @@ def main():
         )
     )
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(state.actor.params, key)))
-    keys = jax.random.split(key, args.updates)
+    keys = jax.random.split(key, updates)
+    return Program(
+        scanned_updates, (learner.update, state, keys), lambda runs: updates, "update", config_name
+    )
 
-    ops = hlo_ops(scanned_updates.lower(learner.update, state, keys).compile().as_text())
-    seconds, _ = timed(scanned_updates, learner.update, state, keys, repeats=3)
+
+def auction_program(n: int, batch: int) -> Program:
+    """A cold auction of `batch` paper instances of size `n`, beside SciPy's loop."""
+    costs = paper_instances(batch, n)
+    start = time.perf_counter()
+    for cost in costs:
+        linear_sum_assignment(cost)
+    scipy_ms = (time.perf_counter() - start) / batch * 1e3
+    return Program(
+        jax.jit(lambda c: auction(c)),
+        (jax.device_put(costs),),
+        lambda runs: max(runs.values()),  # the loop body's most frequent op: once a round
+        "bidding round",
+        f"cold auction, n = {n}, batch {batch} (SciPy's loop: {scipy_ms:.3f} ms a problem)",
+    )
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--program", choices=("il", "auction"), default="il")
+    parser.add_argument("--config", default="edge", help="il: configs/il_rl.py's variant")
+    parser.add_argument("--updates", type=int, default=20, help="il: updates in the scan")
+    parser.add_argument("--n", type=int, default=100, help="auction: problem size")
+    parser.add_argument("--batch", type=int, default=64, help="auction: problems")
+    parser.add_argument("--cores", type=int, default=0, help="0: all of this process's")
+    parser.add_argument("--out", help="default: benchmarks/results/profile_<program>.json")
+    args = parser.parse_args()
+    for flag in ("updates", "n", "batch"):
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag}={getattr(args, flag)}: must be >= 1")
+    if args.cores:
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
+    if args.program == "il":
+        program = il_program(args.config, args.updates)
+    else:
+        program = auction_program(args.n, args.batch)
+
+    ops = hlo_ops(program.fn.lower(*program.args).compile().as_text())
+    seconds, _ = timed(program.fn, *program.args, repeats=3)
     peak = matmul_peak()
-    durations, runs = trace_ops(scanned_updates, learner.update, state, keys)
+    durations, runs = trace_ops(program.fn, *program.args)
+    runs = {name: count for name, count in runs.items() if name in ops}
+    units = program.units(runs)
     rows = collections.defaultdict(lambda: {"count": 0.0, "us": 0.0, "flops": 0.0})
-    for name, us in durations.items():
-        if name in ops:
-            row = rows[group_of(name, ops[name])]
-            row["count"] += runs[name] / args.updates
-            row["us"] += us / args.updates
-            row["flops"] += ops[name]["flops"] * runs[name] / args.updates
+    for name, count in runs.items():
+        row = rows[group_of(name, ops[name])]
+        row["count"] += count / units
+        row["us"] += durations[name] / units
+        row["flops"] += ops[name]["flops"] * count / units
     op_us = sum(row["us"] for row in rows.values())
     flops = sum(row["flops"] for row in rows.values())
+    untraced_us = seconds / units * 1e6
     cores = len(os.sched_getaffinity(0))
+    dots = (
+        f", {flops / 1e9:.3f} GFLOP of dots: {flops / untraced_us / 1e3:.1f} GFLOP/s, "
+        f"{100 * flops / untraced_us / 1e3 / peak:.0f} % of the matmul peak after it"
+        if flops
+        else ", no dots; the matmul peak after it"
+    )
     lines = [
-        f"{args.config}: one IL update untraced {seconds / args.updates * 1e3:.2f} ms, "
-        f"{flops / 1e9:.3f} GFLOP of dots: {flops / (seconds / args.updates) / 1e9:.1f} "
-        f"GFLOP/s, {100 * flops / (seconds / args.updates) / 1e9 / peak:.0f} % of the matmul "
-        f"peak after it ({peak:.1f} GFLOP/s, {cores} cores); traced, its ops "
-        f"{op_us / 1e3:.2f} ms",
+        f"{program.context}: {units} {program.unit}s a call; one {program.unit} untraced "
+        f"{untraced_us:.2f} µs{dots} ({peak:.1f} GFLOP/s, {cores} cores); traced, its ops "
+        f"{op_us:.2f} µs",
         "",
-        "| ops | per update | ms / update (traced) | share | GFLOP/s |",
+        f"| ops | per {program.unit} | µs / {program.unit} (traced) | share | GFLOP/s |",
         "|---|---|---|---|---|",
     ]
     ranked = sorted(rows.items(), key=lambda item: -item[1]["us"])
@@ -180,23 +237,24 @@ def main():
             continue
         rate = f"{row['flops'] / row['us'] / 1e3:.1f}" if row["flops"] else "-"
         lines.append(
-            f"| {group} | {row['count']:.0f} | {row['us'] / 1e3:.3f} | "
+            f"| {group} | {row['count']:.2g} | {row['us']:.2f} | "
             f"{100 * row['us'] / op_us:.1f} % | {rate} |"
         )
     small = sum(row["us"] for row in rows.values() if row["us"] < 0.005 * op_us)
-    lines.append(
-        f"| the rest (each under 0.5 %) | | {small / 1e3:.3f} | {100 * small / op_us:.1f} % | |"
-    )
+    lines.append(f"| the rest (each under 0.5 %) | | {small:.2f} | {100 * small / op_us:.1f} % | |")
     table = "\n".join(lines)
     print(table)
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
+    out = args.out or f"benchmarks/results/profile_{args.program}.json"
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    with open(out, "w") as f:
         json.dump(
             {
-                "config": args.config,
+                "program": vars(args),
+                "context": program.context,
                 "cores": cores,
-                "update_seconds": seconds / args.updates,
-                "dot_flops": flops,
+                "units_per_call": units,
+                "unit_seconds": seconds / units,
+                "dot_flops_per_unit": flops,
                 "matmul_peak_gflops": peak,
                 "groups": dict(ranked),
                 "table": table,

@@ -1,4 +1,4 @@
-"""benchmarks/profile_il.py reads each dot's flops from the compiled HLO, wherever XLA:CPU
+"""benchmarks/profile_ops.py reads each dot's flops from the compiled HLO, wherever XLA:CPU
 put the dot (its own emitter, or a YNNPACK fusion with its neighbours)."""
 
 import os
@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
-from profile_il import group_of, hlo_ops  # noqa: E402
+from profile_ops import group_of, hlo_ops  # noqa: E402
 
 
 def test_every_dot_of_a_compiled_program_counts_2mnk_flops():
@@ -27,9 +27,11 @@ def test_every_dot_of_a_compiled_program_counts_2mnk_flops():
             assert group_of(name, op).startswith("dots: ")
 
 
-def test_ops_outside_a_dot_go_to_their_module_and_direction():
+def test_ops_outside_a_dot_go_to_their_network_module_and_direction_or_their_kind():
     op = {"op_name": "transpose(jvp(Actor))/gnn/layer_3/filter/messages/scatter-add", "flops": 0}
     assert group_of("wrapped_scatter.2", op) == "backward: gnn/layer_#/filter/messages"
     op = {"op_name": "jvp(Actor)/gnn/layer_0/mlp/jit(leaky_relu)/select_n", "flops": 0}
     assert group_of("multiply_select_fusion", op) == "forward: gnn/layer_#/mlp"
-    assert group_of("copy.12", {"op_name": "", "flops": 0}) == "outside the network: copy"
+    assert group_of("copy.12", {"op_name": "", "flops": 0}) == "copy"
+    op = {"op_name": "jit(_auction_flat)/while/body/while/body/reduce_min", "flops": 0}
+    assert group_of("wrapped_reduce.3", op) == "wrapped_reduce (reduce_min)"
