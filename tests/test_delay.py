@@ -16,9 +16,17 @@ N, T = 6, 12
 CHAIN = jnp.array([[1], [2], [3], [4], [5], [4]], jnp.int32)
 
 
-@pytest.fixture(scope="module")
-def actor():
-    module = gnn.Actor(features=8, filter_taps=3, num_layers=2, mlp_layers=1, mlp_features=8)
+@pytest.fixture(scope="module", params=gnn.AGGREGATIONS)
+def actor(request):
+    """The actor with each shift: eq. 14's sum, the edge and the attention messages."""
+    module = gnn.Actor(
+        features=8,
+        filter_taps=3,
+        num_layers=2,
+        mlp_layers=1,
+        mlp_features=8,
+        aggregation=request.param,
+    )
     graph = world.graphs_tuple(jnp.zeros((N, 6)), CHAIN)
     return module, module.init(jax.random.PRNGKey(0), graph)
 
@@ -37,16 +45,18 @@ def _actions(policy, observations):
     return jax.jit(lambda o: jax.lax.scan(step, carry, (jnp.arange(T), o))[1])(observations)
 
 
-def test_received_taps_equal_to_the_shifts_give_the_network_unchanged(actor):
-    """The delayed filter's plumbing: fed the taps it would compute now, the actor is the
-    plain actor exactly."""
+def test_last_taps_equal_to_the_taps_of_now_give_the_network_unchanged(actor):
+    """The delayed filter's plumbing: fed this step's own taps as the last step's, the
+    actor is the plain actor exactly, at a round (the shift of taps 0..K-2 is taps 1..K-1)
+    and between rounds (the held taps are taps 1..K-1)."""
     module, params = actor
     graph = world.graphs_tuple(jax.random.normal(jax.random.PRNGKey(1), (N, 6)), CHAIN)
     plain, used = module.apply(params, graph, mutable=["intermediates"])
     taps = jnp.stack(
         [used["intermediates"]["gnn"][f"layer_{i}"]["filter"]["taps"][0] for i in (0, 1)]
     )
-    np.testing.assert_array_equal(module.apply(params, graph, taps[:, 1:]), plain)
+    for fresh in (True, False):
+        np.testing.assert_array_equal(module.apply(params, graph, (taps, jnp.array(fresh))), plain)
     np.testing.assert_array_equal(module.apply(params, graph), plain)
 
 

@@ -101,6 +101,8 @@ MEANINGS = {
     "apg.temperature": "temperature (m) of the softmin goal distance",
     "apg.coverage_cost": "softmin: each goal's distance to the robots; assigned: to its LSAP goal",
     "apg.collision_gamma": "per-step discount of the collision term (1: every step alike)",
+    "apg.coverage_gamma": "per-step discount of the coverage term (0: the world's gamma; 1: "
+    "every step alike)",
     "apg.n_agents": "team size of the APG rollouts (0: the world's)",
     "apg.team_sizes": "APG rollout team sizes, each in turn every epoch, e.g. 20,50,100",
     "apg.densities": "densities of the APG rollouts, cyclically, e.g. 0.5,1,2,5 ('': the world's)",

@@ -131,7 +131,7 @@ def window_cost(
         collide = jax.vmap(lambda x: collision_cost(x, apg.safe_distance))(state.positions)
         t = state.t.astype(jnp.float32)
         cost = jnp.mean(
-            world.gamma**t * cover + apg.collision_gamma**t * apg.collision_weight * collide
+            (apg.coverage_gamma or world.gamma) ** t * cover + apg.collision_gamma**t * apg.collision_weight * collide
         )
         return (state, expert), (cost, jnp.mean(cover), jnp.mean(collide))
 

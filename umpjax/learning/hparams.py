@@ -319,6 +319,9 @@ class APGParams(Block):
     # Per-step discount of the collision term: 0.99 discounts it like the coverage (eq. 10);
     # 1 weighs every step alike, as Table I counts collisions.
     collision_gamma: float = field(0.99, _FRACTION)
+    # Per-step discount of the coverage term (0: the world's γ, as eq. 10 discounts it);
+    # 1 weighs the endgame like the start, so robots still idle late are pulled as hard.
+    coverage_gamma: float = field(0.0, _FRACTION)
     # Team size of the APG rollouts and of its held-out evaluation (0: the world's): the
     # GNN is size-free, so IL can train small and APG fine-tune at the size evaluated.
     n_agents: int = field(0, _integer(0))

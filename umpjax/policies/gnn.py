@@ -111,10 +111,14 @@ class GraphFilter(nn.Module):
     one Dense over the concatenated taps ``[Z, SZ, …, S^{K-1}Z]`` (``(N, K·F)``), which is
     exactly ``Σ_k S^k Z H_k + b``.
 
-    Call: ``(z (total_nodes, F), senders, receivers, received=None) -> (total_nodes,
-    features)``. ``received``: ``(K-1, total_nodes, F)`` taps ``S^1 Z .. S^{K-1} Z`` to use
-    instead of shifting ``z`` now: what the delayed policy has received
-    (``umpjax.policies.policies.delayed``). The taps used are sown as ``intermediates/taps``
+    Call: ``(z (total_nodes, F), senders, receivers, delayed=None, edge_offsets=None) ->
+    (total_nodes, features)``. ``delayed``: ``(last, fresh)`` for the delayed policy
+    (``umpjax.policies.policies.delayed``), ``last`` ``(K, total_nodes, F)`` the taps this
+    filter used at the last step and ``fresh`` a () bool, a communication round: then tap
+    k ≥ 1 is the shift (the sum, or the messages of ``aggregation``) of the senders' tap
+    k − 1 of the last step, each message made of what its sender held when it sent it and
+    of where the receiver sees the sender now; between rounds the taps received at the
+    last round are held. The taps used are sown as ``intermediates/taps``
     ``(K, total_nodes, F)``.
     """
 
@@ -130,20 +134,25 @@ class GraphFilter(nn.Module):
         z: Array,
         senders: Array,
         receivers: Array,
-        received: Array | None = None,
+        delayed: tuple[Array, Array] | None = None,
         edge_offsets: Array | None = None,
     ) -> Array:
         if self.filter_taps < 1:
             raise ValueError(f"filter_taps must be >= 1, got {self.filter_taps}")
-        if received is None and self.aggregation in MESSAGES:
-            shift = MESSAGES[self.aggregation](z.shape[-1], self.activation, name="messages")
+        if self.aggregation in MESSAGES:
+            messages = MESSAGES[self.aggregation](z.shape[-1], self.activation, name="messages")
+            shift = lambda y: messages(y, senders, receivers, edge_offsets)  # noqa: E731
+        else:
+            shift = lambda y: graph_shift(y, senders, receivers)  # noqa: E731
+        if delayed is None:
             taps = [z]
             for _ in range(self.filter_taps - 1):
-                taps.append(shift(taps[-1], senders, receivers, edge_offsets))
-        elif received is None:
-            taps = graph_filter_taps(z, senders, receivers, self.filter_taps)
+                taps.append(shift(taps[-1]))
         else:
-            taps = [z, *received]
+            last, fresh = delayed
+            arrived = [shift(tap) for tap in last[:-1]]
+            held = list(last[1:])
+            taps = [z, *(jnp.where(fresh, a, h) for a, h in zip(arrived, held))]
         self.sow("intermediates", "taps", jnp.stack(taps))
         # eq. 14: Σ_k S^k Z H_k (+ one bias), stacked H = [H_0; H_1; ...; H_{K-1}].
         out = nn.Dense(self.features, name="H")(jnp.concatenate(taps, axis=-1))
@@ -295,8 +304,8 @@ class MLP(nn.Module):
 class GNNLayer(nn.Module):
     """One GNN layer: eq. 14 followed by the residual local MLP of eq. 15.
 
-    Call: ``(z (total_nodes, F), senders, receivers, received, edge_offsets) ->
-    (total_nodes, F)`` (``received``, ``edge_offsets``: see ``GraphFilter``, or None).
+    Call: ``(z (total_nodes, F), senders, receivers, delayed, edge_offsets) ->
+    (total_nodes, F)`` (``delayed``, ``edge_offsets``: see ``GraphFilter``, or None).
     """
 
     features: int
@@ -308,7 +317,7 @@ class GNNLayer(nn.Module):
     aggregation: str = "sum"
 
     @nn.compact
-    def __call__(self, z: Array, senders: Array, receivers: Array, received, edge_offsets) -> Array:
+    def __call__(self, z: Array, senders: Array, receivers: Array, delayed, edge_offsets) -> Array:
         # eq. 14: Ẑ = σ(Σ_k S^k Z H_k)
         z_hat = GraphFilter(
             self.features,
@@ -316,7 +325,7 @@ class GNNLayer(nn.Module):
             self.activation,
             aggregation=self.aggregation,
             name="filter",
-        )(z, senders, receivers, received, edge_offsets)
+        )(z, senders, receivers, delayed, edge_offsets)
         # eq. 15: Z ← Z + σ(σ(Ẑ W_1) … W_{L_MLP})
         update = MLP(
             self.mlp_features,
@@ -358,16 +367,18 @@ class GNN(Network):
     Receptive field: ``L·(K−1)`` hops in the receive direction (read-in/out are
     pointwise).
 
-    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), received=None) ->
-    (total_nodes, out_features)``; ``received``: ``(L, K-1, total_nodes, F)``, each
-    layer's received taps (``GraphFilter``).
+    Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), delayed=None) ->
+    (total_nodes, out_features)``; ``delayed``: ``(last, fresh)``, ``last``
+    ``(L, K, total_nodes, F)`` each layer's taps of the last step (``GraphFilter``).
     """
 
     out_features: int = 2
     readout_init_scale: float = 1e-2
 
     @nn.compact
-    def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
+    def __call__(
+        self, graph: jraph.GraphsTuple, delayed: tuple[Array, Array] | None = None
+    ) -> Array:
         senders, receivers = graph.senders, graph.receivers
         offsets = edge_offsets(graph) if self.aggregation in MESSAGES else None
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
@@ -383,7 +394,13 @@ class GNN(Network):
                 residual_init_scale=1.0 / max(self.num_layers, 1),
                 aggregation=self.aggregation,
                 name=f"layer_{layer}",
-            )(z, senders, receivers, None if received is None else received[layer], offsets)
+            )(
+                z,
+                senders,
+                receivers,
+                None if delayed is None else (delayed[0][layer], delayed[1]),
+                offsets,
+            )
         return MLP(
             self.mlp_features,
             self.out_features,
@@ -414,8 +431,8 @@ def radial_squash(v: Array, max_speed: float) -> Array:
 class Actor(Network):
     """Decentralized policy U = Φ(O, S): a ``GNN`` (out 2) followed by ``radial_squash``.
 
-    Call: ``(graph, received=None) -> (total_nodes, 2)`` velocities with norm <
-    ``max_speed`` (``received``: see ``GNN``).
+    Call: ``(graph, delayed=None) -> (total_nodes, 2)`` velocities with norm <
+    ``max_speed`` (``delayed``: see ``GNN``).
     """
 
     max_speed: float = 0.5
@@ -423,10 +440,12 @@ class Actor(Network):
     horizon: int = 200
 
     @nn.compact
-    def __call__(self, graph: jraph.GraphsTuple, received: Array | None = None) -> Array:
+    def __call__(
+        self, graph: jraph.GraphsTuple, delayed: tuple[Array, Array] | None = None
+    ) -> Array:
         if self.time_feature:
             graph = with_time(graph, self.horizon)
-        v = GNN(**self.sizes(), out_features=2, name="gnn")(graph, received)
+        v = GNN(**self.sizes(), out_features=2, name="gnn")(graph, delayed)
         return radial_squash(v, self.max_speed)
 
 

@@ -191,21 +191,17 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
     happen every `comm_steps` steps (docs/design.md §8); 0: every tap is exchanged within
     the step, which is `learned`.
 
-    Each layer's filter (eq. 14) keeps its taps [Z, S Z, ..., S^(K-1) Z] of the last step
-    in the carry. At a round (t a multiple of comm_steps) robot i receives, for k >= 1,
-    the sum over its in-neighbours of their tap k-1 of the last step: S^k Z becomes
-    S(t) · (S^(k-1) Z)(t-1). Between rounds it holds what it received. Z, its own tap, is
-    always fresh, so information from h hops away is h rounds old. Nothing is received
-    before the first round (the carry starts at zero).
+    Each layer's filter (eq. 14, or the edge or attention shift) keeps its taps
+    [Z, S Z, ..., S^(K-1) Z] of the last step in the carry. At a round (t a multiple of
+    comm_steps) robot i receives, for k >= 1, the shift over its in-neighbours of their
+    tap k-1 of the last step: S^k Z becomes S(t) · (S^(k-1) Z)(t-1), and an edge message
+    is made of what its sender held at t-1 and of the sender's offset as the receiver sees
+    it at t. Between rounds it holds what it received. Z, its own tap, is always fresh, so
+    information from h hops away is h rounds old. Nothing is received before the first
+    round (the carry starts at zero).
     """
     if comm_steps == 0:
         return learned(actor.apply, actor_params)
-    if actor.aggregation != "sum":
-        raise ValueError(
-            f"comm_interval > 0: the delayed exchange holds eq. 14's summed taps; this "
-            f"policy's network.aggregation={actor.aggregation!r} is evaluated with "
-            f"comm_interval=0 only"
-        )
     layers, taps_k, features = actor.num_layers, actor.filter_taps, actor.features
 
     def init(state, sensing):
@@ -213,12 +209,10 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
 
     def act(taps, state, sensing, key):
         graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
-        n = taps.shape[2]
-        sent = jnp.moveaxis(taps[:, :-1], 2, 0).reshape(n, -1)  # (N, L·(K-1)·F)
-        arrived = gnn.graph_shift(sent, graph.senders, graph.receivers)
-        arrived = jnp.moveaxis(arrived.reshape(n, layers, taps_k - 1, features), 0, 2)
-        received = jnp.where(state.t % comm_steps == 0, arrived, taps[:, 1:])
-        action, variables = actor.apply(actor_params, graph, received, mutable=["intermediates"])
+        fresh = state.t % comm_steps == 0
+        action, variables = actor.apply(
+            actor_params, graph, (taps, fresh), mutable=["intermediates"]
+        )
         used = variables["intermediates"]["gnn"]
         taps = jnp.stack([used[f"layer_{i}"]["filter"]["taps"][0] for i in range(layers)])
         return taps, action, {}
