@@ -1,5 +1,7 @@
 """Analytic policy gradients: the smooth costs, finite gradients, descent, the stage."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -99,6 +101,27 @@ def test_a_gradient_step_lowers_the_window_cost(tiny_apg, tiny_learner, coverage
     step = 1e-2 / float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
     moved = jax.tree.map(lambda p, g: p - step * g, actor_params, grads)
     assert float(value_and_grad(moved)[0]) < float(value)
+
+
+def test_the_coverage_term_is_discounted_by_coverage_gamma(tiny_apg, tiny_learner):
+    """Without collisions the window cost is Σ_t γ^t (1/N) Σ_j softmin_i ||x_i(t) − g_j||,
+    γ = apg.coverage_gamma (0: the world's γ, eq. 10's; 1: every step alike)."""
+    config, world, actor_params = tiny_apg
+    states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 4))
+    base = APGParams.from_config({**config.apg, "collision_weight": 0.0})
+
+    def cost(coverage_gamma, steps):
+        a = dataclasses.replace(base, coverage_gamma=coverage_gamma)
+        return float(
+            apg.window_cost(tiny_learner.actor, actor_params, states, None, world, a, steps)[0]
+        )
+
+    first = cost(1.0, 1)
+    second = cost(1.0, 2) - first  # the undiscounted cost of step 2
+    for coverage_gamma, gamma in ((0.0, world.gamma), (0.5, 0.5)):
+        np.testing.assert_allclose(
+            cost(coverage_gamma, 2), gamma * first + gamma**2 * second, rtol=1e-5
+        )
 
 
 def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg, tiny_learner):
