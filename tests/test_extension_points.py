@@ -148,5 +148,10 @@ def test_registrations_are_checked_and_the_lists_derive_from_them(registered):
         uniform.replace(scenario="corner")
     with pytest.raises(ValueError, match="stage 'toy': registered already"):
         stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
-    with pytest.raises(ValueError, match="starts from 'nothing'"):
-        stages.register(stages.StageSpec("late", ToyParams, make_toy, "nothing", "late"))
+    # a stage may register before the stage it starts from (imports in any order), but a
+    # run of it needs that stage registered
+    stages.register(stages.StageSpec("late", ToyParams, make_toy, "nothing", "late"))
+    with pytest.raises(ValueError, match="starts from 'nothing', which is not registered"):
+        hparams.parse_stages("late")
+    with pytest.raises(ValueError, match="must come before it in the pipeline"):
+        stages.register(stages.StageSpec("early", ToyParams, make_toy, "toy", "early", 5))

@@ -3,11 +3,15 @@ field, the value and what is allowed; the configs' defaults are the dataclasses'
 
 import dataclasses
 
+import jax
+import numpy as np
 import pytest
 
 from configs import il, il_rl
 from tiny_configs import tiny_config
+from umpjax import training
 from umpjax.learning import hparams, stages
+from umpjax.policies import policy_names
 
 # (field, bad value, what the message must say). Each case is one line naming the field.
 BAD_TRAINING_FIELDS = [
@@ -173,6 +177,32 @@ def test_every_stage_has_a_validated_block_and_registers_in_pipeline_order():
     for name, spec in stages.REGISTRY.items():
         assert spec.name == spec.params.name == name
         assert spec.starts_from is None or spec.starts_from in stages.REGISTRY
+
+
+def test_stage_keys_and_order_do_not_depend_on_the_order_of_registration():
+    """Registering the stages in reverse (as reordered imports would) changes neither their
+    pipeline order nor any stage's PRNG key."""
+    saved = dict(stages.REGISTRY)
+    learned = (dict(policy_names.LEARNED), dict(policy_names.STAGE_LABELS))
+    keys = {name: training.stage_key(3, name) for name in saved}
+    for index, name in enumerate(("il", "rl", "apg")):  # the keys trained numbers were made with
+        np.testing.assert_array_equal(keys[name], jax.random.fold_in(jax.random.PRNGKey(3), index))
+    try:
+        stages.REGISTRY.clear()
+        policy_names.LEARNED.clear()
+        for spec in reversed(saved.values()):
+            stages.register(spec)
+        assert tuple(stages.REGISTRY) == tuple(saved)
+        for name, key in keys.items():
+            np.testing.assert_array_equal(training.stage_key(3, name), key)
+        with pytest.raises(ValueError, match="key_index=1 is stage 'rl'"):
+            stages.register(saved["rl"]._replace(name="other"))
+    finally:
+        stages.REGISTRY.clear()
+        stages.REGISTRY.update(saved)
+        policy_names.LEARNED.clear()
+        policy_names.LEARNED.update(learned[0])
+        policy_names.STAGE_LABELS.update(learned[1])
 
 
 def test_differences_name_the_changed_fields_of_trained_stages_only():

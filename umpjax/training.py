@@ -40,9 +40,9 @@ def world_from_config(config) -> WorldParams:
 
 
 def stage_key(seed: int, stage: str) -> jax.Array:
-    """The PRNG key a stage starts from: the seed folded with the stage's index in
-    `stages.REGISTRY` (pipeline order), so every stage draws its own numbers."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), list(stages.REGISTRY).index(stage))
+    """The PRNG key a stage starts from: the seed folded with the stage's fixed
+    `StageSpec.key`, so every stage draws its own numbers, whatever the import order."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), stages.REGISTRY[stage].key)
 
 
 def _print(*args, **kwargs) -> None:

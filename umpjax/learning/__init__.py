@@ -4,11 +4,6 @@ environment API (`env`).
 
 Layers: docs/design.md §2."""
 
-# The built-in stages register on import, in pipeline order: the order of
-# `stages.REGISTRY`, whose index is folded into each stage's PRNG key.
-# isort: off
-from umpjax.learning import imitation  # noqa: F401
-from umpjax.learning import td3  # noqa: F401
-from umpjax.learning import apg  # noqa: F401
-
-# isort: on
+# The built-in stages register on import; their order in `stages.REGISTRY` and their PRNG
+# keys are fixed by their specs' `key_index`, not by the order of these imports.
+from umpjax.learning import apg, imitation, td3  # noqa: F401

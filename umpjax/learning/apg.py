@@ -131,7 +131,8 @@ def window_cost(
         collide = jax.vmap(lambda x: collision_cost(x, apg.safe_distance))(state.positions)
         t = state.t.astype(jnp.float32)
         cost = jnp.mean(
-            (apg.coverage_gamma or world.gamma) ** t * cover + apg.collision_gamma**t * apg.collision_weight * collide
+            (apg.coverage_gamma or world.gamma) ** t * cover
+            + apg.collision_gamma**t * apg.collision_weight * collide
         )
         return (state, expert), (cost, jnp.mean(cover), jnp.mean(collide))
 
@@ -246,4 +247,6 @@ def make_apg(params: TrainingParams) -> stages.Learner:
     return stages.Learner(actor, init, stages.chunk(epoch), apg.epochs)
 
 
-STAGE = stages.register(stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)"))
+STAGE = stages.register(
+    stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)", key_index=2)
+)

@@ -441,6 +441,13 @@ def parse_stages(value) -> tuple[str, ...]:
         )
     _require(bool(names), f"stages={value!r}: name at least one of {allowed}")
     _require(len(set(names)) == len(names), f"stages={value!r}: a stage appears twice")
+    for stage in names:
+        upstream = stages.REGISTRY[stage].starts_from
+        _require(
+            upstream is None or upstream in stages.REGISTRY,
+            f"stages={value!r}: stage {stage!r} starts from {upstream!r}, which is not "
+            f"registered; allowed: {allowed}",
+        )
     return names
 
 

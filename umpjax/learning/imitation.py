@@ -214,4 +214,6 @@ def make_imitation(params: TrainingParams) -> stages.Learner:
     return stages.Learner(actor, init, stages.chunk(epoch), il.epochs, update_state)
 
 
-STAGE = stages.register(stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)"))
+STAGE = stages.register(
+    stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)", key_index=0)
+)

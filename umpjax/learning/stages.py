@@ -18,6 +18,7 @@ workdir). Exported policies, params only (`pretrained/`), are not affected.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -37,11 +38,20 @@ class StageSpec(NamedTuple):
     # The stage whose exported policy it fine-tunes (None: it starts from scratch).
     starts_from: str | None
     label: str  # the paper's label of its policy ('GNN (IL)')
+    # Folded into the stage's PRNG key (`training.stage_key`) and its place in the
+    # pipeline order: the built-in stages 0, 1, 2; None: 2^16 + the CRC-32 of the name
+    # mod 2^16, after them. Fixed by the spec, never by the order of registration.
+    key_index: int | None = None
+
+    @property
+    def key(self) -> int:
+        if self.key_index is not None:
+            return self.key_index
+        return 2**16 + zlib.crc32(self.name.encode()) % 2**16
 
 
-# Stage name -> its spec, in pipeline order: the order the stages registered in. A stage's
-# index here is folded into its PRNG key (`training.stage_key`), so a new stage registers
-# after the built-in ones (`umpjax/learning/__init__.py` fixes their order).
+# Stage name -> its spec, in pipeline order (by `StageSpec.key`, whatever the order in
+# which the stage modules were imported).
 REGISTRY: dict[str, StageSpec] = {}
 
 
@@ -49,13 +59,23 @@ def register(spec: StageSpec) -> StageSpec:
     """Adds `spec` to `REGISTRY` and its learned policy `gnn_<name>` to `policy_names`."""
     if spec.name in REGISTRY:
         raise ValueError(f"stage {spec.name!r}: registered already")
-    if spec.starts_from is not None and spec.starts_from not in REGISTRY:
+    taken = {other.key: name for name, other in REGISTRY.items()}
+    if not 0 <= spec.key < 2**32 or spec.key in taken:
         raise ValueError(
-            f"stage {spec.name!r}: starts from {spec.starts_from!r}, which is not registered "
-            f"before it"
+            f"stage {spec.name!r}: key_index={spec.key} is "
+            + (f"stage {taken[spec.key]!r}'s" if spec.key in taken else "not in [0, 2^32)")
+        )
+    earlier = REGISTRY.get(spec.starts_from)
+    if spec.starts_from == spec.name or (earlier is not None and earlier.key > spec.key):
+        raise ValueError(
+            f"stage {spec.name!r}: starts from {spec.starts_from!r}, which must come before "
+            f"it in the pipeline (a smaller key_index)"
         )
     policy_names.register_learned(spec.name, spec.label)
     REGISTRY[spec.name] = spec
+    ordered = sorted(REGISTRY.values(), key=lambda s: s.key)
+    REGISTRY.clear()
+    REGISTRY.update((s.name, s) for s in ordered)
     return spec
 
 

@@ -319,4 +319,4 @@ def make_td3(params: TrainingParams) -> stages.Learner:
     return stages.Learner(actor, init, stages.chunk(epoch), rl.epochs, update)
 
 
-STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)"))
+STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)", key_index=1))
