@@ -438,3 +438,55 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
     assert os.path.exists(os.path.join(workdir, "delay.png"))
     assert len(reporting.load_curves(workdir)) == 4
     assert "delay.png" in " ".join(reporting.redraw_figures(workdir))
+
+
+def test_the_delta_map_pairs_each_learned_policy_with_capt_cell_by_cell(tmp_path, monkeypatch):
+    """`delta_vs_capt.png`: a cell paired with CAPT shows its own paired fields, a cell
+    with per-simulation numbers is paired on the spot (the same numbers as the tables'
+    `paired_fields`), a cell with neither is blank; baselines get no panel."""
+    grid = reporting.Grid(policies=("capt", "hop0", "gnn"), n_agents=(6, 8), densities=(1.0,))
+    worlds = {"discounted_coverage": [0.5, 0.6, 0.7], "collisions": [0, 1, 2]}
+    per_simulation = {m: worlds.get(m, [0.0, 0.0, 0.0]) for m in reporting.per_simulation_metrics()}
+    base = {"density": 1.0, "num_sims": 3, "scenario": "uniform", "comm_interval": 0.0}
+    rows = [
+        {**base, "policy": "capt", "n_agents": 6},
+        {**base, "policy": "hop0", "n_agents": 6},
+        {
+            **base,
+            "policy": "gnn",
+            "n_agents": 6,
+            "paired_reference": "capt",
+            "discounted_coverage_paired_diff": 0.05,
+            "discounted_coverage_paired_ci95": [0.01, 0.09],
+        },
+        {**base, "policy": "capt", "n_agents": 8, "per_simulation": per_simulation},
+        {**base, "policy": "hop0", "n_agents": 8},
+        {
+            **base,
+            "policy": "gnn",
+            "n_agents": 8,
+            "per_simulation": {**per_simulation, "discounted_coverage": [0.6, 0.6, 0.9]},
+        },
+    ]
+    drawn = {}
+    monkeypatch.setattr(plots, "plot_paired_heatmap", lambda deltas, *a: drawn.update(deltas))
+    reporting.paired_heatmap(rows, grid, str(tmp_path))
+    assert list(drawn) == ["gnn"]
+    mean, interval = drawn["gnn"]
+    expected = reporting.paired_fields(rows[5], rows[3], 0)
+    np.testing.assert_allclose(mean, [[0.05, expected["discounted_coverage_paired_diff"]]])
+    np.testing.assert_allclose(mean[0, 1], 0.1)
+    np.testing.assert_allclose(interval[:, 0, 0], [0.01, 0.09])
+    np.testing.assert_allclose(interval[:, 0, 1], expected["discounted_coverage_paired_ci95"])
+    monkeypatch.undo()
+    nan = np.full((1, 2), np.nan)
+    path = plots.plot_paired_heatmap(
+        {"gnn": (mean, interval), "blank": (nan, np.stack([nan, nan]))},
+        [6, 8],
+        [1.0],
+        str(tmp_path / "delta.png"),
+        "capt",
+    )
+    assert os.path.getsize(path) > 0
+    with pytest.raises(ValueError, match="panel 'gnn' has shapes"):
+        plots.plot_paired_heatmap({"gnn": (mean.T, interval)}, [6, 8], [1.0], path, "capt")

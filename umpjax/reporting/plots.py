@@ -241,6 +241,65 @@ def plot_heatmap(
     return save_figure(fig, path)
 
 
+def plot_paired_heatmap(
+    deltas: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    ns: Sequence[int],
+    densities: Sequence[float],
+    path: str,
+    reference: str,
+    label: str = "discounted coverage",
+) -> str:
+    """A paired difference over team size N (columns) and density ρ (rows): one panel per
+    policy, each cell its mean difference to `reference` on the same worlds and its 95 %
+    bootstrap interval, on a diverging scale centred at zero; a cell whose interval lies
+    wholly on one side of zero is labelled in bold.
+
+    deltas: {policy name: (mean (len(densities), len(ns)), interval (2, len(densities),
+    len(ns)))}; NaN cells are left blank.
+    """
+    shape = (len(densities), len(ns))
+    for name, (mean, interval) in deltas.items():
+        if np.shape(mean) != shape or np.shape(interval) != (2, *shape):
+            raise ValueError(
+                f"plot_paired_heatmap: panel {name!r} has shapes {np.shape(mean)} and "
+                f"{np.shape(interval)}, expected {shape} and {(2, *shape)}"
+            )
+    finite = np.concatenate([np.abs(m[np.isfinite(m)]) for m, _ in deltas.values()] + [[1e-3]])
+    bound = float(finite.max())
+    panel_w, panel_h = 1.25 * len(ns) + 1.5, 0.75 * len(densities) + 1.3
+    fig = _figure(panel_w * len(deltas) + 1.2, panel_h + 0.9, layout="constrained")
+    axes = fig.subplots(1, len(deltas), squeeze=False)[0]
+    image = None
+    for ax, (name, (mean, interval)) in zip(axes, deltas.items()):
+        image = ax.imshow(mean, origin="lower", cmap="RdBu", vmin=-bound, vmax=bound, aspect="auto")
+        ax.set_xticks(range(len(ns)), [str(n) for n in ns])
+        ax.set_yticks(range(len(densities)), [f"{d:g}" for d in densities])
+        ax.set_xlabel("robots N")
+        ax.set_ylabel("density ρ (robots/m²)")
+        ax.set_title(f"{policy_label(name)} − {policy_label(reference)}")
+        for (r, c), value in np.ndenumerate(mean):
+            if not np.isfinite(value):
+                continue
+            low, high = interval[0][r, c], interval[1][r, c]
+            ax.text(
+                c,
+                r,
+                f"{value:+.3f}\n[{low:+.3f}, {high:+.3f}]",
+                ha="center",
+                va="center",
+                fontsize=7,
+                fontweight="bold" if low > 0 or high < 0 else "normal",
+                color="white" if abs(value) > 0.6 * bound else "black",
+            )
+    fig.colorbar(image, ax=list(axes), label=f"Δ {label}", shrink=0.9)
+    fig.suptitle(
+        f"{label}: mean paired difference to {policy_label(reference)} on the same worlds "
+        f"[95 % bootstrap interval]; bold: the interval excludes 0",
+        fontsize=9,
+    )
+    return save_figure(fig, path)
+
+
 def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None = None) -> str:
     """Discounted coverage and collisions against the communication interval Δ.
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -22,6 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from umpjax.policies import policy_names
 from umpjax.reporting import plots, stats
 from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
@@ -480,6 +482,8 @@ def write_figures(
                 title="discounted coverage",
             )
         )
+    if grid.is_grid and PAIRED_HEATMAP_REFERENCE in grid.policies:
+        written.append(paired_heatmap(rows, grid, workdir))
     if len(grid.comm_intervals) > 1:
         written.append(
             plots.plot_delay(
@@ -495,6 +499,42 @@ def write_figures(
             )
         )
     return written
+
+
+# The grid's Δ map pairs every learned policy with this baseline (the README's claim).
+PAIRED_HEATMAP_REFERENCE = "capt"
+
+
+def paired_heatmap(rows: Sequence[dict], grid: Grid, workdir: str, seed: int = 0) -> str:
+    """`delta_vs_capt.png`: each learned policy's discounted coverage minus CAPT's on the
+    same worlds, per (N, ρ) cell, with its interval: the row's own paired fields when it
+    was paired with CAPT, else `paired_fields` with bootstrap seed `seed`."""
+    reference = PAIRED_HEATMAP_REFERENCE
+    metric = "discounted_coverage"
+    deltas = {}
+    for name in grid.policies:
+        if name == reference or policy_names.is_baseline(name):
+            continue
+        mean = np.full((len(grid.densities), len(grid.n_agents)), np.nan)
+        interval = np.full((2, *mean.shape), np.nan)
+        for (r, d), (c, n) in itertools.product(
+            enumerate(grid.densities), enumerate(grid.n_agents)
+        ):
+            row, ref = _lookup(rows, grid.key(name, n, d)), _lookup(rows, grid.key(reference, n, d))
+            if row.get("paired_reference") != reference:
+                if "per_simulation" not in row or "per_simulation" not in ref:
+                    continue
+                row = {**row, **paired_fields(row, ref, seed)}
+            mean[r, c] = row[f"{metric}_paired_diff"]
+            interval[:, r, c] = row[f"{metric}_paired_ci95"]
+        deltas[name] = (mean, interval)
+    return plots.plot_paired_heatmap(
+        deltas,
+        grid.n_agents,
+        grid.densities,
+        os.path.join(workdir, f"delta_vs_{reference}.png"),
+        reference,
+    )
 
 
 def _mean_ci(row: dict, metric: str, digits: int) -> str:
