@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import umpjax.learning  # noqa: F401  (registers the stages: the paper's labels of gnn_<stage>)
 from umpjax.reporting import plots
 from umpjax.storage import pretrained
 
@@ -68,9 +69,13 @@ def test_training_curves_have_a_title_and_no_constant_panel(tmp_path):
     fig = plots.training_curves_figure(str(tmp_path / "logs" / "apg.csv"))
     assert fig._suptitle.get_text() == "GNN (APG) training, N = 50, ρ = 1"
     shown = [ax.get_title() for ax in fig.axes if ax.get_visible()]
-    assert shown == ["collisions", "coverage"]
+    # the paper's names with their units, not the log's column names
+    assert shown == [plots.CURVE_TITLES["collisions"], plots.CURVE_TITLES["coverage"]]
+    assert shown[0] == "collisions per simulation (pair-steps < 2R)"
     assert fig.axes[0].get_yscale() == "symlog"
-    assert any("skipped = 0 throughout" in t.get_text() for t in fig.texts)
+    assert any(
+        "windows skipped (non-finite gradients) = 0 throughout" in t.get_text() for t in fig.texts
+    )
     shipped = os.path.join(pretrained.path("cpu"), "logs", "il.csv")
     assert plots.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
 
@@ -93,8 +98,8 @@ def test_a_large_teams_gif_has_fewer_frames_no_edges_and_says_so(tmp_path, monke
     texts = []
     original = plots._gif_legend
 
-    def legend(fig, edges):
-        original(fig, edges)
+    def legend(fig, edges, radius, coverage_radius):
+        original(fig, edges, radius, coverage_radius)
         texts.append((fig, edges))
 
     monkeypatch.setattr(plots, "_gif_legend", legend)
@@ -109,4 +114,12 @@ def test_a_large_teams_gif_has_fewer_frames_no_edges_and_says_so(tmp_path, monke
     notes = " ".join(t.get_text() for t in fig.texts)
     assert "one frame every 21 steps (N = 100)" in notes and "edges not drawn above N = 50" in notes
     labels = [t.get_text() for t in fig.legends[0].texts]
-    assert labels == ["robot", "colliding (< 2R)", "goal", "covered goal"]
+    assert labels == [
+        "robot (R = 0.05 m)",
+        "colliding (< 2R)",
+        "goal",
+        "covered goal (a robot within 0.2 m)",
+    ]
+    ax = fig.axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x (m)", "y (m)")
+    assert any(t.get_text() == "1 m" for t in ax.texts)  # the scale bar

@@ -19,6 +19,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
@@ -111,9 +112,16 @@ def _grid_shape(count: int) -> tuple[int, int]:
     return math.ceil(count / cols), cols
 
 
+# What the bands of every c(t) figure are, under the figure.
+BANDS = (
+    "line: mean over the simulations; dark band: its 95 % bootstrap interval; "
+    "light band: ±1 standard deviation of the simulations"
+)
+
+
 def _draw_curves(ax, curves: Mapping[str, Curve], dt: float, colors: Sequence[str]):
     """Each curve: the mean, a faint ±std band (the spread of the simulations) and a
-    darker band, the 95 % interval of the mean."""
+    darker band, the 95 % interval of the mean (`BANDS`)."""
     for color, (name, (mean, std, ci95)) in zip(colors, curves.items()):
         mean, std, ci95 = (np.asarray(a, float) for a in (mean, std, ci95))
         time = dt * np.arange(mean.shape[-1])
@@ -147,6 +155,7 @@ def plot_coverage(
     ax.legend(loc="lower right")
     if title:
         ax.set_title(title)
+    fig.text(0.5, 0.0, BANDS, ha="center", va="top", fontsize=7)
     return save_figure(fig, path)
 
 
@@ -165,7 +174,7 @@ def plot_coverage_by(
     fig = _figure(4.2 * cols, 3.3 * rows)
     axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
     for ax, (name, curves) in zip(axes.flat, panels.items()):
-        _draw_curves(ax, curves, dt, _COLORS * 10)
+        _draw_curves(ax, curves, dt, _sequential(len(curves), legend_title))
         ax.set_title(policy_label(name))
         ax.legend(loc="lower right", fontsize="small", title=legend_title, title_fontsize="small")
     for ax in list(axes.flat)[len(panels) :]:
@@ -173,7 +182,15 @@ def plot_coverage_by(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    fig.text(0.5, 0.0, BANDS, ha="center", va="top", fontsize=7)
     return save_figure(fig, path)
+
+
+def _sequential(count: int, axis: str | None) -> list:
+    """`count` colours of one sequential family, light to dark in the order of the axis:
+    blues for team sizes, purples for densities (never a policy's colour)."""
+    cmap = matplotlib.colormaps["Purples" if axis and "density" in axis else "Blues"]
+    return [cmap(0.35 + 0.65 * i / max(count - 1, 1)) for i in range(count)]
 
 
 def plot_heatmap(
@@ -406,6 +423,30 @@ def training_title(csv_path) -> str | None:
     return f"{policy_label(name)} training, N = {n_agents}, ρ = {world.get('density', 1.0):g}"
 
 
+# The training logs' columns under the paper's names, with their units.
+CURVE_TITLES = {
+    "loss": "imitation loss (mean squared action error, m²/s²)",
+    "expert_prob": "expert's share of the rollout actions (β)",
+    "discounted_coverage": "discounted coverage (eq. 10)",
+    "coverage": "final coverage c(T)",
+    "collisions": "collisions per simulation (pair-steps < 2R)",
+    "collisions_per_agent": "collisions per robot (pair-steps < 2R, / N)",
+    "near_collisions": "near collisions per simulation (pair-steps < 4R)",
+    "cost": "APG window cost (coverage + collision terms)",
+    "coverage_cost": "APG coverage term (m)",
+    "collision_cost": "APG collision term (hinge below d_safe)",
+    "grad_norm": "gradient norm before clipping",
+    "skipped": "windows skipped (non-finite gradients)",
+    "critic_loss": "critic loss (TD error², eq. 11)",
+    "actor_loss": "actor loss (−Q)",
+    "bc_loss": "behaviour-cloning term (TD3+BC, m²/s²)",
+    "q": "Q of the replayed actions",
+    "reward": "reward per robot-step (eq. 9)",
+    "actor_lr": "actor learning rate",
+    "critic_lr": "critic learning rate",
+}
+
+
 def training_curves_figure(
     source, window: int = 9, x: str = "epoch", title: str | None = None
 ) -> Figure:
@@ -446,7 +487,7 @@ def training_curves_figure(
         ax.plot(
             steps, rolling_mean(values, window), color=color, lw=1.8, label=f"{window}-{x} mean"
         )
-        ax.set_title(name)
+        ax.set_title(CURVE_TITLES.get(name, name), fontsize=9)
         ax.grid(alpha=0.3)
         if name == "loss" and np.all(values[np.isfinite(values)] > 0):
             ax.set_yscale("log")
@@ -462,7 +503,9 @@ def training_curves_figure(
         fig.suptitle(title)
     fig.tight_layout()
     if constant:
-        note = ", ".join(f"{name} = {value:g}" for name, value in constant.items())
+        note = ", ".join(
+            f"{CURVE_TITLES.get(name, name)} = {value:g}" for name, value in constant.items()
+        )
         fig.text(0.5, 0.0, f"{note} throughout (not drawn)", ha="center", va="top", fontsize=8)
     return fig
 
@@ -503,11 +546,22 @@ def _within(a: np.ndarray, b: np.ndarray, radius: float, same: bool) -> np.ndarr
     return hit
 
 
+def _scale_bar(ax, width: float) -> None:
+    """A 1 m bar (or a tenth of the square, rounded, when 1 m would not fit) at the lower
+    left of `ax`."""
+    length = 1.0 if width >= 2.5 else float(f"{width / 10:.1g}")
+    x0, y0 = 0.04 * width, 0.04 * width
+    ax.plot([x0, x0 + length], [y0, y0], color="black", lw=2, solid_capstyle="butt")
+    ax.text(
+        x0 + length / 2, y0 + 0.015 * width, f"{length:g} m", ha="center", va="bottom", fontsize=7
+    )
+
+
 _ROBOT, _COLLIDING = [0.12, 0.47, 0.71, 1.0], [0.84, 0.15, 0.16, 1.0]
 _GOAL, _COVERED = [0.6, 0.6, 0.6, 1.0], [0.17, 0.63, 0.17, 1.0]
 
 
-def _gif_legend(fig, edges: bool) -> None:
+def _gif_legend(fig, edges: bool, radius: float, coverage_radius: float) -> None:
     def disk(color):
         return Line2D([], [], ls="", marker="o", ms=5, mfc=color, mec="none")
 
@@ -515,7 +569,12 @@ def _gif_legend(fig, edges: bool) -> None:
         return Line2D([], [], ls="", marker="x", ms=5, mew=1.2, color=color)
 
     handles = [disk(_ROBOT), disk(_COLLIDING), cross(_GOAL), cross(_COVERED)]
-    labels = ["robot", "colliding (< 2R)", "goal", "covered goal"]
+    labels = [
+        f"robot (R = {radius:g} m)",
+        "colliding (< 2R)",
+        "goal",
+        f"covered goal (a robot within {coverage_radius:g} m)",
+    ]
     if edges:
         handles.append(Line2D([], [], color="0.5", lw=0.8))
         labels.append("k-NN edges")
@@ -524,8 +583,8 @@ def _gif_legend(fig, edges: bool) -> None:
         labels,
         loc="lower center",
         bbox_to_anchor=(0.5, 0.02),
-        ncol=len(handles),
-        fontsize=7,
+        ncol=3,
+        fontsize=8,
         frameon=False,
     )
 
@@ -540,14 +599,15 @@ def animate_rollout(
     path: str,
     fps: int = 10,
     stride: int = 4,
-    dpi: int = 80,
+    dpi: int = 120,
     dt: float = 0.1,
     title: str | None = None,
 ) -> str:
     """A GIF of one simulation: robots as disks of radius R (at least a few pixels wide;
     red while closer than 2R to another), goals as crosses (green while covered), the kNN
-    communication edges of each frame as faint lines (up to `EDGES_MAX_N` robots), the
-    time in the title and a legend below.
+    communication edges of each frame as faint lines (up to `EDGES_MAX_N` robots), axes in
+    metres with a 1 m scale bar, the time in the title and a legend below that states R
+    and the coverage radius.
 
     positions: (T+1, N, 2); goals: (N, 2). Every `stride`-th state is drawn (plus the
     last), so a 200-step rollout is about 50 frames; a larger team gets a larger stride,
@@ -564,15 +624,17 @@ def animate_rollout(
         frames.append(positions.shape[0] - 1)
     draw_edges = n <= EDGES_MAX_N
 
-    fig = _figure(5, 5.3)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.09, top=0.93)
+    fig = _figure(5.2, 5.9)
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.17, top=0.93)
     ax = fig.add_subplot()
     ax.set_xlim(0, width)
     ax.set_ylim(0, width)
     ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    _gif_legend(fig, draw_edges)
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    _scale_bar(ax, width)
+    _gif_legend(fig, draw_edges, radius, coverage_radius)
     left_out = [f"one frame every {stride} steps (N = {n})"] if stride > requested else []
     if not draw_edges:
         left_out.append(f"edges not drawn above N = {EDGES_MAX_N}")
@@ -580,7 +642,7 @@ def animate_rollout(
         fig.text(0.5, 0.005, "; ".join(left_out), ha="center", va="bottom", fontsize=6)
     # A robot of radius R is only a pixel or two wide in a 10 m square: draw it at least
     # _MIN_ROBOT_PIXELS across, so that it stays visible (collisions still use 2R).
-    pixels_per_metre = 0.96 * 5 * dpi / width
+    pixels_per_metre = 0.86 * 5.2 * dpi / width
     diameter = max(2 * radius, _MIN_ROBOT_PIXELS / pixels_per_metre)
     edges = LineCollection(np.zeros((0, 2, 2)), colors="0.5", linewidths=0.4, alpha=0.35)
     ax.add_collection(edges)

@@ -455,6 +455,7 @@ def write_figures(
                 dt,
                 os.path.join(workdir, "coverage_by_n.png"),
                 title=f"coverage by team size, ρ={d0:g}",
+                legend_title="team size",
             )
         )
     if len(grid.densities) > 1:
@@ -467,6 +468,7 @@ def write_figures(
                 dt,
                 os.path.join(workdir, "coverage_by_density.png"),
                 title=f"coverage by density, N={n0}",
+                legend_title="density",
             )
         )
     if grid.is_grid:
