@@ -36,7 +36,7 @@ from tiny_configs import tiny_config  # noqa: E402
 from umpjax import cli
 from umpjax.evaluation import evaluation  # noqa: E402
 from umpjax.evaluation.params import EvalParams
-from umpjax.runtime import devices
+from umpjax.runtime import meeting
 from umpjax.storage import checkpoints
 from umpjax.training import train_and_evaluate  # noqa: E402
 
@@ -95,7 +95,7 @@ def seeds(out: str):
 
 def distributed(out: str, cross: str):
     env = os.environ
-    devices.initialize(
+    meeting.initialize(
         env["JAX_COORDINATOR_ADDRESS"],
         int(env["JAX_NUM_PROCESSES"]),
         int(env["JAX_PROCESS_ID"]),

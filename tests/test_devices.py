@@ -3,13 +3,16 @@ evaluation gives the same results.json numbers, bit for bit; a tiny IL and TD3 t
 matches epoch by epoch within float tolerance (the update's gradient is reduced over four
 shards of the batch: another order of float sums); checkpoints cross device counts."""
 
+import contextlib
 import csv
 import json
 import os
 import pathlib
+import secrets
 import socket
 import subprocess
 import sys
+import threading
 import time
 from typing import NamedTuple
 
@@ -93,6 +96,49 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# What a stranger to a two-process run sends process 0, each on a connection of its own:
+# garbage, main's old hello as process 1 (main answered it ok, and process 1 was turned
+# away), and well-formed hellos without the run's key as process 1, of 2 and of 3.
+STRANGERS = (
+    b"GET / HTTP/1.1\r\nHost: x\r\n\r\n",
+    b"umpjax-distributed 2 1\n",
+    f"hello 2 1 {'0' * 32} {'1' * 64}\n".encode(),
+    f"hello 3 1 {'0' * 32} {'2' * 64}\n".encode(),
+)
+
+
+def play_the_stranger(port: int, timeout: float = 600) -> tuple[list[bytes], threading.Thread]:
+    """Connects to process 0 at `port` once it listens, and sends each of `STRANGERS`
+    (what each was answered), then holds one more connection open saying nothing (on a
+    thread, until process 0 closes it): a third process that is not the run's."""
+    deadline, answers = time.monotonic() + timeout, []
+    for line in STRANGERS:
+        while True:
+            try:
+                connection = socket.create_connection(("localhost", port), timeout=10)
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "process 0 never listened"
+                time.sleep(0.2)
+        with connection:
+            connection.sendall(line)
+            answer = b""
+            with contextlib.suppress(OSError):  # closed (reset), or silent: 10 s
+                while chunk := connection.recv(4096):
+                    answer += chunk
+            answers.append(answer)
+    silent = socket.create_connection(("localhost", port), timeout=60)
+
+    def wait():
+        with silent, contextlib.suppress(OSError):
+            while silent.recv(4096):
+                pass
+
+    thread = threading.Thread(target=wait, daemon=True)
+    thread.start()
+    return answers, thread
+
+
 class Runs(NamedTuple):
     one: pathlib.Path  # OUT of a run on one device
     four: pathlib.Path  # on four devices, and OUT/cross: one's checkpoint evaluated there
@@ -100,6 +146,8 @@ class Runs(NamedTuple):
     seeds: pathlib.Path  # OUT of `scale_run.py seeds`
     seeds_stderr: str
     seeds_stdout: str
+    process_0_stderr: str  # of the two processes' process 0
+    stranger: list[bytes]  # what each of `STRANGERS` was answered
 
 
 def scale_runs(tmp_path_factory) -> Runs:
@@ -113,21 +161,27 @@ def scale_runs(tmp_path_factory) -> Runs:
         runs.finish(runs.start(1, out["one"]))
         # the four-device run evaluates, besides its own, the checkpoint of one device
         others = [runs.start(4, out["four"], out["one"])]
-        coordinator = f"localhost:{free_port()}"
+        # Two processes of one run, and a stranger who tries to join while process 0
+        # waits for process 1.
+        port, token = free_port(), secrets.token_hex()
         for i in range(2):
+            if i == 1:
+                stranger, silent = play_the_stranger(port)
             others.append(
                 runs.start(
                     2,
                     "distributed",
                     out["two_processes"],
                     out["one"],
-                    JAX_COORDINATOR_ADDRESS=coordinator,
+                    JAX_COORDINATOR_ADDRESS=f"localhost:{port}",
                     JAX_NUM_PROCESSES="2",
                     JAX_PROCESS_ID=str(i),
+                    UMPJAX_RUN_TOKEN=token,
                 )
             )
-        (seeds_stdout, seeds_stderr), *_ = runs.finish(seeds, *others)
-    return Runs(*out.values(), seeds_stderr, seeds_stdout)
+        (seeds_stdout, seeds_stderr), _, (_, process_0_stderr), _ = runs.finish(seeds, *others)
+        silent.join(timeout=60)
+    return Runs(*out.values(), seeds_stderr, seeds_stdout, process_0_stderr, stranger)
 
 
 @pytest.fixture(scope="module")
@@ -311,6 +365,19 @@ def test_two_processes_of_two_devices_give_the_single_process_numbers(runs):
     assert_same_il_checkpoint(one, two)
 
 
+@pytest.mark.slow
+@uses_runs
+def test_a_stranger_neither_joins_nor_stops_the_run(runs):
+    """The two processes' numbers are one process's (the test above) although a stranger
+    tried to join them: each of its connections was dropped with one warning line."""
+    assert all(b"ok" not in answer for answer in runs.stranger), runs.stranger
+    dropped = [line for line in runs.process_0_stderr.splitlines() if "dropped a" in line]
+    assert len(dropped) == len(STRANGERS) + 1, dropped  # and the silent one
+    for line in dropped:
+        assert line.startswith("warning: coordinator_address=localhost:"), line
+        assert line.endswith("; the meeting goes on"), line
+
+
 def test_a_coordinator_that_never_answers_is_one_line(tmp_path):
     result = subprocess.run(
         [
@@ -323,7 +390,9 @@ def test_a_coordinator_that_never_answers_is_one_line(tmp_path):
             "--process_id=1",
             "--distributed_timeout=2",
         ],
-        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=os.path.dirname(HERE)),
+        env=dict(
+            os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=os.path.dirname(HERE), UMPJAX_RUN_TOKEN="t"
+        ),
         capture_output=True,
         text=True,
         timeout=120,

@@ -273,7 +273,8 @@ def test_lock_owner_names_a_running_owner_only(tmp_path):
 def test_no_module_uses_the_private_functions_of_another():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     private = re.compile(
-        r"\b(workdirs|checkpoints|trained|devices|reporting|plans|cells|results|evaluation)\._[a-z]\w*"
+        r"\b(workdirs|checkpoints|trained|devices|meeting|secret|lifelines|reporting|plans|cells"
+        r"|results|evaluation)\._[a-z]\w*"
     )
     found = []
     for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
@@ -474,17 +475,20 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+KEY = b"k" * 32  # the key of the meetings of these tests
+
+
 def _meet(processes: list[tuple[int, int]], timeout_s: float = 3) -> list:
-    """What `devices.rendezvous` returns or raises on each (num_processes, process_id),
-    run side by side on one port (threads)."""
-    from umpjax.runtime import devices
+    """What `meeting.rendezvous` returns or raises on each (num_processes, process_id),
+    run side by side on one port (threads), with the run's key."""
+    from umpjax.runtime import meeting
 
     port, results = _free_port(), {}
 
     def one(index, num_processes, process_id):
         try:
-            results[index] = devices.rendezvous(
-                "localhost", port, num_processes, process_id, timeout_s
+            results[index] = meeting.rendezvous(
+                "localhost", port, num_processes, process_id, timeout_s, KEY
             )
         except ValueError as error:
             results[index] = error
@@ -507,8 +511,8 @@ def test_processes_that_all_meet_go_on_connected():
 
 def test_process_0_alone_is_one_line_within_the_timeout():
     (error,) = _meet([(2, 0)], timeout_s=1)
-    assert "0 of the 1 other processes joined process 0 within 1 s (missing process_id 1)" in str(
-        error
+    assert "0 of the 1 other processes joined process 0 within 1 s (1 missing: process_id 1)" in (
+        str(error)
     )
 
 
@@ -519,8 +523,10 @@ def test_a_mismatched_num_processes_stops_every_process_in_one_line():
         assert "\n" not in str(error)
 
 
-def test_a_foreign_listener_and_a_port_in_use_are_one_line():
-    from umpjax.runtime import devices
+def test_a_foreign_listener_and_a_port_in_use_are_one_line(monkeypatch):
+    from umpjax.runtime import meeting
+
+    monkeypatch.setenv("UMPJAX_RUN_TOKEN", "a secret")
 
     with socket.socket() as foreign:
         foreign.bind(("127.0.0.1", 0))
@@ -535,16 +541,16 @@ def test_a_foreign_listener_and_a_port_in_use_are_one_line():
         server = threading.Thread(target=answer)
         server.start()
         with pytest.raises(ValueError, match="is not process 0 of this run"):
-            devices.rendezvous("localhost", port, 2, 1, 3)
+            meeting.rendezvous("localhost", port, 2, 1, 3, KEY)
         server.join()
-        with pytest.raises(ValueError, match=f"cannot serve on port {port} .*pick a free port"):
-            devices.initialize(f"localhost:{port}", 2, 0, 5)
+        with pytest.raises(ValueError, match=f"cannot serve on localhost port {port} .*pick a"):
+            meeting.initialize(f"localhost:{port}", 2, 0, 5)
 
 
 def _lifeline(start_timeout_s=None):
-    """Process 0's `devices.Lifelines` to a process 1 (the other end of a socket pair,
+    """Process 0's `lifelines.Lifelines` to a process 1 (the other end of a socket pair,
     returned), with what it stops with recorded instead of exiting."""
-    from umpjax.runtime import devices
+    from umpjax.runtime import lifelines
 
     ours, theirs = socket.socketpair()
     stops, stopped = [], threading.Event()
@@ -553,10 +559,10 @@ def _lifeline(start_timeout_s=None):
         stops.append(line)
         stopped.set()
 
-    lifelines = devices.Lifelines("coordinator_address=h:1", 2, 0, {1: ours}, on_stop=on_stop)
-    lifelines.start(start_timeout_s)
+    watched = lifelines.Lifelines("coordinator_address=h:1", 2, 0, {1: ours}, on_stop=on_stop)
+    watched.start(start_timeout_s)
     if start_timeout_s is None:
-        lifelines.started()
+        watched.started()
     return theirs, stops, stopped
 
 
@@ -598,7 +604,7 @@ def test_a_jax_distributed_start_that_never_ends_is_one_line():
 def test_train_py_stops_in_one_line_when_its_peer_dies_after_the_meeting(tmp_path):
     """Process 1 meets process 0 (train.py), then dies before jax.distributed connects:
     jaxlib would abort process 0 at its timeout with a C++ stack."""
-    from umpjax.runtime import devices
+    from umpjax.runtime import meeting, secret
 
     port = _free_port()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -614,12 +620,13 @@ def test_train_py_stops_in_one_line_when_its_peer_dies_after_the_meeting(tmp_pat
             "--distributed_timeout=30",
             "--compile_cache=off",
         ],
-        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root),
+        env=dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root, UMPJAX_RUN_TOKEN="t"),
         stderr=subprocess.PIPE,
         text=True,
     )
+    key = secret.run_key("t", "", "localhost", "localhost")  # process 0's, from its token
     try:
-        (connection,) = devices.rendezvous("localhost", port, 2, 1, 60).values()
+        (connection,) = meeting.rendezvous("localhost", port, 2, 1, 60, key).values()
         connection.close()  # dies without a word
         _, stderr = process.communicate(timeout=120)
     finally:

@@ -208,6 +208,19 @@ def define_distributed_flags() -> None:
     flags.DEFINE_integer(
         "distributed_timeout", 300, "seconds to wait for every process to join the coordinator"
     )
+    flags.DEFINE_string(
+        "coordinator_bind_address",
+        None,
+        "the host process 0 listens on (default: $JAX_COORDINATOR_BIND_ADDRESS, or the "
+        "coordinator_address's host; 0.0.0.0 or :: for every interface)",
+    )
+    flags.DEFINE_string(
+        "run_token_file",
+        None,
+        "a file holding the run's shared secret, the same for every process (default: "
+        "$UMPJAX_RUN_TOKEN_FILE, or the secret $UMPJAX_RUN_TOKEN; a run within one host's "
+        "loopback may omit both)",
+    )
 
 
 def _flag_or_env(name: str, env: str, default: int) -> int:
@@ -221,15 +234,19 @@ def _flag_or_env(name: str, env: str, default: int) -> int:
 
 
 def initialize_distributed() -> None:
-    """Joins a multi-process run (`umpjax.runtime.devices.initialize`) when the flags of
+    """Joins a multi-process run (`umpjax.runtime.meeting.initialize`) when the flags of
     `define_distributed_flags` or the environment name a coordinator; call it first."""
-    from umpjax.runtime import devices
+    from umpjax.runtime import meeting, secret
 
-    devices.initialize(
+    token_file = flags.FLAGS.run_token_file or os.environ.get("UMPJAX_RUN_TOKEN_FILE")
+    meeting.initialize(
         flags.FLAGS.coordinator_address or os.environ.get("JAX_COORDINATOR_ADDRESS", ""),
         _flag_or_env("num_processes", "JAX_NUM_PROCESSES", 1),
         _flag_or_env("process_id", "JAX_PROCESS_ID", 0),
         flags.FLAGS.distributed_timeout,
+        bind_address=flags.FLAGS.coordinator_bind_address
+        or os.environ.get("JAX_COORDINATOR_BIND_ADDRESS", ""),
+        token=secret.read_token_file(token_file) if token_file else None,
     )
 
 
@@ -255,7 +272,7 @@ def run(main) -> None:
     --compile_cache defined here); SIGINT and SIGTERM stop it between two writes with one
     line and exit status 128 + the signal (130 for Ctrl-C), as a shell reports a process
     the signal killed."""
-    from umpjax.runtime import devices
+    from umpjax.runtime import lifelines
 
     _define_compile_cache_flag()
 
@@ -266,12 +283,12 @@ def run(main) -> None:
             main(argv)
         except workdirs.Interrupted as interrupt:
             print(interrupt, file=sys.stderr, flush=True)
-            devices.stopping(str(interrupt), 128 + interrupt.signum)  # the others stop too
+            lifelines.stopping(str(interrupt), 128 + interrupt.signum)  # the others stop too
             sys.exit(128 + interrupt.signum)
         except ERRORS as error:
             line = f"error: {_last_line(error)}"
             print(line, file=sys.stderr, flush=True)
-            devices.stopping(line, 1)
+            lifelines.stopping(line, 1)
             sys.exit(1)
 
     app.run(checked, flags_parser=parse_flags)
