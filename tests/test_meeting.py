@@ -2,14 +2,16 @@
 listens on the coordinator's host alone, a connection without the run's key (garbage,
 another key, main's old hello) is dropped with one warning line and the meeting goes on,
 so is a process of the run with another num_processes or a taken id; a listener without
-the key cannot pose as process 0; an address or a count that is wrong is one short line
-(tests/test_devices.py runs two real processes beside a stranger). Threads and sockets,
-no jax program."""
+the key cannot pose as process 0; an address or a count that is wrong is one short line;
+a process stopped at once by its lifelines leaves no stale lock (tests/test_devices.py
+runs two real processes beside a stranger). Threads and sockets, no jax program."""
 
 import os
 import re
 import socket
 import stat
+import subprocess
+import sys
 import threading
 import time
 
@@ -18,6 +20,7 @@ import pytest
 from umpjax.runtime import lifelines, meeting, secret
 
 KEY = b"k" * 32
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _port() -> int:
@@ -259,3 +262,41 @@ def test_the_key_of_a_run_within_one_host_is_the_users_alone(monkeypatch, tmp_pa
     (tmp_path / "token").write_text("  \n")
     with pytest.raises(ValueError, match=r"^run_token_file='.*token': is empty"):
         secret.read_token_file(str(tmp_path / "token"))
+
+
+STOPPED_IN_A_LOCK = """
+import socket, sys, time
+from umpjax.runtime import lifelines
+from umpjax.storage import workdirs
+ours, theirs = socket.socketpair()
+watched = lifelines.Lifelines("coordinator_address=h:1", 2, 0, {1: ours})
+watched.start()
+watched.started()
+with workdirs.lock(sys.argv[1]):
+    theirs.close()  # process 1 dies
+    time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("written", [False, True])
+def test_a_process_stopped_by_a_dead_peer_leaves_no_stale_lock(tmp_path, written):
+    workdir = tmp_path / "new" / "run"
+    script = STOPPED_IN_A_LOCK
+    if written:  # a run that wrote something keeps it, to resume
+        script = script.replace(
+            "    theirs.close()", "    open(sys.argv[1] + '/a', 'w')\n    theirs.close()"
+        )
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(workdir)],
+        env=dict(os.environ, PYTHONPATH=ROOT),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 1 and result.stderr.startswith(
+        "error: coordinator_address=h:1: process 1 of 2 stopped"
+    ), result.stderr
+    if written:
+        assert sorted(os.listdir(workdir)) == ["a"]
+    else:
+        assert os.listdir(tmp_path) == [], "the start left its new workdir"

@@ -3,7 +3,9 @@
 (killed, crashed, or failed with its own one-line error) stops the others with one line
 naming it, instead of jaxlib's abort (a C++ stack) or a hang (docs/design.md §19).
 
-A process stopped so exits at once (`os._exit`: its main thread may be blocked in jaxlib).
+A process stopped so exits at once (`os._exit`: its main thread may be blocked in jaxlib);
+what it registered with `cleanup_on_abort` (a workdir's lock, the workdir a failed start
+created) is undone first.
 """
 
 from __future__ import annotations
@@ -146,7 +148,25 @@ def stopping(reason: str, status: int) -> None:
         _exit(status)
 
 
+_cleanups: list = []  # what `cleanup_on_abort` blocks running now undo at an abort
+
+
+@contextlib.contextmanager
+def cleanup_on_abort(undo):
+    """While the block runs, `undo()` runs first if this process exits at once (`_exit`:
+    stopped by its lifelines, or by `stopping`), where the block's own `finally` never
+    runs; innermost first, its exceptions ignored."""
+    _cleanups.append(undo)
+    try:
+        yield
+    finally:
+        _cleanups.remove(undo)
+
+
 def _exit(status: int) -> None:
+    for undo in reversed(list(_cleanups)):
+        with contextlib.suppress(Exception):
+            undo()
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()

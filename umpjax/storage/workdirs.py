@@ -30,6 +30,8 @@ import sys
 import tempfile
 from collections.abc import Iterator, Sequence
 
+from umpjax.runtime import lifelines
+
 LOCK = ".lock"
 
 
@@ -119,13 +121,41 @@ def _running(pid: int) -> bool:
 def lock(workdir: str, hold: bool = True):
     """Creates `workdir` if needed and holds its lock while the block runs (`hold` False:
     only creates it; the other processes of a multi-process run leave the lock to
-    process 0's)."""
+    process 0's). When the block ends, or this process is stopped at once in it (a
+    multi-process run whose peer died: `lifelines.cleanup_on_abort`), the lock is removed,
+    and so are the folders this call created if nothing was written in them: a failed
+    start leaves no stale lock and no empty workdir."""
     check_writable(workdir)
-    os.makedirs(workdir, exist_ok=True)
-    if not hold:
-        yield
-        return
-    path = os.path.join(workdir, LOCK)
+    created, folder = [], os.path.abspath(workdir)
+    while not os.path.exists(folder):  # the folders makedirs creates, deepest first
+        created.append(folder)
+        folder = os.path.dirname(folder)
+    path = os.path.join(workdir, LOCK) if hold else None
+
+    def release(held: bool = True) -> None:
+        if held and path:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
+        for folder in created:
+            with contextlib.suppress(OSError):  # not empty: the run wrote there
+                os.rmdir(folder)
+
+    try:
+        os.makedirs(workdir, exist_ok=True)
+        if path:
+            _take(workdir, path)
+    except BaseException:
+        release(held=False)
+        raise
+    try:
+        with lifelines.cleanup_on_abort(release):
+            yield
+    finally:
+        release()
+
+
+def _take(workdir: str, path: str) -> None:
+    """Takes the lock `path` of `workdir` (a stale one with a warning)."""
     mine = f"{path}.{os.getpid()}"
     try:
         with open(mine, "w") as f:
@@ -133,7 +163,7 @@ def lock(workdir: str, hold: bool = True):
         while True:
             try:
                 os.link(mine, path)  # atomic, and the lock holds the pid from the start
-                break
+                return
             except FileExistsError:
                 owner = _owner(path)
                 if owner is not None and _running(owner):
@@ -152,10 +182,6 @@ def lock(workdir: str, hold: bool = True):
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.remove(mine)
-    try:
-        yield
-    finally:
-        os.remove(path)
 
 
 STAGING = ".staging-"  # the prefix of `staged`'s temporary folders
