@@ -4,6 +4,7 @@ Table I evaluation; nothing is compiled."""
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -91,3 +92,89 @@ def test_a_missing_file_policy_or_name_is_one_line(table1):
     old = write("old.json", lambda r: [row.pop("per_simulation") for row in r["rows"]])
     with pytest.raises(ValueError, match="no per-simulation numbers"):
         compare.load_row(old + ":gnn_apg")
+
+
+def _per_simulation(metric, value):
+    def change(results):
+        for row in results["rows"]:
+            if row["policy"] == "gnn_apg":
+                row["per_simulation"][metric] = value(row["per_simulation"][metric])
+
+    return change
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [
+        (lambda r: r.pop("rows"), "damaged, no field 'rows' (a list)"),
+        (lambda r: r.pop("config"), "damaged, no field 'config' (an object)"),
+        (lambda r: r["config"].pop("world"), "damaged, no field config.world (an object)"),
+        (
+            _per_simulation("collisions", lambda v: v[:7]),
+            "row 5 field per_simulation.collisions holds 7 values, not num_sims=50",
+        ),
+        (
+            _per_simulation("near_collisions", lambda v: []),
+            "row 5 field per_simulation.near_collisions holds 0 values, not num_sims=50",
+        ),
+        (
+            _per_simulation("final_coverage", lambda v: [str(x) for x in v]),
+            "row 5 field per_simulation.final_coverage[0] is '",
+        ),
+        (
+            _per_simulation("discounted_coverage", lambda v: [*v[:3], float("nan"), *v[4:]]),
+            "row 5 field per_simulation.discounted_coverage[3] is nan, not a finite number",
+        ),
+        (
+            _per_simulation("collisions", lambda v: [float("inf"), *v[1:]]),
+            "row 5 field per_simulation.collisions[0] is inf, not a finite number",
+        ),
+        (_per_simulation("collisions", lambda v: None), "collisions is None, not a list"),
+        (lambda r: r["rows"][5]["per_simulation"].pop("collisions"), "row 5 has no field"),
+    ],
+)
+def test_a_file_compare_cannot_pair_is_one_line_naming_the_file_and_the_field(
+    table1, change, named
+):
+    _, write = table1
+    path = write("bad.json", change)
+    with pytest.raises(ValueError) as error:
+        compare.load_row(path + ":gnn_apg")
+    assert str(error.value).startswith(f"{path}: ") and named in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    "text, named",
+    [
+        ("", "damaged, an empty file"),
+        ('{"rows": [{"policy": "gnn', "damaged, not JSON (Unterminated string"),
+        ("[1, 2]", "damaged, a JSON list, not the object of rows and config"),
+    ],
+)
+def test_an_empty_half_written_or_list_file_is_one_line_naming_it(tmp_path, text, named):
+    path = tmp_path / "results.json"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=f"^{path}: {re.escape(named)}"):
+        compare.load_row(f"{path}:gnn_apg")
+
+
+def test_the_same_row_on_both_sides_is_refused_and_equal_numbers_are_said(table1):
+    _, write = table1
+    path = write("a.json")
+    with pytest.raises(ValueError, match=r"^a and b are the same row \(gnn_apg, the same"):
+        compare.compare(compare.load_row(path + ":gnn_apg"), compare.load_row(path + ":gnn_apg"))
+    copy = write("copy.json", lambda r: r["rows"].reverse())  # another file, the same row
+    with pytest.raises(ValueError, match="the same row"):
+        compare.compare(compare.load_row(path + ":gnn_apg"), compare.load_row(copy + ":gnn_apg"))
+
+    def twin(results):  # capt's row, its numbers gnn_apg's
+        rows = {r["policy"]: r for r in results["rows"]}
+        rows["capt"]["per_simulation"] = rows["gnn_apg"]["per_simulation"]
+
+    twins = write("twins.json", twin)
+    text = compare.lines(
+        compare.load_row(twins + ":gnn_apg"), compare.load_row(twins + ":capt"), "a", "b"
+    )
+    assert text[1] == "  note: both rows hold the same numbers on every world: a − b is 0"
+    assert "a − b +0.000 [+0.000, +0.000]" in text[2]

@@ -12,7 +12,6 @@ the same seed and world settings, so that simulation i of both starts from the s
 
 from __future__ import annotations
 
-import json
 import os
 
 from absl import flags
@@ -32,8 +31,7 @@ def load_row(spec: str) -> tuple[dict, dict]:
         raise ValueError(f"{spec!r}: expected PATH:POLICY, e.g. runs/x/results.json:gnn_apg")
     if not os.path.isfile(path):
         raise ValueError(f"{path!r}: no such results.json (from evaluate.py --workdir=DIR)")
-    with open(path) as f:
-        results = json.load(f)
+    results = reporting.read_results(path)  # one line naming the file, row and field
     rows = [r for r in results["rows"] if r["policy"] == policy]
     if len(rows) != 1:
         known = sorted({r["policy"] for r in results["rows"]})
@@ -53,6 +51,12 @@ def compare(a: tuple[dict, dict], b: tuple[dict, dict]) -> dict:
     """The paired fields of row a against row b (`reporting.paired_fields`), each given as
     (results, row); a one-line ValueError where they were not run on the same worlds."""
     (results_a, row_a), (results_b, row_b) = a, b
+    if row_a == row_b and results_a["config"] == results_b["config"]:
+        raise ValueError(
+            f"a and b are the same row ({row_a['policy']}, the same numbers of the same "
+            f"evaluation): its paired difference is 0 on every world; compare another "
+            f"policy or another run"
+        )
     checks = (
         (
             "cell (N, ρ, layout, comm interval)",
@@ -76,6 +80,8 @@ def lines(a: tuple[dict, dict], b: tuple[dict, dict], label_a: str, label_b: str
         f"{label_a} − {label_b}, paired on {paired['paired_num_sims']} worlds "
         f"(N = {row_a['n_agents']}, ρ = {row_a['density']:g}):"
     ]
+    if row_a["per_simulation"] == row_b["per_simulation"]:
+        out.append("  note: both rows hold the same numbers on every world: a − b is 0")
     for metric in reporting.paired_metrics():
         digits = 3 if "coverage" in metric else 2
         means = (

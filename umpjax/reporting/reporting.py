@@ -684,28 +684,85 @@ def write_results(rows: Sequence[dict], curves: dict, config: dict, workdir: str
 
 
 def load_results(workdir: str) -> dict:
-    """The contents of `workdir`/results.json; DamagedError in one line naming the file
-    (and the row and field) when it is not what evaluate.py writes."""
-    path = os.path.join(workdir, RESULTS)
+    """The contents of `workdir`/results.json (`read_results`)."""
+    return read_results(os.path.join(workdir, RESULTS))
+
+
+def read_results(path: str) -> dict:
+    """The contents of the results.json at `path`; DamagedError in one line naming the file
+    (and the row and field) when it is not what evaluate.py writes (`_results_damage`)."""
     with open(path, "rb") as f:
         text = f.read()
+    if not text.strip():
+        raise DamagedError(f"{path}: damaged, an empty file (not the JSON of evaluate.py)")
     try:
         results = json.loads(text)
     except ValueError as error:  # JSONDecodeError, UnicodeDecodeError
         raise DamagedError(f"{path}: damaged, not JSON ({error})") from None
-    if not (
-        isinstance(results, dict)
-        and isinstance(results.get("rows"), list)
-        and isinstance(results.get("config"), dict)
-        and "seed" in results["config"]
-        and isinstance(results["config"].get("world"), dict)
-    ):
-        raise DamagedError(f"{path}: damaged, not the rows and config of evaluate.py")
-    for i, row in enumerate(results["rows"]):
-        missing = [f for f in REQUIRED_FIELDS if not isinstance(row, dict) or f not in row]
-        if missing:
-            raise DamagedError(f"{path}: damaged, row {i} has no field {missing[0]!r}")
+    damage = _results_damage(results)
+    if damage:
+        raise DamagedError(f"{path}: damaged, {damage}")
     return results
+
+
+def _results_damage(results) -> str | None:
+    """What keeps `results` from being the rows and config of evaluate.py, or None."""
+    if not isinstance(results, dict):
+        return f"a JSON {type(results).__name__}, not the object of rows and config of evaluate.py"
+    for field, kind, what in (("rows", list, "a list"), ("config", dict, "an object")):
+        if not isinstance(results.get(field), kind):
+            return f"no field {field!r} ({what}) as evaluate.py writes"
+    for field, kind, what in (("seed", int, "an integer"), ("world", dict, "an object")):
+        if not isinstance(results["config"].get(field), kind):
+            return f"no field config.{field} ({what}) as evaluate.py writes"
+    for i, row in enumerate(results["rows"]):
+        damage = _row_damage(row)
+        if damage:
+            return f"row {i} {damage}"
+    return None
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _row_damage(row) -> str | None:
+    """What keeps a row of results.json from being read (its fields, `REQUIRED_FIELDS`,
+    and its per-simulation numbers), or None."""
+    missing = [f for f in REQUIRED_FIELDS if not isinstance(row, dict) or f not in row]
+    if missing:
+        return f"has no field {missing[0]!r}"
+    if not isinstance(row["policy"], str):
+        return f"field 'policy' is {row['policy']!r}, not a policy's name"
+    for field in ("n_agents", "num_sims", "num_seeds"):
+        value = row.get(field, 1)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            return f"field {field!r} is {value!r}, not an integer >= 1"
+    if not (_is_number(row["density"]) and math.isfinite(row["density"]) and row["density"] > 0):
+        return f"field 'density' is {row['density']!r}, not a positive number"
+    return _per_simulation_damage(row) if "per_simulation" in row else None
+
+
+def _per_simulation_damage(row: dict) -> str | None:
+    """What is wrong with the row's per-simulation numbers: every `per_simulation_metrics`
+    a list of num_sims finite numbers per seed (`per_world` reads them); or None."""
+    if not isinstance(row["per_simulation"], dict):
+        return "field 'per_simulation' is not an object of lists"
+    count = row["num_sims"] * row.get("num_seeds", 1)
+    for metric in per_simulation_metrics():
+        if metric not in row["per_simulation"]:
+            return f"has no field per_simulation.{metric}"
+        values, where = row["per_simulation"][metric], f"field per_simulation.{metric}"
+        if not isinstance(values, list):
+            return f"{where} is {values!r}, not a list"
+        if len(values) != count:
+            return f"{where} holds {len(values)} values, not num_sims={row['num_sims']}" + (
+                f" × num_seeds={row['num_seeds']}" if "num_seeds" in row else ""
+            )
+        for j, value in enumerate(values):
+            if not (_is_number(value) and math.isfinite(value)):
+                return f"{where}[{j}] is {value!r}, not a finite number"
+    return None
 
 
 def load_curves(workdir: str) -> dict:
