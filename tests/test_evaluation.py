@@ -229,7 +229,7 @@ BAD_EVALUATION_FIELDS = [
     (dict(comm_interval="0,1e30"), "1e+30 is longer than the horizon (10 steps of dt=0.1 = 1 s)"),
     (dict(comm_interval="1e-12"), "1e-12 is less than one step of dt=0.1; give 0"),
     (dict(comm_interval="0.1,0.10000001"), "0.1 and 0.10000001 are the same interval, 1 step of"),
-    (dict(reference="lsap"), "reference='lsap': not one of policies='hop0'"),
+    (dict(reference="lsap"), "reference='lsap': must be one of policies='hop0', or ''"),
     (dict(num_sims=10**9), "num_sims=1000000000, horizon=10, 1 cells: the simulations'"),
     (dict(seed=99999999999999999999), "seed=99999999999999999999: must be an integer between"),
     (dict(nagents=5), "nagents: no such config field"),

@@ -89,8 +89,7 @@ def test_a_reference_outside_the_policies_is_refused_in_one_line():
     with pytest.raises(ValueError) as error:
         plans.make_plan(tiny_params(policies="hop0", reference="capt"))
     assert str(error.value) == (
-        "reference='capt': not one of policies='hop0'; give one of them, or '' for no "
-        "paired differences"
+        "reference='capt': must be one of policies='hop0', or '' for no paired differences"
     )
 
 

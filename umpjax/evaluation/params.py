@@ -184,8 +184,8 @@ class EvalParams(hparams.Block):
         names, reference = self.policy_names, self.reference or ""
         if reference and reference not in names:
             raise ValueError(
-                f"reference={reference!r}: not one of policies={self.policies!r}; give one "
-                f"of them, or '' for no paired differences"
+                f"reference={reference!r}: must be one of policies={self.policies!r}, or '' "
+                f"for no paired differences"
             )
         talking = [n for n in names if not (policy_names.is_learned(n) or delay_free(n))]
         if any(c > 0 for c in self.comm_intervals) and talking:
