@@ -115,7 +115,29 @@ COMMANDS = [
         None,
         f"error: compile_cache={os.path.join(ROOT, 'README.md')!r}: is a file",
     ),
+    # config files of a user (`CONFIG_FILES`, written in the other directory)
+    (
+        ["train.py", "--config=syntax.py"],
+        "elsewhere",
+        "error: syntax.py, line 2: SyntaxError: invalid syntax",
+    ),
+    (
+        ["evaluate.py", "--config=raises.py:x"],
+        "elsewhere",
+        "error: raises.py, line 3: KeyError: 'x'",
+    ),
+    (
+        ["train.py", "--config=none.py"],
+        "elsewhere",
+        "error: none.py: defines no get_config(); a config file's get_config(variant=None)",
+    ),
+    (["train.py", "--config=absent.py"], "elsewhere", "error: config='absent.py': no such file"),
 ]
+CONFIG_FILES = {
+    "syntax.py": "def get_config():\n    return {'a': 1,,}\n",
+    "raises.py": "def get_config(variant=None):\n    known = {'a': 1}\n    return known[variant]\n",
+    "none.py": "CONFIG = {}\n",
+}
 
 
 def command_lines(tmp_path_factory):
@@ -124,6 +146,8 @@ def command_lines(tmp_path_factory):
     with the session in the background (tests/conftest.py); the listings are the
     workdir's before and after."""
     workdir, elsewhere = _existing_workdir(tmp_path_factory), tmp_path_factory.mktemp("cwd")
+    for name, text in CONFIG_FILES.items():
+        (elsewhere / name).write_text(text)
     before = _listing(workdir)
     # The compile cache this process uses, or off where it could not be written (its
     # warning would be a second line).

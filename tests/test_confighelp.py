@@ -27,6 +27,11 @@ def test_each_field_shows_its_configs_default_and_its_validators_range():
     evaluating = {name: (d, a) for name, d, a in confighelp.evaluation_fields()}
     assert evaluating["num_sims"] == (50, "an integer >= 1")
     assert evaluating["gif"] == (True, "True or False")
+    # at its default, a description (the validator's error for -1 read as one)
+    assert evaluating["reference"] == (
+        "",
+        "one of policies='lsap,capt,hop0,hop1', or '' for no paired differences",
+    )
     assert set(evaluating) == set(default_config())
 
 
@@ -38,12 +43,42 @@ def test_the_variants_list_the_fields_they_change():
     assert il_rl.get_config("cpu").world.n_agents == 50 and "world.n_agents=50" in text
 
 
-def test_train_py_help_prints_the_fields_and_the_flags():
-    run = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "train.py"), "--help"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert "il.epochs = 161" in run.stdout and "epochs of imitation learning" in run.stdout
-    assert "--workdir" in run.stdout and "--[no]allow_config_change" in run.stdout
+MINE = """from configs import il, il_rl
+
+
+def get_config(variant=None):
+    config = il.get_config() if variant == "il" else il_rl.get_config(variant)
+    config.il.epochs = 7
+    return config
+"""
+
+
+def test_the_help_of_a_config_file_lists_its_own_defaults(tmp_path):
+    path = tmp_path / "mine.py"
+    path.write_text(MINE)
+    text = confighelp.training_help(str(path))
+    assert "il.epochs = 7" in text and "il.epochs = 161" not in text
+    assert f"--config={path}[:VARIANT]" in text and f"{path}:cpu  " in text
+    assert "rl.epochs = 40" in confighelp.training_help(f"{path}:quick")
+    assert "rl.epochs = " not in confighelp.training_help(f"{path}:il")  # no rl block
+    evaluating = confighelp.evaluation_help(os.path.join(ROOT, "configs", "evaluate.py:grid"))
+    assert "n_agents = '20,50,100,200,500'" in evaluating
+
+
+def test_train_py_help_prints_the_fields_and_the_flags_and_exits_0(tmp_path):
+    (tmp_path / "mine.py").write_text(MINE)
+    runs = [
+        subprocess.Popen(
+            [sys.executable, os.path.join(ROOT, "train.py"), *args, "--help"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=str(tmp_path),
+        )
+        for args in ([], ["--config=mine.py"])
+    ]
+    (default, _), (mine, _) = [run.communicate(timeout=300) for run in runs]
+    assert [run.returncode for run in runs] == [0, 0]
+    assert "il.epochs = 161" in default and "epochs of imitation learning" in default
+    assert "--workdir" in default and "--[no]allow_config_change" in default
+    assert "il.epochs = 7" in mine and "il.epochs = 161" not in mine

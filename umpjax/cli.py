@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.util
 import os
 import re
 import sys
 import tempfile
+import traceback
+from collections.abc import Callable
 
 import jax
 from absl import app, flags
@@ -182,13 +185,85 @@ def _unknown_field(argv, error: BaseException) -> str:
     return f"{where}: no such config field{hint}"
 
 
+class ConfigFileError(Exception):
+    """A config file that does not load: str() is the one line naming the file, the line
+    and the exception (`load_config_file`). Not a ValueError, which absl would prefix with
+    the flag."""
+
+
+def _config_error(path: str, error: BaseException) -> ConfigFileError:
+    """The one line of an exception that loading or calling the config file `path` raised:
+    the line of `path` it came from (the innermost), and the exception's last line."""
+    frames = [(f.filename, f.lineno) for f in traceback.extract_tb(error.__traceback__)]
+    if isinstance(error, SyntaxError):
+        frames.append((error.filename, error.lineno))
+    line = None
+    for filename, lineno in frames:
+        if filename and os.path.abspath(filename) == os.path.abspath(path):
+            line = lineno
+    text = error.msg if isinstance(error, SyntaxError) else _last_line(error)
+    where = f"{path}, line {line}" if line else path
+    return ConfigFileError(f"{where}: {type(error).__name__}: {text}")
+
+
+def load_config_module(path: str):
+    """The module of the config file `path`, which defines get_config; ConfigFileError in
+    one line if it does not exist, does not load (a syntax error, an import that fails)
+    or has no get_config."""
+    if not os.path.isfile(path):
+        raise ConfigFileError(f"config={path!r}: no such file")
+    spec = importlib.util.spec_from_file_location("umpjax_config_file", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as error:  # noqa: BLE001 — whatever the file raises is its error
+        raise _config_error(path, error) from None
+    if not callable(getattr(module, "get_config", None)):
+        raise ConfigFileError(
+            f"{path}: defines no get_config(); a config file's get_config(variant=None) "
+            f"returns the config, as configs/il_rl.py's does"
+        )
+    return module
+
+
+def load_config_file(spec: str):
+    """get_config(VARIANT) of the config file of `spec`, FILE[:VARIANT] (split at the
+    first colon, as ml_collections does); ConfigFileError in one line if it raises."""
+    path, *variant = spec.split(":", 1)
+    module = load_config_module(path)
+    try:
+        return module.get_config(*variant)
+    except Exception as error:  # noqa: BLE001 — whatever get_config raises is its error
+        raise _config_error(path, error) from None
+
+
+class _ConfigFileParser(flags.ArgumentParser):
+    """What ml_collections' parser of --config=FILE[:VARIANT] does, its errors one line
+    (`load_config_file`) and raised at once (ml_collections defers an OSError)."""
+
+    def __init__(self, name: str, lock_config: bool):
+        self.name, self._lock_config = name, lock_config
+
+    def parse(self, path):
+        config = load_config_file(path)
+        if self._lock_config and callable(getattr(config, "lock", None)):
+            config.lock()
+        return config
+
+
 def define_config_file(name: str, default: str | None, help_string: str, **kwargs):
     """`config_flags.DEFINE_config_file` with one-line errors: with a default file,
     ml_collections applies the `--config.<field>=value` overrides of sys.argv here."""
-    try:
-        return config_flags.DEFINE_config_file(name, default, help_string, **kwargs)
-    except (AttributeError, KeyError) as error:
-        sys.exit(f"error: {_unknown_field(sys.argv, error)}")
+    holder = config_flags.DEFINE_config_file(name, None, help_string, **kwargs)
+    flags.FLAGS[name].parser = _ConfigFileParser(name, kwargs.get("lock_config", True))
+    if default is not None:
+        try:
+            flags.FLAGS.set_default(name, default)
+        except (AttributeError, KeyError) as error:
+            sys.exit(f"error: {_unknown_field(sys.argv, error)}")
+        except ConfigFileError as error:
+            sys.exit(f"error: {error}")
+    return holder
 
 
 def define_distributed_flags() -> None:
@@ -233,17 +308,47 @@ def initialize_distributed() -> None:
     )
 
 
-def describe(text: str, names) -> None:
-    """`--help` prints `text`, then the flags `names` (absl shows the main module's)."""
-    sys.modules["__main__"].__doc__ = text.replace("%", "%%")
+# absl's help flags (--help, -?, --helpfull, ...): each prints the usage and exits.
+_HELP = re.compile(r"--?(\?|help|helpshort|helpfull|helpxml)(=.*)?")
+_help_text: list[Callable[[str | None], str]] = []  # `describe`'s, for the next parse
+
+
+def describe(text: str | Callable[[str | None], str], names) -> None:
+    """`--help` prints `text`, then the flags `names` (absl shows the main module's).
+    text: or a function of the command line's --config (None: not given), called only
+    when a help flag is given (`parse_flags`)."""
+    if callable(text):
+        _help_text[:] = [text]
+    else:
+        _help_text.clear()
+        sys.modules["__main__"].__doc__ = text.replace("%", "%%")
     for name in names:
         flags.FLAGS.register_key_flag_for_module(sys.argv[0], flags.FLAGS[name])
 
 
+def _argument(argv, name: str) -> str | None:
+    """The value of the last --name=VALUE (or --name VALUE) of `argv`, None if absent."""
+    value = None
+    for i, arg in enumerate(argv[1:], 1):
+        if arg == "--":
+            break
+        flag, sep, rest = arg.lstrip("-").partition("=")
+        if arg.startswith("-") and flag == name:
+            value = rest if sep else (argv[i + 1] if i + 1 < len(argv) else None)
+    return value
+
+
 def parse_flags(argv):
-    """absl's flag parsing, each error in one line."""
+    """absl's flag parsing, each error in one line, and a help flag's exit status 0."""
     try:
+        if _help_text and any(_HELP.fullmatch(arg) for arg in argv[1:]):
+            help_text = _help_text[0](_argument(argv, "config"))
+            sys.modules["__main__"].__doc__ = help_text.replace("%", "%%")
         return flags.FLAGS(argv)
+    except SystemExit as done:  # a help flag, which absl ends with status 1
+        sys.exit(0 if done.code == 1 else done.code)
+    except ConfigFileError as error:
+        sys.exit(f"error: {error}")
     except (AttributeError, KeyError) as error:
         sys.exit(f"error: {_unknown_field(argv, error)}")
     except (flags.Error, *ERRORS) as error:

@@ -42,7 +42,7 @@ def train() -> None:
     )
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["workdir"])
-    cli.describe(confighelp.training_help(), ["config", "workdir", "allow_config_change"])
+    cli.describe(confighelp.training_help, ["config", "workdir", "allow_config_change"])
 
     def main(argv):
         _one_process(argv)
@@ -65,7 +65,7 @@ def evaluate() -> None:
     flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["config", "workdir"])
-    cli.describe(confighelp.evaluation_help(), ["config", "workdir"])
+    cli.describe(confighelp.evaluation_help, ["config", "workdir"])
 
     def main(argv):
         _one_process(argv)

@@ -12,6 +12,7 @@ one, or on a meaning of no field).
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import textwrap
 
@@ -117,6 +118,7 @@ MEANINGS = {
 # evaluation's seed: the same name as the training's; its meaning is worded for both.
 MEANINGS["seed"] = "seed of the keys (evaluation: of the initial conditions, paired)"
 _EVALUATION_LISTS = ("policies", "n_agents", "density", "scenario", "comm_interval")
+_ABSENT = object()  # a field the config file does not have
 
 
 def _allowed(name: str, validate, default) -> str:
@@ -144,15 +146,18 @@ def _line(name: str, default, allowed: str) -> str:
     )
 
 
-def training_fields() -> list[tuple[str, object, str]]:
+def training_fields(config=None) -> list[tuple[str, object, str]]:
     """(qualified name, default, allowed values) of every field of a training config; the
-    defaults are configs/il_rl.py's."""
-    from configs import il_rl
+    defaults are `config`'s (None: configs/il_rl.py's), the fields it lacks left out (the
+    blocks of stages configs/il.py does not train)."""
     from umpjax.learning import hparams, stages
     from umpjax.sim.world import WorldParams
 
-    defaults = _flat(il_rl.get_config())
+    if config is None:
+        from configs import il_rl
 
+        config = il_rl.get_config()
+    defaults = _flat(config)
     blocks = [("", hparams.RunParams), ("network", hparams.NetworkParams)]
     blocks += [(name, spec.params) for name, spec in stages.REGISTRY.items()]
     rows = []
@@ -161,24 +166,30 @@ def training_fields() -> list[tuple[str, object, str]]:
             name = f"{block}.{field.name}" if block else field.name
             check = field.metadata["check"]
             allowed = _allowed(name, lambda v, c=check, n=name: c(n, v), field.default)
-            rows.append((name, defaults[name], allowed))
+            rows.append((name, defaults.get(name, _ABSENT), allowed))
     world = []
     for field in dataclasses.fields(WorldParams):
         allowed = _allowed(field.name, lambda v, n=field.name: WorldParams(**{n: v}), field.default)
-        world.append((f"world.{field.name}", defaults[f"world.{field.name}"], allowed))
-    return rows[:7] + world + rows[7:]
+        world.append((f"world.{field.name}", defaults.get(f"world.{field.name}", _ABSENT), allowed))
+    return [row for row in rows[:7] + world + rows[7:] if row[1] is not _ABSENT]
 
 
-def evaluation_fields() -> list[tuple[str, object, str]]:
-    """(name, default, allowed values) of every field of an evaluation config."""
+def evaluation_fields(config=None) -> list[tuple[str, object, str]]:
+    """(name, default, allowed values) of every field of an evaluation config; the defaults
+    are `config`'s (None: configs/evaluate.py's)."""
     from umpjax.evaluation import params
 
     default = params.default_config()
+    defaults = _flat(default if config is None else config)
 
     def validate(name):
         return lambda value: params.EvalParams.from_config(dict(default) | {name: value})
 
-    return [(name, value, _allowed(name, validate(name), value)) for name, value in default.items()]
+    return [
+        (name, defaults[name], _allowed(name, validate(name), value))
+        for name, value in default.items()
+        if name in defaults
+    ]
 
 
 def _flat(config, prefix: str = "") -> dict:
@@ -191,20 +202,26 @@ def _flat(config, prefix: str = "") -> dict:
     return out
 
 
-def _variants(module, path: str) -> list[str]:
-    """'path:variant  field=value, ...' of each variant of a config file (the ones its
-    get_config's error names), against the file's default."""
+def _variants(path: str, shown: str) -> list[str]:
+    """'shown:variant  field=value, ...' of each variant of the config file `path` (the ones
+    its get_config's error names, as configs/il_rl.py's does), against the file's default;
+    a config file that does not load is one line (`cli.ConfigFileError`)."""
+    from umpjax import cli
+
+    module = cli.load_config_module(path)
     try:
         module.get_config("\0")
-    except ValueError as error:
-        names = [n for n in re.findall(r"'([^']*)'", str(error).split("knows", 1)[1]) if n]
-    base = _flat(module.get_config())
-    lines = [f"  {path}  (its defaults)"]
+        names = []
+    except Exception as error:  # noqa: BLE001 — a file's own: it names its variants, or none
+        said = str(error).split("knows", 1)
+        names = [n for n in re.findall(r"'([^']*)'", said[-1]) if n] if len(said) == 2 else []
+    base = _flat(cli.load_config_file(path))
+    lines = [f"  {shown}  (its defaults)"]
     for variant in names:
-        changed = _flat(module.get_config(variant))
+        changed = _flat(cli.load_config_file(f"{path}:{variant}"))
         diff = ", ".join(f"{k}={v!r}" for k, v in changed.items() if base.get(k) != v)
         lines += textwrap.wrap(
-            f"{path}:{variant}  {diff}", 100, initial_indent="  ", subsequent_indent="      "
+            f"{shown}:{variant}  {diff}", 100, initial_indent="  ", subsequent_indent="      "
         )
     return lines
 
@@ -228,29 +245,50 @@ def _document(title: str, usage: str, variants: list[str], fields, override: str
     )
 
 
-def training_help() -> str:
-    from configs import il, il_rl
+def _shipped(name: str) -> str:
+    """The path of configs/`name`."""
+    import configs
 
+    return os.path.join(os.path.dirname(os.path.abspath(configs.__file__)), name)
+
+
+def _given(spec: str | None, shipped: tuple[str, ...]) -> tuple[list[str], object, str]:
+    """(the variants' lines, the config whose defaults are listed, the file named in the
+    usage) of the command line's --config=FILE[:VARIANT] (`spec`), or of the `shipped`
+    files (configs/`name`: the first one's defaults) when there is none."""
+    from umpjax import cli
+
+    if spec is None:
+        lines = [line for name in shipped for line in _variants(_shipped(name), f"configs/{name}")]
+        return lines, None, f"configs/{shipped[0]}"
+    path = spec.split(":", 1)[0]
+    return _variants(path, path), cli.load_config_file(spec), path
+
+
+def training_help(spec: str | None = None) -> str:
+    """train.py's --help: of the config file `spec` (FILE[:VARIANT], its defaults), or of
+    configs/il_rl.py and configs/il.py."""
+    variants, config, path = _given(spec, ("il_rl.py", "il.py"))
     return _document(
         "Train the GNN policy (README.md, docs/design.md §11).",
-        "  python train.py --config=configs/il_rl.py[:VARIANT] --workdir=DIR "
-        "[--config.FIELD=VALUE ...]",
-        _variants(il_rl, "configs/il_rl.py") + _variants(il, "configs/il.py"),
-        training_fields(),
-        "--config.FIELD=VALUE; configs/il.py has no rl or apg block",
+        f"  python train.py --config={path}[:VARIANT] --workdir=DIR [--config.FIELD=VALUE ...]",
+        variants,
+        training_fields(config),
+        "--config.FIELD=VALUE"
+        + ("; configs/il.py has no rl or apg block" if spec is None else f" of {spec}"),
     )
 
 
-def evaluation_help() -> str:
-    from configs import evaluate
-
+def evaluation_help(spec: str | None = None) -> str:
+    """evaluate.py's --help: of the config file `spec` (FILE[:VARIANT], its defaults), or
+    of configs/evaluate.py."""
+    variants, config, path = _given(spec, ("evaluate.py",))
     return _document(
         "Evaluate policies on cells (N, ρ, scenario, comm_interval) of the world "
         "(docs/design.md §12).",
-        "  python evaluate.py --config=configs/evaluate.py[:grid] --workdir=DIR "
-        "[--config.FIELD=VALUE ...]",
-        _variants(evaluate, "configs/evaluate.py"),
-        evaluation_fields(),
-        f"--config.FIELD=VALUE; {', '.join(_EVALUATION_LISTS)} take comma-separated lists, "
-        "every combination one cell",
+        f"  python evaluate.py --config={path}[:VARIANT] --workdir=DIR [--config.FIELD=VALUE ...]",
+        variants,
+        evaluation_fields(config),
+        f"--config.FIELD=VALUE{'' if spec is None else f' of {spec}'}; "
+        f"{', '.join(_EVALUATION_LISTS)} take comma-separated lists, every combination one cell",
     )
