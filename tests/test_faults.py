@@ -323,6 +323,54 @@ def test_export_refuses_what_it_cannot_do(interrupted_run, exported, tmp_path):
     assert not (tmp_path / "out").exists() and not (tmp_path / "again").exists()
 
 
+def test_export_respects_a_training_s_lock_and_names_its_process(interrupted_run, tmp_path):
+    workdir = str(tmp_path / "running")
+    shutil.copytree(interrupted_run[0], workdir)
+    (tmp_path / "running" / ".lock").write_text(f"{os.getpid()}\n")  # as if training now
+    with pytest.raises(ValueError, match=f"in use by process {os.getpid()}, a training still"):
+        trained.export_policies(workdir, str(tmp_path / "out"))
+    top = tmp_path / "seeds"  # a seed of a multi-seed training, whose lock is the top's
+    config = tiny_config()
+    config.update(stages="il", num_seeds=2)
+    checkpoints.write_config(str(top), config)
+    shutil.copytree(interrupted_run[0], top / "seed_0")
+    (top / ".lock").write_text(f"{os.getpid()}\n")
+    with pytest.raises(ValueError, match=f"in use by process {os.getpid()}"):
+        trained.export_policies(str(top / "seed_0"), str(tmp_path / "out"))
+    assert not (tmp_path / "out").exists()
+
+
+# tensorstore's reads still running when orbax gave up end in a closed event loop
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_export_refuses_an_unreadable_newest_step_in_one_line(interrupted_run, tmp_path, capsys):
+    workdir = str(tmp_path / "damaged")
+    shutil.copytree(interrupted_run[0], workdir)
+    newest = os.path.join(checkpoints.stage_dir(workdir, "il"), "2")
+    for path in glob.glob(f"{newest}/**/d/*", recursive=True):
+        open(path, "w").close()
+    with pytest.raises(ValueError) as error:
+        trained.export_policies(workdir, str(tmp_path / "out"))
+    assert str(error.value).startswith(f"checkpoint {newest} is unreadable (")
+    assert "; nothing exported: the newest intact step, 1, is older than the logs" in str(
+        error.value
+    )
+    assert "\n" not in str(error.value) and capsys.readouterr().err == ""
+    assert not (tmp_path / "out").exists()
+
+
+def test_load_policy_of_a_config_without_a_block_names_the_file_and_the_block(exported, tmp_path):
+    out = str(tmp_path / "edited")
+    shutil.copytree(exported, out)
+    config = json.load(open(os.path.join(out, "config.json")))
+    del config["network"]
+    json.dump(config, open(os.path.join(out, "config.json"), "w"))
+    with pytest.raises(ValueError) as error:
+        trained.load_policy(out)
+    assert str(error.value) == (
+        f"{out}/config.json: not a training config written by train.py (no 'network' block)"
+    )
+
+
 def test_an_exported_workdir_missing_its_final_stage_is_refused(exported, tmp_path):
     out = str(tmp_path / "partial")
     shutil.copytree(exported, out)

@@ -331,11 +331,17 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
         )
     try:
         with open(path) as f:
-            return ml_collections.ConfigDict(json.load(f))
+            config = ml_collections.ConfigDict(json.load(f))
     except (OSError, ValueError, TypeError) as error:
         raise ValueError(
             f"{path}: not a training config written by train.py ({_first_line(error)})"
         ) from None
+    for block in ("world", "network"):  # what a reader rebuilds the policy from
+        if not isinstance(config.get(block), ml_collections.ConfigDict):
+            raise ValueError(
+                f"{path}: not a training config written by train.py (no {block!r} block)"
+            )
+    return config
 
 
 def latest_stage(workdir: str) -> str:

@@ -21,10 +21,11 @@ from umpjax.runtime.finite import nonfinite_leaves
 from umpjax.storage import checkpoints, workdirs
 
 
-def load_actor_params(workdir: str, stage: str | None = None):
+def load_actor_params(workdir: str, stage: str | None = None, warn=checkpoints.warn):
     """(actor module, params of the policy `stage` exports, record) of the stage's latest
     intact checkpoint in `workdir`, or of its exported policy; `stage` None: the latest
-    trained stage. A policy whose parameters are not finite is refused in one line."""
+    trained stage. A policy whose parameters are not finite is refused in one line; `warn`
+    gets a line for each newer step that cannot be read (`checkpoints.restore`)."""
     if isinstance(jnp.zeros(()), jax.core.Tracer):  # inside jit: orbax cannot restore
         raise RuntimeError(
             "trained.load_policy: called inside jax.jit; load the policy once outside jit "
@@ -40,7 +41,7 @@ def load_actor_params(workdir: str, stage: str | None = None):
     if checkpoints.has_checkpoint(workdir, stage):
         learner = stages.make_stage(hparams.TrainingParams.from_config(config), stage)
         like = stages.abstract_state(learner, world)
-        state, record = checkpoints.restore(checkpoints.manager(workdir, stage), like)
+        state, record = checkpoints.restore(checkpoints.manager(workdir, stage), like, warn=warn)
         params = state.policy_params
         where = f"{checkpoints.stage_dir(workdir, stage)}/{record['epoch']}"
     elif checkpoints.has_exported_policy(workdir, stage):
@@ -78,6 +79,12 @@ def export_policies(workdir: str, out: str) -> list[str]:
     Returns the stages exported. `out` must not exist yet (nothing is overwritten), nor
     lie inside a workdir's checkpoints or policies; a failed export leaves nothing."""
     checkpoints.check_one_seed(workdir)
+    owner = training_owner(workdir)
+    if owner is not None:
+        raise ValueError(
+            f"workdir={workdir!r}: in use by process {owner}, a training still running; "
+            f"export it when it has finished"
+        )
     exported = [stage for stage in stages.REGISTRY if checkpoints.has_checkpoint(workdir, stage)]
     if not exported:
         checkpoints.latest_stage(workdir)  # raises the one-line error when there is no policy
@@ -99,13 +106,38 @@ def export_policies(workdir: str, out: str) -> list[str]:
         os.makedirs(tmp)
         shutil.copy(os.path.join(workdir, "config.json"), tmp)
         for stage in exported:
-            _, params, record = load_actor_params(workdir, stage)
-            checkpoints.save_policy(tmp, stage, params, record)
+            checkpoints.save_policy(tmp, stage, *_newest_policy(workdir, stage))
             for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
                 if os.path.exists(os.path.join(workdir, extra)):
                     os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
                     shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
     return exported
+
+
+def training_owner(workdir: str) -> int | None:
+    """The pid of the training that holds `workdir`'s lock, or the lock of the multi-seed
+    training whose `seed_<seed>` workdir it is; None if none runs."""
+    top = os.path.dirname(os.path.abspath(workdir))
+    owner = workdirs.lock_owner(workdir)
+    if owner is None and os.path.basename(os.path.abspath(workdir)).startswith("seed_"):
+        owner = workdirs.lock_owner(top)
+    return owner
+
+
+def _newest_policy(workdir: str, stage: str) -> tuple:
+    """(params, record) of the policy of `stage`'s newest checkpoint step, which an export
+    ships beside logs to that epoch; ValueError in one line if that step cannot be read
+    (an older one would be shipped beside logs that go further)."""
+    skipped = []
+    _, params, record = load_actor_params(workdir, stage, warn=skipped.append)
+    if skipped:
+        unreadable = skipped[0].removeprefix("warning: ").rpartition("; using step")[0]
+        raise ValueError(
+            f"{unreadable}; nothing exported: the newest intact step, {record['epoch']}, "
+            f"is older than the logs; train again (it resumes from step {record['epoch']}), "
+            f"then export"
+        )
+    return params, record
 
 
 def _checkpoint_tree(path: str) -> str | None:
