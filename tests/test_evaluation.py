@@ -438,3 +438,16 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
     assert os.path.exists(os.path.join(workdir, "delay.png"))
     assert len(reporting.load_curves(workdir)) == 4
     assert "delay.png" in " ".join(reporting.redraw_figures(workdir))
+
+
+def test_a_checkpoint_that_is_no_workdir_is_refused_with_baselines_alone(tmp_path):
+    missing = str(tmp_path / "missing")
+    with pytest.raises(ValueError, match=f"^checkpoint={missing!r}: no such directory$"):
+        plans.make_plan(tiny_params(checkpoint=missing))  # hop0 alone
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match=r"^checkpoint='.*empty': no config.json there; pass"):
+        plans.make_plan(tiny_params(checkpoint=str(tmp_path / "empty")))
+    (tmp_path / "empty" / "config.json").write_text('{"seed": 0}')  # not train.py's
+    with pytest.raises(ValueError, match=r"empty/config.json: not a training config written by"):
+        plans.make_plan(tiny_params(checkpoint=str(tmp_path / "empty")))
+    assert plans.make_plan(tiny_params(checkpoint=_checkpoint_config(tmp_path))).checkpoint

@@ -246,3 +246,12 @@ def test_unroll_steps_the_world_and_threads_the_records_memory():
         jax.tree.map(lambda x: x[1:], states), jax.tree.map(lambda x: x[:-1], nexts), atol=0
     )
     np.testing.assert_array_equal(states.positions[0], start.positions)
+
+
+@pytest.mark.parametrize("key", [jax.random.PRNGKey(0), jax.random.key(0)], ids=["raw", "typed"])
+def test_rollout_batch_of_one_key_and_rollout_of_a_batch_say_what_they_take(key):
+    policy = policies.hop0(TINY)
+    with pytest.raises(ValueError, match=r"is one key; rollout_batch needs a batch of keys"):
+        rollout.rollout_batch(policy, key, TINY)
+    with pytest.raises(ValueError, match=r"is a batch of keys; rollout takes one key"):
+        rollout.rollout(policy, jax.random.split(key, 2), TINY)

@@ -14,7 +14,6 @@ from umpjax.learning import hparams
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim.world import WorldParams
-from umpjax.storage import workdirs
 
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
@@ -49,6 +48,7 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
     """Learned policy name -> its checkpoint stage; refuses a world whose sensing differs
     from the one the checkpoint was trained in."""
     learned = [n for n in names if policy_names.is_learned(n)]
+    trained = _trained_world(checkpoint) if checkpoint else None  # given: checked, used or not
     if not learned:
         return {}
     if not checkpoint:
@@ -57,14 +57,8 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
             f"{'needs' if len(learned) == 1 else 'need'} "
             f"--config.checkpoint=DIR (the --workdir of a train.py run)"
         )
-    if not os.path.isdir(checkpoint):
-        raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
-    from umpjax.storage import checkpoints  # only learned policies need orbax
+    from umpjax.storage import checkpoints
 
-    try:
-        trained = hparams.world_from_config(checkpoints.read_config(checkpoint).world)
-    except (FileNotFoundError, AttributeError) as error:
-        raise ValueError(f"checkpoint={checkpoint!r}: {error}") from None
     for field in SENSING_FIELDS:
         if getattr(world, field) != getattr(trained, field):
             raise ValueError(
@@ -87,6 +81,19 @@ def _learned_stages(names: Sequence[str], checkpoint: str, world: WorldParams) -
                 f"{checkpoints.stage_dir(first_seed, stages[name])}"
             )
     return stages
+
+
+def _trained_world(checkpoint: str) -> WorldParams:
+    """The world the training or exported workdir `checkpoint` was trained in; ValueError
+    in one line if it is not such a workdir (no directory, no config.json of train.py)."""
+    if not os.path.isdir(checkpoint):
+        raise ValueError(f"checkpoint={checkpoint!r}: no such directory")
+    from umpjax.storage import checkpoints  # orbax: only a given checkpoint needs it
+
+    try:
+        return hparams.world_from_config(checkpoints.read_config(checkpoint).world)
+    except FileNotFoundError as error:  # names the checkpoint
+        raise ValueError(str(error)) from None
 
 
 def seed_workdirs(checkpoint: str) -> list[str]:
@@ -167,7 +174,7 @@ def load_learned(plan: Plan, log=None) -> dict:
         }
     except FileNotFoundError as error:
         raise ValueError(str(error)) from None
-    owner = workdirs.lock_owner(plan.checkpoint) if learned else None
+    owner = trained.training_owner(plan.checkpoint) if learned else None
     training = owner is not None
     for name, seeds in learned.items() if log else ():
         log(

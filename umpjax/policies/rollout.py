@@ -99,7 +99,8 @@ def rollout(
 ) -> Trajectory:
     """Runs `policy` for T = params.horizon steps from a fresh sample of the world
     (of side `width` if given, see `world.reset`); start: that sample, if drawn
-    already."""
+    already. key: one key (`rollout_batch` takes a batch)."""
+    _check_keys(key, batch=False)
     reset_key, act_key = jax.random.split(key)
     state = reset(reset_key, params, width) if start is None else start
 
@@ -119,6 +120,26 @@ def rollout(
     return Trajectory(steps, positions, state.goals, state.feasible, _policy_ok(carry))
 
 
+def _check_keys(keys, batch: bool) -> None:
+    """ValueError in one line unless `keys` is a batch of keys (`batch`) or one key: typed
+    keys (`jax.random.key`) of shape (B,) or (), raw ones (`jax.random.PRNGKey`) (B, 2)
+    or (2,)."""
+    shape = getattr(keys, "shape", None)
+    if shape is None:
+        raise ValueError(f"keys={keys!r}: not a JAX key array (jax.random.key(seed))")
+    one = 0 if jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key) else 1
+    if batch and len(shape) <= one:
+        raise ValueError(
+            f"keys: shape {shape} is one key; rollout_batch needs a batch of keys, shape "
+            f"(B, ...), e.g. jax.random.split(key, B) (or rollout for one key)"
+        )
+    if not batch and len(shape) > one:
+        raise ValueError(
+            f"key: shape {shape} is a batch of keys; rollout takes one key (rollout_batch "
+            f"takes a batch)"
+        )
+
+
 def rollout_batch(
     policy: Policy,
     keys: jax.Array,
@@ -130,6 +151,7 @@ def rollout_batch(
 
     A batch of one samples its start unbatched (the same numbers): under vmap the start
     sampler's scatters run about 6 times slower, minutes at N = 10⁶."""
+    _check_keys(keys, batch=True)
     if keys.shape[0] != 1:
         return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
     start = reset(jax.random.split(keys[0])[0], params, width)
