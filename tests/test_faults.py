@@ -116,6 +116,24 @@ def test_a_swapped_compile_cache_entry_is_skipped_with_a_warning(own_compile_cac
     assert "is damaged or not an entry of umpjax; removed" in capsys.readouterr().err
 
 
+def test_a_full_disk_under_the_compile_cache_is_one_warning_line_of_ours(
+    own_compile_cache, capsys, monkeypatch, recwarn
+):
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(workdirs, "atomic_write", full)
+    x = np.arange(3.0, dtype=np.float32)
+    for fn in (lambda x: x - 3.0, lambda x: x * 5.0):  # two new programs, one warning
+        jax.jit(fn)(x).block_until_ready()
+    assert capsys.readouterr().err == (
+        f"warning: compile cache {own_compile_cache}: cannot write an entry (No space left "
+        f"on device); programs compile as without the cache\n"
+    )
+    assert [str(w.message) for w in recwarn if "compilation cache" in str(w.message)] == []
+    assert os.listdir(own_compile_cache) == []
+
+
 def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
     def main(argv):
         os.kill(os.getpid(), signal.SIGINT)

@@ -77,7 +77,7 @@ DAMAGES = {
 
 
 @pytest.mark.parametrize("damage", DAMAGES)
-def test_a_damaged_file_is_named_and_set_aside_never_overwritten(workdir, tmp_path, damage):
+def test_a_damaged_file_is_named_and_set_aside_never_overwritten(workdir, tmp_path, damage, capsys):
     path = _copy(workdir, tmp_path)
     name, text, message = DAMAGES[damage]
     if text is None:  # a hand-edited row
@@ -94,8 +94,9 @@ def test_a_damaged_file_is_named_and_set_aside_never_overwritten(workdir, tmp_pa
         open(os.path.join(path, leftover), "w").close()
     lines = []
     rows = evaluation.evaluate(tiny_params(policies="lsap"), path, log=lines.append)["rows"]
-    warnings = [line for line in lines if line.startswith("warning")]
-    assert len(warnings) == 1 and message in warnings[0] and "\n" not in warnings[0]
+    assert not [line for line in lines if line.startswith("warning")]  # not on stdout
+    warnings = capsys.readouterr().err.splitlines()
+    assert len(warnings) == 1 and message in warnings[0] and warnings[0].startswith("warning")
     assert "moved to" in warnings[0] and "starts the workdir afresh" in warnings[0]
     (aside,) = glob.glob(os.path.join(path, f"{name}.damaged-*"))
     assert open(aside, "rb").read() == text  # kept as it was

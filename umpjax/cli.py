@@ -100,6 +100,20 @@ class CheckedCache(CacheInterface):
     def __init__(self, base: CacheInterface):
         self._base = base
         self._path = base._path
+        self._warned = False
+
+    def _cannot(self, what: str, error: OSError) -> None:
+        """One warning line on stderr, the first time an entry cannot be read or written
+        (a full disk, a directory made read-only), instead of JAX's UserWarning per entry;
+        the programs run as without the cache."""
+        if not self._warned:
+            self._warned = True
+            print(
+                f"warning: compile cache {self._path}: cannot {what} an entry "
+                f"({error.strerror or error}); programs compile as without the cache",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def _file(self, key: str) -> str:
         return os.path.join(str(self._path), f"{key}{self.SUFFIX}{lru_cache._CACHE_SUFFIX}")
@@ -108,7 +122,11 @@ class CheckedCache(CacheInterface):
         return b"%s %s %s" % (self.MAGIC, key.encode(), hashlib.sha256(value).hexdigest().encode())
 
     def get(self, key: str) -> bytes | None:
-        stored = self._base.get(key + self.SUFFIX)
+        try:
+            stored = self._base.get(key + self.SUFFIX)
+        except OSError as error:
+            self._cannot("read", error)
+            return None
         if stored is None:
             return None
         header, _, value = stored.partition(b"\n")
@@ -133,13 +151,15 @@ class CheckedCache(CacheInterface):
 
     def put(self, key: str, value: bytes) -> None:
         entry = self._header(key, value) + b"\n" + value
-        if getattr(self._base, "eviction_enabled", True):  # jax's size bookkeeping
-            self._base.put(key + self.SUFFIX, entry)
-            return
         path = self._file(key)
-        if not os.path.exists(path):  # whole or absent: another process may read it now
-            with workdirs.atomic_write(path, "wb") as f:
-                f.write(entry)
+        try:
+            if getattr(self._base, "eviction_enabled", True):  # jax's size bookkeeping
+                self._base.put(key + self.SUFFIX, entry)
+            elif not os.path.exists(path):  # whole or absent: another process may read it
+                with workdirs.atomic_write(path, "wb") as f:
+                    f.write(entry)
+        except OSError as error:
+            self._cannot("write", error)
 
 
 _jax_file_cache = jax_cache.get_file_cache

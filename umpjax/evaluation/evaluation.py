@@ -73,7 +73,7 @@ def evaluate(params: EvalParams, workdir: str, log=_print) -> dict:
 def _evaluate(plan: plans.Plan, learned_policies: dict, workdir: str, log) -> dict:
     for path in reporting.clean_temporaries(workdir):  # the lock is ours: nobody writes them
         log(f"removed {path}, left by a run that was killed")
-    merged, curves, earlier_config = results.previous_results(workdir, plan, log)
+    merged, curves, earlier_config = results.previous_results(workdir, plan)
     reference = results.paired_reference(plan, earlier_config)
     if reference != earlier_config.get("reference", ""):  # else the rows hold its fields
         merged = reporting.with_paired(merged, reference, plan.seed)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -97,18 +98,23 @@ def paired_reference(plan: Plan, earlier: dict) -> str:
     return plan.reference or earlier.get("reference", "")
 
 
-def previous_results(workdir: str, plan: Plan, log) -> tuple[list[dict], dict, dict]:
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def previous_results(workdir: str, plan: Plan, warn=_warn) -> tuple[list[dict], dict, dict]:
     """(rows, curves, config block) that earlier runs left in `workdir`, to be merged with
     this run's; ValueError in one line if they come from another seed, world or
     checkpoint. Damaged files (`reporting.DamagedError`) are set aside as
-    `<name>.damaged-<time>`, with one line to `log`, and the run starts the workdir afresh."""
+    `<name>.damaged-<time>`, with one line to `warn` (stderr), and the run starts the
+    workdir afresh."""
     if not os.path.exists(os.path.join(workdir, reporting.RESULTS)):
         return [], {}, {}
     try:
         results, curves = reporting.load_workdir(workdir)
     except reporting.DamagedError as error:
         moved = reporting.set_aside(workdir)
-        log(f"warning: {error}; moved to {', '.join(moved)}: this run starts the workdir afresh")
+        warn(f"warning: {error}; moved to {', '.join(moved)}: this run starts the workdir afresh")
         return [], {}, {}
     before = results["config"]
     now = dataclasses.asdict(plan.world)
