@@ -132,11 +132,17 @@ COMMANDS = [
         "error: none.py: defines no get_config(); a config file's get_config(variant=None)",
     ),
     (["train.py", "--config=absent.py"], "elsewhere", "error: config='absent.py': no such file"),
+    (
+        ["evaluate.py", "--config=void.py"],
+        "elsewhere",
+        "error: void.py: get_config() returned NoneType, not a config",
+    ),
 ]
 CONFIG_FILES = {
     "syntax.py": "def get_config():\n    return {'a': 1,,}\n",
     "raises.py": "def get_config(variant=None):\n    known = {'a': 1}\n    return known[variant]\n",
     "none.py": "CONFIG = {}\n",
+    "void.py": "def get_config():\n    pass\n",
 }
 
 

@@ -18,6 +18,7 @@ import traceback
 from collections.abc import Callable
 
 import jax
+import ml_collections
 from absl import app, flags
 
 # jax has no public hook for its cache: `CheckedCache` wraps the one it opens.
@@ -252,9 +253,15 @@ def load_config_file(spec: str):
     path, *variant = spec.split(":", 1)
     module = load_config_module(path)
     try:
-        return module.get_config(*variant)
+        config = module.get_config(*variant)
     except Exception as error:  # noqa: BLE001 — whatever get_config raises is its error
         raise _config_error(path, error) from None
+    if not isinstance(config, (dict, ml_collections.ConfigDict)):
+        raise ConfigFileError(
+            f"{path}: get_config() returned {type(config).__name__}, not a config (an "
+            f"ml_collections.ConfigDict of the fields, as configs/il_rl.py's)"
+        )
+    return config
 
 
 class _ConfigFileParser(flags.ArgumentParser):
