@@ -229,7 +229,7 @@ BAD_EVALUATION_FIELDS = [
     (dict(comm_interval="0,1e30"), "1e+30 is longer than the horizon (10 steps of dt=0.1 = 1 s)"),
     (dict(comm_interval="1e-12"), "1e-12 is less than one step of dt=0.1; give 0"),
     (dict(comm_interval="0.1,0.10000001"), "0.1 and 0.10000001 are the same interval, 1 step of"),
-    (dict(reference="lsap"), "reference='lsap': not one of policies='hop0'"),
+    (dict(reference="lsap"), "reference='lsap': must be one of policies='hop0', or ''"),
     (dict(num_sims=10**9), "num_sims=1000000000, horizon=10, 1 cells: the simulations'"),
     (dict(seed=99999999999999999999), "seed=99999999999999999999: must be an integer between"),
     (dict(nagents=5), "nagents: no such config field"),
@@ -490,3 +490,16 @@ def test_the_delta_map_pairs_each_learned_policy_with_capt_cell_by_cell(tmp_path
     assert os.path.getsize(path) > 0
     with pytest.raises(ValueError, match="panel 'gnn' has shapes"):
         plots.plot_paired_heatmap({"gnn": (mean.T, interval)}, [6, 8], [1.0], path, "capt")
+
+
+def test_a_checkpoint_that_is_no_workdir_is_refused_with_baselines_alone(tmp_path):
+    missing = str(tmp_path / "missing")
+    with pytest.raises(ValueError, match=f"^checkpoint={missing!r}: no such directory$"):
+        plans.make_plan(tiny_params(checkpoint=missing))  # hop0 alone
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match=r"^checkpoint='.*empty': no config.json there; pass"):
+        plans.make_plan(tiny_params(checkpoint=str(tmp_path / "empty")))
+    (tmp_path / "empty" / "config.json").write_text('{"seed": 0}')  # not train.py's
+    with pytest.raises(ValueError, match=r"empty/config.json: not a training config written by"):
+        plans.make_plan(tiny_params(checkpoint=str(tmp_path / "empty")))
+    assert plans.make_plan(tiny_params(checkpoint=_checkpoint_config(tmp_path))).checkpoint
