@@ -116,13 +116,22 @@ def test_a_swapped_compile_cache_entry_is_skipped_with_a_warning(own_compile_cac
     assert "is damaged or not an entry of umpjax; removed" in capsys.readouterr().err
 
 
-def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
+def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capfd):
+    """In this process: no watchdog (`stop_within`, which tests/test_training.py checks in
+    a command's), and `stop`'s os._exit raises SystemExit."""
+
     def main(argv):
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(30)
 
+    def exit_status(status):
+        raise SystemExit(status)
+
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     monkeypatch.setattr(sys, "argv", ["command", "--compile_cache=off"])
+    monkeypatch.setattr(workdirs, "stop_within", lambda seconds, tell_others: None)
+    monkeypatch.setattr(workdirs, "_stopping", threading.Lock())
+    monkeypatch.setattr(os, "_exit", exit_status)
     try:
         with pytest.raises(SystemExit) as done:
             cli.run(main)
@@ -130,7 +139,7 @@ def test_a_command_interrupted_exits_130_with_one_line(monkeypatch, capsys):
         for s, handler in previous.items():
             signal.signal(s, handler)
     assert done.value.code == 130
-    assert capsys.readouterr().err == "interrupted; the same command resumes\n"
+    assert capfd.readouterr().err == "interrupted; the same command resumes\n"
 
 
 def test_sigterm_during_a_stage_s_final_logging_stops_in_one_line_and_resumes(

@@ -472,3 +472,43 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
     assert sorted(os.walk(out)) == before  # the shipped folder is not modified
     with pytest.raises(FileExistsError, match="exists"):
         trained.export_policies(workdir, out)
+
+
+def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tmp_path, capsys):
+    """The IL chunk of epoch 2 runs a minute in one compiled call (tests/slow_chunk.py):
+    SIGINT there ends train.py within seconds, with one line naming the epoch the same
+    command resumes from, exit status 130, the lock released and epoch 1's checkpoint
+    whole; the same config and workdir then resume there."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            os.path.join(root, "tests", "slow_chunk.py"),
+            f"--config={os.path.join(root, 'tests', 'tiny_configs.py')}",
+            "--config.stages=il",
+            f"--workdir={tmp_path}",
+        ],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    for line in run.stdout:  # until epoch 1 is checkpointed and epoch 2 is under way
+        if line.startswith("[il] epoch 1/2"):
+            break
+    time.sleep(1.0)
+    start = time.monotonic()
+    run.send_signal(signal.SIGINT)
+    stdout, stderr = run.communicate(timeout=60)
+    seconds = time.monotonic() - start
+    assert run.returncode == 130, stderr
+    assert seconds < 10, f"{seconds:.1f} s from SIGINT to exit"
+    assert stderr.splitlines()[-1] == "interrupted at il epoch 1; the same command resumes"
+    assert not os.path.exists(tmp_path / ".lock")
+    assert checkpoints.manager(str(tmp_path), "il").all_steps() == [1]
+
+    config = tiny_config()
+    config.stages = "il"
+    train_and_evaluate(config, str(tmp_path))  # the same command again
+    assert f"[il] resumed from epoch 1 in {tmp_path}" in capsys.readouterr().out
+    assert checkpoints.manager(str(tmp_path), "il").latest_step() == 2

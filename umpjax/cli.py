@@ -250,24 +250,28 @@ def parse_flags(argv):
         sys.exit(f"error: {_last_line(error)}")
 
 
+# The most seconds from the first SIGINT or SIGTERM to a command's exit, a save under way
+# aside: the main thread stops sooner where it can (between two compiled calls).
+STOP_SECONDS = 3.0
+
+
 def run(main) -> None:
     """app.run(main) with one-line errors, the compile cache enabled first (the flag
     --compile_cache defined here); SIGINT and SIGTERM stop it between two writes with one
     line and exit status 128 + the signal (130 for Ctrl-C), as a shell reports a process
-    the signal killed."""
+    the signal killed, within `STOP_SECONDS` of the first signal whatever it computes."""
     from umpjax.runtime import devices
 
     _define_compile_cache_flag()
 
     def checked(argv):
         workdirs.handle_interrupts()
+        workdirs.stop_within(STOP_SECONDS, devices.stopping)  # the others stop too
         try:
             enable_compile_cache(flags.FLAGS.compile_cache)
             main(argv)
         except workdirs.Interrupted as interrupt:
-            print(interrupt, file=sys.stderr, flush=True)
-            devices.stopping(str(interrupt), 128 + interrupt.signum)  # the others stop too
-            sys.exit(128 + interrupt.signum)
+            workdirs.stop(str(interrupt), 128 + interrupt.signum, devices.stopping)
         except ERRORS as error:
             line = f"error: {_last_line(error)}"
             print(line, file=sys.stderr, flush=True)

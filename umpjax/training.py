@@ -274,7 +274,7 @@ def run_stage(
     # seed's config.json), and at the end its curves, GIF and hparams. Process 0 only.
     seed_configs = [config] if seeds == 1 else [_seed_config(config, run.seed + i) for i in index]
     writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
-    saved = epoch  # the newest checkpoint: where an interrupted run resumes
+    workdirs.resumes_at(f"{stage} epoch {epoch}")  # the newest checkpoint
     try:
         for writer, seed_config in zip(writers, seed_configs):
             writer.add_text(
@@ -329,7 +329,7 @@ def run_stage(
                         )
                         if write:
                             _write_csv(csv_path, history)
-                    saved = epoch
+                    workdirs.resumes_at(f"{stage} epoch {epoch}")
                 for writer in writers:
                     writer.flush()
                 rate = done_here / (time.time() - started)
@@ -368,9 +368,8 @@ def run_stage(
                 history,
             )
         return state.policy_params
-    except workdirs.Interrupted as interrupt:
-        raise workdirs.Interrupted(interrupt.signum, f"{stage} epoch {saved}") from None
     finally:
+        workdirs.resumes_at("")
         for writer in writers:
             writer.close()
 

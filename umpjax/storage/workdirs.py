@@ -15,11 +15,16 @@ temporary, and what a killed run left (`clean_temporaries`) is removed by the ne
 SIGINT and SIGTERM (`handle_interrupts`, which the command lines install) raise
 `Interrupted` between two writes, never inside an `uninterrupted` block (an
 `atomic_write`, a checkpoint's save): what was written stays whole, and the same command
-resumes.
+resumes. A command then ends at once (`stop`); and within a few seconds of the first
+signal whatever its main thread does (`stop_within`): Python runs a signal's handler only
+between two bytecodes of the main thread, which a compiled call (an XLA compilation, a
+training chunk of minutes) can hold off until it ends, or which can land in a callback
+that swallows the exception.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import glob
 import json
@@ -28,6 +33,8 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
+import time
 from collections.abc import Iterator, Sequence
 
 LOCK = ".lock"
@@ -35,16 +42,30 @@ LOCK = ".lock"
 
 class Interrupted(BaseException):
     """SIGINT or SIGTERM arrived; str(): the one line a command prints, naming where it
-    stopped (`where`, e.g. 'il epoch 3'). Not an Exception, as KeyboardInterrupt is not:
-    code that skips a file it cannot read (`except Exception`) does not take it for one."""
+    stops (`where`, by default what `resumes_at` named last, e.g. 'il epoch 3'). Not an
+    Exception, as KeyboardInterrupt is not: code that skips a file it cannot read
+    (`except Exception`) does not take it for one."""
 
-    def __init__(self, signum: int, where: str = ""):
+    def __init__(self, signum: int, where: str | None = None):
         self.signum = signum
+        where = _resumes_at if where is None else where
         super().__init__(f"interrupted{f' at {where}' if where else ''}; the same command resumes")
 
 
 _deferring = 0  # depth of nested `uninterrupted` blocks
 _pending: list[int] = []  # a signal that arrived inside one
+_writing = threading.RLock()  # held by the outermost `uninterrupted` block: `stop` waits
+_stopping = threading.Lock()  # taken by the first `stop`, for good
+_resumes_at = ""  # `resumes_at`'s
+_held: set[str] = set()  # the lock files this process holds (`lock`)
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def resumes_at(where: str) -> None:
+    """Names where the same command resumes if interrupted now (e.g. 'il epoch 3', the
+    newest checkpoint), for `Interrupted`'s line; '' names nothing."""
+    global _resumes_at
+    _resumes_at = where
 
 
 def _on_signal(signum, frame) -> None:
@@ -55,26 +76,89 @@ def _on_signal(signum, frame) -> None:
         raise Interrupted(signum)
 
 
+def _unraisable(hook):
+    """sys.unraisablehook: an `Interrupted` raised where Python drops exceptions (a signal
+    handled inside a garbage collector's callback, which jaxlib runs while it compiles)
+    is raised again at the main thread's next bytecode, instead of a traceback."""
+
+    def unraisable(unraisable) -> None:
+        if isinstance(unraisable.exc_value, Interrupted):
+            _thread.interrupt_main(unraisable.exc_value.signum)
+        else:
+            hook(unraisable)
+
+    unraisable.interrupts = True
+    return unraisable
+
+
 def handle_interrupts() -> None:
     """SIGINT and SIGTERM raise `Interrupted` (call it in the main thread)."""
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in SIGNALS:
         signal.signal(signum, _on_signal)
+    if not getattr(sys.unraisablehook, "interrupts", False):
+        sys.unraisablehook = _unraisable(sys.unraisablehook)
 
 
 @contextlib.contextmanager
 def uninterrupted():
-    """The block runs to its end whatever signal arrives; one that arrived is raised as
-    `Interrupted` when the outermost block ends (unless the block raised)."""
+    """The block runs to its end whatever signal arrives (and `stop` waits for it); one
+    that arrived is raised as `Interrupted` when the outermost block ends (unless the
+    block raised)."""
     global _deferring
-    _deferring += 1
-    try:
-        yield
-    finally:
-        _deferring -= 1
+    with _writing:
+        _deferring += 1
+        try:
+            yield
+        finally:
+            _deferring -= 1
     if not _deferring and _pending:
         signum = _pending[0]
         _pending.clear()
         raise Interrupted(signum)
+
+
+def stop(line: str, status: int, tell_others=None) -> None:
+    """Ends the process now, after an interrupt: `line` on stderr, the workdir locks it
+    holds removed, `tell_others(line, status)` (the other processes of a multi-process
+    run), exit status `status` (`os._exit`: no wait for a compiled call under way, whose
+    results would be dropped anyway). Never inside an `uninterrupted` block: it waits for
+    the block to end, and what was written is whole. Whoever calls it second (the main
+    thread and `stop_within`'s watchdog) waits here until the process has ended."""
+    with _writing:
+        _stopping.acquire()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        with contextlib.suppress(OSError):  # sys.stderr may drop other threads' writes
+            os.write(2, (line + "\n").encode(errors="replace"))
+        for path in list(_held):
+            with contextlib.suppress(OSError):
+                if _owner(path) == os.getpid():
+                    os.remove(path)
+        if tell_others is not None:
+            tell_others(line, status)
+        os._exit(status)
+
+
+def stop_within(seconds: float, tell_others=None) -> None:
+    """After the first SIGINT or SIGTERM, `stop` ends the process within `seconds` (plus
+    a save under way) if the main thread has not by then, naming where the same command
+    resumes (`resumes_at`). A watchdog thread hears the signal from the C-level handler
+    (`signal.set_wakeup_fd`), not from Python's, which a compiled call holds off. Call it
+    in the main thread, once; in a command only (it ends the process)."""
+    read, write = os.pipe()
+    os.set_blocking(write, False)
+    signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+
+    def watch() -> None:
+        heard = b""
+        while not set(heard) & set(SIGNALS):
+            heard = os.read(read, 64)
+        time.sleep(seconds)
+        signum = next(s for s in heard if s in SIGNALS)
+        stop(str(Interrupted(signum)), 128 + signum, tell_others)
+
+    threading.Thread(target=watch, name="umpjax-interrupts", daemon=True).start()
 
 
 def check_writable(workdir: str) -> None:
@@ -152,9 +236,11 @@ def lock(workdir: str, hold: bool = True):
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.remove(mine)
+    _held.add(path)
     try:
         yield
     finally:
+        _held.discard(path)
         os.remove(path)
 
 
