@@ -1,10 +1,12 @@
 """The package as others install it: its version, its packages and package data, the
-console scripts of a built wheel and the shipped policy loaded from it."""
+console scripts of a built wheel, its typing marker and license fields, and the shipped
+policy loaded from it."""
 
 import os
 import re
 import subprocess
 import sys
+import zipfile
 
 import pytest
 import setuptools
@@ -61,6 +63,10 @@ def test_a_built_wheel_has_the_console_scripts_and_the_shipped_policy(tmp_path):
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
     subprocess.run([*pip, "wheel", "--no-deps", "-w", tmp_path / "dist", ROOT], check=True)
     (wheel,) = (tmp_path / "dist").iterdir()
+    with zipfile.ZipFile(wheel) as archive:  # PEP 561's marker; PEP 639's license fields
+        assert "umpjax/py.typed" in archive.namelist()
+        metadata = archive.read(f"umpjax-{umpjax.__version__}.dist-info/METADATA").decode()
+    assert "License-Expression: MIT\n" in metadata and "License-File: LICENSE\n" in metadata
     target = tmp_path / "site"
     subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
     env = os.environ | {"PYTHONPATH": str(target)}
