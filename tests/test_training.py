@@ -4,6 +4,7 @@ import csv
 import glob
 import logging
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -478,7 +479,8 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
     """The IL chunk of epoch 2 runs a minute in one compiled call (tests/slow_chunk.py):
     SIGINT there ends train.py within seconds, with one line naming the epoch the same
     command resumes from, exit status 130, the lock released and epoch 1's checkpoint
-    whole; the same config and workdir then resume there."""
+    whole; the same config and workdir then resume there. The run's plain output (not a
+    terminal) says what it compiles, how long that took, and the ETA after epoch 1."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     run = subprocess.Popen(
         [
@@ -493,7 +495,9 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
         stderr=subprocess.PIPE,
         text=True,
     )
+    lines = []
     for line in run.stdout:  # until epoch 1 is checkpointed and epoch 2 is under way
+        lines.append(line)
         if line.startswith("[il] epoch 1/2"):
             break
     time.sleep(1.0)
@@ -504,6 +508,12 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
     assert run.returncode == 130, stderr
     assert seconds < 10, f"{seconds:.1f} s from SIGINT to exit"
     assert stderr.splitlines()[-1] == "interrupted at il epoch 1; the same command resumes"
+    assert [line.split(" in ")[0] for line in lines[1:3]] == [
+        "[il] compiling a chunk of 1 epoch(s) …\n",
+        "[il] compiled",
+    ]
+    # one stage: the run's ETA is the stage's
+    assert re.fullmatch(r"\[il\] [\d.]+ s an epoch: ETA il (\d+m\d\ds), the run \1\n", lines[3])
     assert not os.path.exists(tmp_path / ".lock")
     assert checkpoints.manager(str(tmp_path), "il").all_steps() == [1]
 
@@ -512,3 +522,20 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
     train_and_evaluate(config, str(tmp_path))  # the same command again
     assert f"[il] resumed from epoch 1 in {tmp_path}" in capsys.readouterr().out
     assert checkpoints.manager(str(tmp_path), "il").latest_step() == 2
+
+
+def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
+    from umpjax import training
+
+    estimate = training.Estimate({"il": 400, "rl": 300})
+    first = estimate.lines("il", 30.0, 1, "cpu")
+    assert first == [
+        "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (rl's 300 epochs not timed yet)",
+        f"[il] more than 2 hours on this CPU: {training.CPU_VARIANT}",
+    ]
+    assert "configs/il_rl.py:edge" in training.CPU_VARIANT and "min" in training.CPU_VARIANT
+    assert estimate.lines("rl", 30.0, 0, "cpu") == [
+        "[rl] 30 s an epoch: ETA rl 2h30m, the run 2h30m"
+    ]
+    assert len(training.Estimate({"il": 400}).lines("il", 30.0, 1, "gpu")) == 1
+    assert len(training.Estimate({"il": 400}).lines("il", 1.0, 1, "cpu")) == 1

@@ -60,6 +60,57 @@ def _format_duration(seconds: float) -> str:
     )
 
 
+# Where a run's estimate on a CPU exceeds this, it names the variant that fits one.
+CPU_LONG_SECONDS = 2 * 3600
+CPU_VARIANT = (
+    "configs/il_rl.py:edge fits a CPU: IL 14 min + APG 32 min on one core (:wide, twice as "
+    "wide and at the paper's rows, IL 38 min + APG 39 min; docs/experiments.md)"
+)
+
+
+def _compile(label: str, train_chunk, state, epochs: int) -> float:
+    """Compiles (or loads from the compile cache) `train_chunk` for chunks of `epochs`,
+    saying so and how long it took (the first call of a chunk size would compile silently);
+    returns the seconds. A stage's `train_chunk` is a jit; anything else is left as is."""
+    if not hasattr(train_chunk, "lower"):
+        return 0.0
+    _print(f"[{label}] compiling a chunk of {epochs} epoch(s) …", flush=True)
+    start = time.time()
+    train_chunk.lower(state, epochs).compile()  # jit's own cache: the call compiles nothing
+    seconds = time.time() - start
+    _print(f"[{label}] compiled in {_format_duration(seconds)}", flush=True)
+    return seconds
+
+
+class Estimate:
+    """What a run will cost: after each stage's first chunk, the time left of the stage and
+    of the run (at least that of the stage, while a later stage has not been timed), and,
+    once, where it exceeds `CPU_LONG_SECONDS` on a CPU, the variant that fits one.
+
+    `epochs`: every stage of the run, in order, to its number of epochs."""
+
+    def __init__(self, epochs: dict[str, int]):
+        self.epochs = dict(epochs)
+        self.warned = False
+
+    def lines(self, stage: str, seconds_per_epoch: float, epoch: int, platform: str) -> list:
+        names = list(self.epochs)
+        later = names[names.index(stage) + 1 :]
+        left = (self.epochs[stage] - epoch) * seconds_per_epoch
+        run = f"the run {_format_duration(left)}"
+        if later:
+            untimed = ", ".join(f"{name}'s {self.epochs[name]} epochs" for name in later)
+            run = f"the run at least {_format_duration(left)} ({untimed} not timed yet)"
+        lines = [
+            f"[{stage}] {seconds_per_epoch:.3g} s an epoch: ETA {stage} "
+            f"{_format_duration(left)}, {run}"
+        ]
+        if platform == "cpu" and left > CPU_LONG_SECONDS and not self.warned:
+            self.warned = True
+            lines.append(f"[{stage}] more than 2 hours on this CPU: {CPU_VARIANT}")
+        return lines
+
+
 def _write_csv(path: str, history: list[dict]) -> None:
     with workdirs.atomic_write(path, newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(history[0]))
@@ -211,6 +262,51 @@ def _restore(mngrs: list, likes: list, stage: str, workdir: str, upstream):
     return [state for state, _ in restored], [record["history"] for _, record in restored]
 
 
+def _check_finite(stage, epoch, epochs, metrics, state, index, seed) -> None:
+    """ValueError in one line if the chunk of `epochs` after `epoch` diverged in a seed."""
+    for i, s in enumerate(index):
+        name = stage if s is None else f"{stage} seed {seed + i}"
+        diverged = _divergence(name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s))
+        if diverged:
+            raise ValueError(
+                f"{diverged}: training diverged; stopped, and the last finite "
+                f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
+                f"the learning rates or change the config"
+            )
+
+
+def _record(stage, epoch, epochs, metrics, index, histories, writers) -> None:
+    """Appends each seed's rows of the chunk of `epochs` after `epoch` to its history and
+    its TensorBoard scalars."""
+    for s, history in zip(index, histories):
+        seed_metrics = _seed_slice(metrics, s)
+        for i in range(epochs):
+            row = {"epoch": epoch + i + 1}
+            row.update({name: float(np.asarray(v)[i]) for name, v in sorted(seed_metrics.items())})
+            history.append(row)
+    for history, writer in zip(histories, writers):
+        for row in history[-epochs:]:
+            for name, value in row.items():
+                if name != "epoch":
+                    writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
+
+
+def _save(stage, epoch, state, index, mngrs, histories, csv_paths, upstream) -> None:
+    """Every seed's checkpoint step `epoch` and CSV rows (process 0's), or none: the newest
+    checkpoint, where an interrupted run resumes."""
+    with workdirs.uninterrupted():
+        for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
+            checkpoints.save(
+                mngr,
+                epoch,
+                _seed_slice(state, s),
+                {"epoch": epoch, "history": history, "upstream": upstream},
+            )
+            if devices.is_writer():
+                _write_csv(csv_path, history)
+        workdirs.resumes_at(f"{stage} epoch {epoch}")
+
+
 def run_stage(
     params: hparams.TrainingParams,
     config,
@@ -218,6 +314,7 @@ def run_stage(
     workdir: str,
     init_actor_params=None,
     upstream: dict | None = None,
+    estimate: Estimate | None = None,
 ):
     """Trains one stage of the validated training config `params` to its last epoch,
     resuming from its newest intact checkpoint. Returns the params of the policy it
@@ -231,7 +328,9 @@ def run_stage(
     upstream: {'stage', 'epoch'} of the checkpoint `init_actor_params` come from; recorded
     with every checkpoint, and a resumed stage refuses another upstream. Stops with a
     one-line ValueError at the first chunk whose metrics or parameters are not finite,
-    before checkpointing it: the last finite checkpoint stays the latest.
+    before checkpointing it: the last finite checkpoint stays the latest. `estimate`
+    (the run's `Estimate`; by default one of this stage alone) says after the first chunk
+    what the stage and the run will cost.
     """
     world, run = params.world, params.run
     learner = stages.make_stage(params, stage)
@@ -275,70 +374,44 @@ def run_stage(
     seed_configs = [config] if seeds == 1 else [_seed_config(config, run.seed + i) for i in index]
     writers = [SummaryWriter(os.path.join(d, "logs", stage)) for d in dirs] if write else []
     workdirs.resumes_at(f"{stage} epoch {epoch}")  # the newest checkpoint
+    platform = jax.devices()[0].platform
+    estimate = estimate or Estimate({stage: total})
     try:
         for writer, seed_config in zip(writers, seed_configs):
             writer.add_text(
                 "config", "```\n" + seed_config.to_json_best_effort(indent=2) + "\n```", epoch
             )
-        chunk = run.epochs_per_chunk
-        started, done_here = time.time(), 0
+        chunk, compiled = run.epochs_per_chunk, set()
+        started, compiling, done_here = time.time(), 0.0, 0
         label = stage if seeds == 1 else f"{stage} mean of {seeds} seeds"
         with progress.Bar(
             f"[{label}]", total, epoch, "epochs", enabled=write and epoch < total
         ) as bar:
             while epoch < total:
                 epochs = min(chunk, total - epoch)
+                if epochs not in compiled:
+                    compiling += _compile(label, train_chunk, state, epochs)
+                    compiled.add(epochs)
                 state, metrics = train_chunk(state, epochs)
                 metrics = jax.device_get(metrics)
-                for i, s in enumerate(index):
-                    name = stage if s is None else f"{stage} seed {run.seed + i}"
-                    diverged = _divergence(
-                        name, epoch + epochs, _seed_slice(metrics, s), _seed_slice(state, s)
-                    )
-                    if diverged:
-                        raise ValueError(
-                            f"{diverged}: training diverged; stopped, and the last finite "
-                            f"checkpoint ({stage} epoch {epoch}) stays the latest: lower "
-                            f"the learning rates or change the config"
-                        )
-                for s, history in zip(index, histories):
-                    seed_metrics = _seed_slice(metrics, s)
-                    for i in range(epochs):
-                        row = {"epoch": epoch + i + 1}
-                        row.update(
-                            {
-                                name: float(np.asarray(v)[i])
-                                for name, v in sorted(seed_metrics.items())
-                            }
-                        )
-                        history.append(row)
-                for history, writer in zip(histories, writers):
-                    for row in history[-epochs:]:
-                        for name, value in row.items():
-                            if name != "epoch":
-                                writer.add_scalar(f"{stage}/{name}", value, row["epoch"])
+                _check_finite(stage, epoch, epochs, metrics, state, index, run.seed)
+                _record(stage, epoch, epochs, metrics, index, histories, writers)
                 epoch += epochs
-                done_here += epochs
-                with workdirs.uninterrupted():  # every seed's step and CSV row, or none
-                    for s, mngr, history, csv_path in zip(index, mngrs, histories, csv_paths):
-                        checkpoints.save(
-                            mngr,
-                            epoch,
-                            _seed_slice(state, s),
-                            {"epoch": epoch, "history": history, "upstream": upstream},
-                        )
-                        if write:
-                            _write_csv(csv_path, history)
-                    workdirs.resumes_at(f"{stage} epoch {epoch}")
+                _save(stage, epoch, state, index, mngrs, histories, csv_paths, upstream)
                 for writer in writers:
                     writer.flush()
-                rate = done_here / (time.time() - started)
+                seconds = max(time.time() - started - compiling, 1e-6)
+                seconds_per_epoch = seconds / (done_here + epochs)
+                if not done_here:
+                    for line in estimate.lines(stage, seconds_per_epoch, epoch, platform):
+                        _print(line, flush=True)
+                done_here += epochs
                 mean = {k: float(np.mean([h[-1][k] for h in histories])) for k in histories[0][-1]}
                 shown = _metrics_line(mean)
                 bar.update(
                     epoch,
-                    f"[{label}] epoch {epoch}/{total}  {shown}  {rate:.2f} epochs/s  ETA "
-                    f"{_format_duration((total - epoch) / rate)}",
+                    f"[{label}] epoch {epoch}/{total}  {shown}  {1 / seconds_per_epoch:.2f} "
+                    f"epochs/s  ETA {_format_duration((total - epoch) * seconds_per_epoch)}",
                     status=shown,
                 )
         _print(
@@ -464,6 +537,7 @@ def train_and_evaluate(
             + (f", seeds {params.run.seed}..{params.run.seed + seeds - 1}" if seeds > 1 else ""),
             flush=True,
         )
+        estimate = Estimate({stage: params.blocks[stage].epochs for stage in names})
         for stage in names:
             upstream, actor_params = stages.REGISTRY[stage].starts_from, None
             if upstream is not None:
@@ -471,5 +545,5 @@ def train_and_evaluate(
                 actor_params = [p for _, p, _ in loaded]
                 actor_params = actor_params[0] if seeds == 1 else _stack(actor_params)
                 upstream = {"stage": upstream, "epoch": loaded[0][2]["epoch"]}
-            run_stage(params, config, stage, workdir, actor_params, upstream)
+            run_stage(params, config, stage, workdir, actor_params, upstream, estimate)
     sys.stdout.flush()
