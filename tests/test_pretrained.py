@@ -54,3 +54,30 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     # trajectory drifts by ~1e-4 of coverage (the spread over worlds is 0.023).
     np.testing.assert_allclose(got["discounted_coverage"], per_sim[:4], atol=1e-3)
     np.testing.assert_allclose(got["collisions"], card["per_simulation"]["collisions"][:4], atol=1)
+
+
+def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path):
+    """`make paper WORKDIR=pretrained/edge`, shrunk: Table I, the grid, the start layouts
+    and the communication delay all run with the shipped network's options (the edge
+    shift takes a delay too), into `out`, the shipped folder untouched."""
+    from umpjax import report
+
+    workdir = pretrained.path("edge")
+    before = sorted(os.listdir(workdir))
+    small = dict(horizon=8, gif=False)
+    path = report.write_report(
+        workdir,
+        num_sims=1,
+        log=lambda *a: None,
+        out=str(tmp_path / "paper"),
+        table1_overrides=dict(small, n_agents="6", density="1"),
+        grid_overrides=dict(small, n_agents="6,8", density="1"),
+        scenarios_overrides=dict(scenario="uniform"),
+        delay_overrides=dict(comm_interval="0,0.2"),
+    )
+    with open(path) as f:
+        text = f.read()
+    for section in ("Table I", "Table II", "Start layouts", "Communication delay"):
+        assert section in text, section
+    assert os.path.exists(tmp_path / "paper" / "delay" / "delay.png")
+    assert sorted(os.listdir(workdir)) == before
