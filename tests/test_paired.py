@@ -60,6 +60,11 @@ def test_table_i_shows_c_t_and_the_paired_differences(paired):
     assert caption.startswith(f"N = 6, ρ = 1, {SIMS} simulations. Mean ± std")
     assert "| discounted coverage | c(T) | Δ vs lsap (discounted coverage) |" in head
     assert head.count("collisions") == 2  # collisions and its Δ; near (4R)
+    # what a collision counts, and per 100 robots beside it; the paper's names beside ours
+    assert "| collisions (pair-steps < 2R) | per 100 robots |" in head
+    assert head.startswith("| policy | paper's name |") and hop0.startswith("| hop0 | 0-Hop |")
+    row0 = results["rows"][0]
+    assert f"| {row0['collisions'] / (row0['n_agents'] / 100):.2f} |" in hop0
     row = results["rows"][0]
     low, high = row["discounted_coverage_paired_ci95"]
     assert f"{row['discounted_coverage_paired_diff']:+.3f} [{low:+.3f}, {high:+.3f}]" in hop0

@@ -262,12 +262,14 @@ def format_table(rows: Sequence[dict]) -> str:
     axes = [a for a in AXIS_DEFAULTS if any(row_value(r, a) != AXIS_DEFAULTS[a] for r in rows)]
     references = sorted({r["paired_reference"] for r in rows if "paired_reference" in r})
     against = f"Δ vs {', '.join(references)}"
-    head = ["policy", *[c for c in columns if c not in shared]]
+    head = ["policy", "paper's name", *[c for c in columns if c not in shared]]
     head += [{"comm_interval": "Δ (s)"}.get(a, a) for a in axes]
     for column, metric, _, _, paired in _table_metrics():
         head.append(column)
         if metric == "discounted_coverage":
             head.append("c(T)")
+        if metric == "collisions":
+            head.append("per 100 robots")
         if paired and references:
             head.append(f"{against} ({column.split(' (')[0]})")
     head += ["solver", "s (run + compile)"]
@@ -279,7 +281,8 @@ def format_table(rows: Sequence[dict]) -> str:
     lines = [
         (f"{cell}. " if cell else "")
         + "Mean ± std over simulations [95 % bootstrap interval of the mean]; c(T): the "
-        "coverage at the last step"
+        "coverage at the last step; collisions: robot pairs closer than 2R, counted at "
+        "every step (pair-steps), per simulation and per 100 robots"
         + (
             f"; {against}: the mean paired difference on the same worlds [its 95 % interval]"
             if references
@@ -291,13 +294,15 @@ def format_table(rows: Sequence[dict]) -> str:
         "|" + "---|" * len(head),
     ]
     for row in rows:
-        cells = [row["policy"]]
+        cells = [row["policy"], plots.policy_label(row["policy"])]
         cells += [_number(row[f]) for c, f in columns.items() if c not in shared]
         cells += [f"{row_value(row, a):g}" if a == "comm_interval" else row[a] for a in axes]
         for _, metric, paper, digits, paired in _table_metrics():
             cells.append(_with_paper(row, metric, paper, digits))
             if metric == "discounted_coverage":
                 cells.append(f"{row['final_coverage']:.3f}")
+            if metric == "collisions":
+                cells.append(f"{row[metric] / (row['n_agents'] / 100):.2f}")
             if paired and references:
                 cells.append(format_paired(row, metric, digits))
         cells += [
