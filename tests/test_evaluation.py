@@ -436,6 +436,9 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
         table = f.read()
     assert "| hop0 | " in table and "`two_lines`" in table
     assert os.path.exists(os.path.join(workdir, "delay.png"))
+    # the layouts drawn, and c(t) of each layout beside the others
+    for figure in ("layouts.png", "coverage_by_scenario.png"):
+        assert os.path.getsize(os.path.join(workdir, figure)) > 0, figure
     assert len(reporting.load_curves(workdir)) == 4
     assert "delay.png" in " ".join(reporting.redraw_figures(workdir))
 

@@ -187,8 +187,10 @@ def plot_coverage_by(
 
 
 def _sequential(count: int, axis: str | None) -> list:
-    """`count` colours of one sequential family, light to dark in the order of the axis:
-    blues for team sizes, purples for densities (never a policy's colour)."""
+    """`count` colours of one family, never a policy's: light to dark in the order of the
+    axis, blues for team sizes and purples for densities; Dark2's for start layouts."""
+    if axis == "start layout":
+        return [matplotlib.colormaps["Dark2"](i % 8) for i in range(count)]
     cmap = matplotlib.colormaps["Purples" if axis and "density" in axis else "Blues"]
     return [cmap(0.35 + 0.65 * i / max(count - 1, 1)) for i in range(count)]
 
@@ -358,9 +360,12 @@ def plot_scenarios(samples: Mapping[str, tuple], path: str, title: str | None = 
     for ax, (name, (robots, goals, width)) in zip(axes.flat, samples.items()):
         ax.plot([0, width, width, 0, 0], [0, 0, width, width, 0], color="0.6", lw=0.8)
         ax.scatter(*np.asarray(goals).T, s=6, marker="x", color="tab:red", label="goals")
-        ax.scatter(*np.asarray(robots).T, s=6, color="tab:blue", label="robots")
+        ax.scatter(*np.asarray(robots).T, s=6, color="tab:blue", label="robots at t = 0")
         ax.set_title(name)
         ax.set_aspect("equal")
+        ax.set_xlabel("x (m)", fontsize=8)
+        ax.set_ylabel("y (m)", fontsize=8)
+        ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(samples) :]:
         ax.set_visible(False)
     axes.flat[0].legend(loc="upper right", fontsize="small")

@@ -21,12 +21,13 @@ import time
 import zipfile
 from collections.abc import Sequence
 
+import jax
 import numpy as np
 
 from umpjax.policies import policy_names
 from umpjax.reporting import plots, stats
 from umpjax.sim import metrics
-from umpjax.sim.world import WorldParams
+from umpjax.sim.world import WorldParams, reset
 from umpjax.storage import workdirs
 
 # Paper Table I (N=100, ρ=1, 50 simulations): discounted coverage, collisions, near.
@@ -447,9 +448,12 @@ def write_figures(
             {name: curves[grid.key(name, n0, d0)] for name in grid.policies},
             dt,
             os.path.join(workdir, "coverage.png"),
-            title=f"coverage, N={n0}, ρ={d0:g} ({rows[0]['num_sims']} simulations)",
+            title=f"coverage, N={n0}, ρ={d0:g}, {grid.scenarios[0]} layout "
+            f"({rows[0]['num_sims']} simulations)",
         )
     ]
+    if len(grid.scenarios) > 1:
+        written += scenario_figures(curves, grid, dt, workdir)
     if len(grid.n_agents) > 1:
         written.append(
             plots.plot_coverage_by(
@@ -506,6 +510,34 @@ def write_figures(
             )
         )
     return written
+
+
+def scenario_figures(curves: dict, grid: Grid, dt: float, workdir: str) -> list[str]:
+    """`coverage_by_scenario.png` (one panel per policy, one c(t) per start layout) and
+    `layouts.png` (one sampled world of each layout) at the grid's centre cell."""
+    n0, d0 = grid.center
+    samples = {}
+    for scenario in grid.scenarios:
+        world = WorldParams(n_agents=n0, density=d0, scenario=scenario)
+        state = reset(jax.random.PRNGKey(0), world)
+        samples[scenario] = (np.asarray(state.positions), np.asarray(state.goals), world.width)
+    return [
+        plots.plot_coverage_by(
+            {
+                name: {s: curves[grid.key(name, n0, d0, scenario=s)] for s in grid.scenarios}
+                for name in grid.policies
+            },
+            dt,
+            os.path.join(workdir, "coverage_by_scenario.png"),
+            title=f"coverage by start layout, N={n0}, ρ={d0:g}",
+            legend_title="start layout",
+        ),
+        plots.plot_scenarios(
+            samples,
+            os.path.join(workdir, "layouts.png"),
+            title=f"the start layouts, N={n0}, ρ={d0:g} (one sampled world each)",
+        ),
+    ]
 
 
 # The grid's Δ map pairs every learned policy with this baseline (the README's claim).
