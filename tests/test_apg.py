@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from tiny_configs import tiny_config
@@ -12,8 +13,8 @@ from umpjax.evaluation import memory
 from umpjax.learning import apg
 from umpjax.learning.hparams import APGParams, TrainingParams
 from umpjax.learning.imitation import make_imitation
-from umpjax.policies import policies
-from umpjax.sim.world import WorldParams, reset
+from umpjax.policies import gnn, policies
+from umpjax.sim.world import WorldParams, observe, reset
 from umpjax.training import world_from_config
 
 
@@ -122,6 +123,35 @@ def test_the_coverage_term_is_discounted_by_coverage_gamma(tiny_apg, tiny_learne
         np.testing.assert_allclose(
             cost(coverage_gamma, 2), gamma * first + gamma**2 * second, rtol=1e-5
         )
+
+
+def test_apg_trains_the_memory_through_time(tiny_apg):
+    """With `network.memory`, the window's gradient reaches the GRU and its read-back
+    (IL's gradient cannot: it trains at h = 0), and the window hands its robots' states on."""
+    config, world, _ = tiny_apg
+    a = APGParams.from_config(config.apg)
+    actor = gnn.Actor(
+        features=8, filter_taps=2, num_layers=1, mlp_layers=1, mlp_features=8, memory=3
+    )
+    states = jax.vmap(lambda k: reset(k, world))(jax.random.split(jax.random.PRNGKey(5), 2))
+    hidden = jnp.zeros((2 * world.n_agents, 3))
+    graph = observe(states.positions, states.goals, states.velocity, world)
+    params = actor.init(jax.random.PRNGKey(0), graph)
+
+    def cost(params):
+        value, aux = apg.window_cost(actor, params, states, None, world, a, 4, None, hidden)
+        return value, aux[3]
+
+    gradient = jax.jit(jax.grad(cost, has_aux=True))
+    grads, after = gradient(params)
+    norm = lambda g, module: float(optax.global_norm(g["params"]["gnn"][module]))  # noqa: E731
+    # at the start only the read-back learns (the GRU's output is not read yet) ...
+    assert norm(grads, "recall") > 0 and norm(grads, "memory") == 0
+    # ... and once it reads, the GRU learns too
+    recall = params["params"]["gnn"]["recall"]
+    recall["kernel"] = -1e-2 * grads["params"]["gnn"]["recall"]["kernel"]
+    assert norm(gradient(params)[0], "memory") > 0
+    assert after.shape == hidden.shape and float(jnp.abs(after).max()) > 0
 
 
 def test_stage_trains_the_actor_and_reports_its_costs(tiny_apg, tiny_learner):

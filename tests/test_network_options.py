@@ -180,3 +180,63 @@ def test_attention_needs_features_its_heads_divide():
     ):
         hparams.NetworkParams(features=66, aggregation="attention")
     hparams.NetworkParams(features=66, aggregation="edge")
+
+
+def test_a_memory_network_starts_as_the_memoryless_one_and_then_remembers(scene):
+    """`network.memory` = H: at its initial weights (the read-back W_r at zero) the actor is
+    the memoryless actor exactly, at any state h; once W_r is not zero, what a robot does
+    depends on what it saw before (h' = GRU(h, z)), and h = 0 is the memoryless actor
+    again."""
+    _, sensing = scene
+    graph = graphs_tuple(sensing.observation, sensing.neighbors)
+    plain = gnn.Actor(**SMALL)
+    remembering = gnn.Actor(**SMALL, memory=4)
+    params = remembering.init(jax.random.PRNGKey(0), graph)
+    shared = {
+        "params": {
+            "gnn": {
+                k: v for k, v in params["params"]["gnn"].items() if k not in ("memory", "recall")
+            }
+        }
+    }
+    expected = plain.apply(shared, graph)
+    hidden = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 4))
+    action, new_hidden = remembering.apply(params, graph, hidden=hidden)
+    np.testing.assert_array_equal(action, expected)
+    np.testing.assert_array_equal(remembering.apply(params, graph), expected)
+    assert new_hidden.shape == hidden.shape and not np.allclose(new_hidden, hidden)
+    recall = params["params"]["gnn"]["recall"]["kernel"]
+    params["params"]["gnn"]["recall"]["kernel"] = jnp.ones_like(recall)
+    moved, _ = remembering.apply(params, graph, hidden=hidden)
+    assert not np.allclose(moved, expected)
+    np.testing.assert_array_equal(remembering.apply(params, graph, hidden=0 * hidden)[0], expected)
+
+
+def test_a_memory_policy_carries_each_robots_state_through_a_rollout():
+    from umpjax.policies import policies
+    from umpjax.policies.rollout import rollout_batch
+
+    world = WorldParams(n_agents=6, density=1.0, horizon=6)
+    actor = gnn.Actor(**SMALL, memory=4)
+    state = reset(jax.random.PRNGKey(0), world)
+    graph = graphs_tuple(sense(state, world).observation, sense(state, world).neighbors)
+    params = actor.init(jax.random.PRNGKey(0), graph)
+    policy = policies.actor_policy(actor, params)
+    assert policy.init(state, sense(state, world)).shape == (6, 4)
+    keys = jax.random.split(jax.random.PRNGKey(2), 2)
+    plain_params = {
+        "params": {
+            "gnn": {
+                k: v for k, v in params["params"]["gnn"].items() if k not in ("memory", "recall")
+            }
+        }
+    }
+    plain = policies.actor_policy(gnn.Actor(**SMALL), plain_params)
+    # W_r at zero: the memory changes nothing, delayed or not
+    for comm_steps in (0, 2):
+        memory_run = rollout_batch(policies.delayed(actor, params, comm_steps), keys, world)
+        plain_run = rollout_batch(
+            policies.delayed(gnn.Actor(**SMALL), plain_params, comm_steps), keys, world
+        )
+        np.testing.assert_array_equal(memory_run.coverage, plain_run.coverage)
+    assert plain.init(state, sense(state, world)) == ()

@@ -53,6 +53,7 @@ MEANINGS = {
         "attention: those messages weighed by a softmax over the neighbours"
     ),
     "network.time_feature": "every robot also observes t / T (the authors' code)",
+    "network.memory": "floats of each robot's recurrent state, trained by APG (0: memoryless)",
     # il
     "il.epochs": "epochs of imitation learning",
     "il.trajectories": "trajectories collected per epoch",

@@ -162,7 +162,7 @@ def _stage_rollout(learner, world: WorldParams):
     `_log_stage_end`, compiled once for every seed of a stage."""
     return jax.jit(
         lambda params, key: rollout.rollout(
-            policies.learned(learner.actor.apply, params), key, world, record_positions=True
+            policies.actor_policy(learner.actor, params), key, world, record_positions=True
         )
     )
 

@@ -102,11 +102,14 @@ def window_cost(
     apg: APGParams,
     length: int,
     warm_eps_start: float | None = None,
-) -> tuple[jax.Array, tuple[State, policies.LsapCarry | None, dict]]:
+    hidden: jax.Array | None = None,
+) -> tuple[jax.Array, tuple[State, policies.LsapCarry | None, dict, jax.Array | None]]:
     """Σ over `length` steps from `state` (batched: fields (B, N, 2)) of the discounted
     cost (its weights and temperature from `apg`), mean over the batch. `expert`: the
     LSAP of each simulation's state, warm-started step to step (`coverage_cost="assigned"`;
-    None otherwise). Returns (cost, (state after the window, its LSAP, mean terms)).
+    None otherwise). `hidden`: the robots' recurrent states (B·N, H) of an actor with a
+    memory (None without). Returns (cost, (state after the window, its LSAP, mean terms,
+    the recurrent states after it)).
 
     A scan of its own rather than `rollout.unroll`: the GNN sees one `GraphsTuple` of the
     whole batch per step, which differentiates faster than `unroll` vmapped over the
@@ -114,10 +117,13 @@ def window_cost(
     `world.step`."""
 
     def body(carry, _):
-        state, expert = carry
+        state, expert, hidden = carry
         sensing = jax.vmap(lambda s: sense(s, world))(state)
         graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
-        u = actor.apply(actor_params, graph)
+        if hidden is None:
+            u = actor.apply(actor_params, graph)
+        else:
+            u, hidden = actor.apply(actor_params, graph, hidden=hidden)
         state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
         if expert is None:
             cover = jax.vmap(lambda x, g: coverage_cost(x, g, apg.temperature))(
@@ -134,15 +140,16 @@ def window_cost(
             (apg.coverage_gamma or world.gamma) ** t * cover
             + apg.collision_gamma**t * apg.collision_weight * collide
         )
-        return (state, expert), (cost, jnp.mean(cover), jnp.mean(collide))
+        return (state, expert, hidden), (cost, jnp.mean(cover), jnp.mean(collide))
 
-    (state, expert), (costs, cover, collide) = jax.lax.scan(
-        body, (state, expert), None, length=length
+    (state, expert, hidden), (costs, cover, collide) = jax.lax.scan(
+        body, (state, expert, hidden), None, length=length
     )
     return jnp.sum(costs), (
         state,
         expert,
         {"coverage_cost": jnp.mean(cover), "collision_cost": jnp.mean(collide)},
+        hidden,
     )
 
 
@@ -197,14 +204,24 @@ def make_apg(params: TrainingParams) -> stages.Learner:
         )
 
     def update(carry, _, world: WorldParams):
-        train_state, state, expert = carry
+        train_state, state, expert, hidden = carry
         cost_and_grad = jax.value_and_grad(
-            lambda params, state, expert: window_cost(
-                actor, params, state, expert, world, apg, apg.window, run.expert_warm_eps_start
+            lambda params, state, expert, hidden: window_cost(
+                actor,
+                params,
+                state,
+                expert,
+                world,
+                apg,
+                apg.window,
+                run.expert_warm_eps_start,
+                hidden,
             ),
             has_aux=True,
         )
-        (cost, (state, expert, terms)), grads = cost_and_grad(train_state.params, state, expert)
+        (cost, (state, expert, terms, hidden)), grads = cost_and_grad(
+            train_state.params, state, expert, hidden
+        )
         # Gradients through time can blow up (a window's norm reached 490, then inf): such a
         # window is skipped, parameters, optimizer state and step unchanged, and counted.
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
@@ -216,6 +233,7 @@ def make_apg(params: TrainingParams) -> stages.Learner:
             keep(train_state.apply_gradients(grads=grads), train_state),
             jax.lax.stop_gradient(state),
             expert,
+            jax.lax.stop_gradient(hidden),  # the window's start: a constant, as its state
         ), terms
 
     def epoch(state: APGState, _):
@@ -229,9 +247,14 @@ def make_apg(params: TrainingParams) -> stages.Learner:
                 if apg.coverage_cost == "assigned"
                 else None
             )
-            (train_state, _, _), size_terms = jax.lax.scan(
+            hidden = (  # the robots' recurrent states, zero at the start
+                jnp.zeros((apg.trajectories * rollout_world.n_agents, actor.memory), jnp.float32)
+                if actor.memory
+                else None
+            )
+            (train_state, _, _, _), size_terms = jax.lax.scan(
                 functools.partial(update, world=rollout_world),
-                (train_state, worlds, expert),
+                (train_state, worlds, expert, hidden),
                 None,
                 length=windows,
             )

@@ -181,6 +181,10 @@ class NetworkParams(Block):
     aggregation: str = field(gnn.Network.aggregation, _choice(gnn.AGGREGATIONS))
     # Every robot also observes t / T (the authors' code does; not in the paper's text).
     time_feature: bool = field(False, check_bool)
+    # Floats of each robot's recurrent state (a GRU over its last-layer features, read
+    # back through weights that start at zero; gnn.GNN); 0: the paper's memoryless GNN.
+    # IL and TD3 train with the state at zero; APG trains it through time.
+    memory: int = field(0, _integer(0))
 
     def _check_fields(self):
         heads = gnn.AttentionMessages.heads

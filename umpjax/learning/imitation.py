@@ -115,7 +115,7 @@ def collect(
     trajectory lets the network copy its own velocity instead of reading the scene.
     """
     expert = policies.lsap(world, expert_warm_eps_start)
-    student = policies.learned(actor.apply, actor_params)
+    student = policies.actor_policy(actor, actor_params)
 
     def record(memory, state, action, extras, next_state):
         return memory, Sample(

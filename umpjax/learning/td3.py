@@ -136,7 +136,7 @@ def collect(
     assignment of eq. 17's reward.
     """
     driver = policies.with_noise(
-        policies.learned(actor.apply, actor_params), rl.explore_noise, world.max_speed
+        policies.actor_policy(actor, actor_params), rl.explore_noise, world.max_speed
     )
 
     def record(lsap, state, action, extras, next_state):

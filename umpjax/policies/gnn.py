@@ -370,15 +370,25 @@ class GNN(Network):
     Call: ``(graph: GraphsTuple with nodes (total_nodes, F_in), delayed=None) ->
     (total_nodes, out_features)``; ``delayed``: ``(last, fresh)``, ``last``
     ``(L, K, total_nodes, F)`` each layer's taps of the last step (``GraphFilter``).
+
+    With ``memory`` = H > 0 (not in the paper) each robot keeps a state h of H floats: the
+    last layer's features z become z + h W_r before the read-out, and h' = GRU(h, z) is
+    the next step's. W_r starts at zero, so a memory network starts as the memoryless one
+    and h = 0 (``hidden=None``) is it exactly. Called with ``hidden`` (total_nodes, H), it
+    returns ``(out, h')``.
     """
 
     out_features: int = 2
     readout_init_scale: float = 1e-2
+    memory: int = 0
 
     @nn.compact
     def __call__(
-        self, graph: jraph.GraphsTuple, delayed: tuple[Array, Array] | None = None
-    ) -> Array:
+        self,
+        graph: jraph.GraphsTuple,
+        delayed: tuple[Array, Array] | None = None,
+        hidden: Array | None = None,
+    ):
         senders, receivers = graph.senders, graph.receivers
         offsets = edge_offsets(graph) if self.aggregation in MESSAGES else None
         z = MLP(self.mlp_features, self.features, self.mlp_layers, self.activation, name="readin")(
@@ -401,7 +411,13 @@ class GNN(Network):
                 None if delayed is None else (delayed[0][layer], delayed[1]),
                 offsets,
             )
-        return MLP(
+        if self.memory:
+            h = jnp.zeros((z.shape[0], self.memory), z.dtype) if hidden is None else hidden
+            new_hidden, _ = nn.GRUCell(self.memory, name="memory")(h, z)
+            z = z + nn.Dense(
+                self.features, use_bias=False, kernel_init=nn.initializers.zeros, name="recall"
+            )(h)
+        out = MLP(
             self.mlp_features,
             self.out_features,
             self.mlp_layers,
@@ -409,6 +425,7 @@ class GNN(Network):
             last_init_scale=self.readout_init_scale,
             name="readout",
         )(z)
+        return out if hidden is None or not self.memory else (out, new_hidden)
 
 
 # --------------------------------------------------------------------------------------
@@ -431,22 +448,31 @@ def radial_squash(v: Array, max_speed: float) -> Array:
 class Actor(Network):
     """Decentralized policy U = Φ(O, S): a ``GNN`` (out 2) followed by ``radial_squash``.
 
-    Call: ``(graph, delayed=None) -> (total_nodes, 2)`` velocities with norm <
-    ``max_speed`` (``delayed``: see ``GNN``).
+    Call: ``(graph, delayed=None, hidden=None) -> (total_nodes, 2)`` velocities with norm
+    < ``max_speed``, or ``(velocities, h')`` with ``hidden`` and ``memory`` > 0
+    (``delayed``, ``memory``: see ``GNN``).
     """
 
     max_speed: float = 0.5
     time_feature: bool = False  # observe t / T (``with_time``), T = ``horizon``
     horizon: int = 200
+    memory: int = 0  # floats of each robot's recurrent state (0: the paper's memoryless)
 
     @nn.compact
     def __call__(
-        self, graph: jraph.GraphsTuple, delayed: tuple[Array, Array] | None = None
-    ) -> Array:
+        self,
+        graph: jraph.GraphsTuple,
+        delayed: tuple[Array, Array] | None = None,
+        hidden: Array | None = None,
+    ):
         if self.time_feature:
             graph = with_time(graph, self.horizon)
-        v = GNN(**self.sizes(), out_features=2, name="gnn")(graph, delayed)
-        return radial_squash(v, self.max_speed)
+        out = GNN(**self.sizes(), out_features=2, memory=self.memory, name="gnn")(
+            graph, delayed, hidden
+        )
+        if isinstance(out, tuple):
+            return radial_squash(out[0], self.max_speed), out[1]
+        return radial_squash(out, self.max_speed)
 
 
 class Critic(Network):
@@ -538,8 +564,14 @@ def gnn_from_config(cfg: Any, out_features: int = 2) -> GNN:
 
 def actor_from_config(cfg: Any, max_speed: float = 0.5, horizon: int = 200) -> Actor:
     """``Actor`` from a config with fields ``features, filter_taps, num_layers, mlp_layers,
-    mlp_features`` (and optionally ``aggregation``, ``time_feature``; T = ``horizon``)."""
-    return Actor(max_speed=float(max_speed), **_kwargs(cfg), **_time_kwargs(cfg, horizon))
+    mlp_features`` (and optionally ``aggregation``, ``time_feature``, ``memory``; T =
+    ``horizon``)."""
+    return Actor(
+        max_speed=float(max_speed),
+        memory=int(_getter(cfg)("memory") or 0),
+        **_kwargs(cfg),
+        **_time_kwargs(cfg, horizon),
+    )
 
 
 def critic_from_config(cfg: Any, horizon: int = 200) -> Critic:

@@ -186,6 +186,24 @@ def learned(apply_fn: Callable, actor_params) -> Policy:
     return Policy(lambda state, sensing: (), act)
 
 
+def actor_policy(actor: gnn.Actor, actor_params) -> Policy:
+    """The GNN actor as a policy, messages every step: `learned`, or for an actor with a
+    memory (`actor.memory` > 0) one whose carry is each robot's state h, zero at the
+    start."""
+    if not actor.memory:
+        return learned(actor.apply, actor_params)
+
+    def init(state, sensing):
+        return jnp.zeros((state.positions.shape[0], actor.memory), jnp.float32)
+
+    def act(hidden, state, sensing, key):
+        graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
+        action, hidden = actor.apply(actor_params, graph, hidden=hidden)
+        return hidden, action, {}
+
+    return Policy(init, act)
+
+
 def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
     """The GNN actor when messages cross one graph edge per communication round and rounds
     happen every `comm_steps` steps (docs/design.md §8); 0: every tap is exchanged within
@@ -201,21 +219,25 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
     round (the carry starts at zero).
     """
     if comm_steps == 0:
-        return learned(actor.apply, actor_params)
+        return actor_policy(actor, actor_params)
     layers, taps_k, features = actor.num_layers, actor.filter_taps, actor.features
 
     def init(state, sensing):
-        return jnp.zeros((layers, taps_k, state.positions.shape[0], features), jnp.float32)
+        n = state.positions.shape[0]
+        taps = jnp.zeros((layers, taps_k, n, features), jnp.float32)
+        return taps, (jnp.zeros((n, actor.memory), jnp.float32) if actor.memory else None)
 
-    def act(taps, state, sensing, key):
+    def act(carry, state, sensing, key):
+        taps, hidden = carry
         graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
         fresh = state.t % comm_steps == 0
-        action, variables = actor.apply(
-            actor_params, graph, (taps, fresh), mutable=["intermediates"]
+        out, variables = actor.apply(
+            actor_params, graph, (taps, fresh), hidden, mutable=["intermediates"]
         )
+        action, hidden = out if actor.memory else (out, None)
         used = variables["intermediates"]["gnn"]
         taps = jnp.stack([used[f"layer_{i}"]["filter"]["taps"][0] for i in range(layers)])
-        return taps, action, {}
+        return (taps, hidden), action, {}
 
     return Policy(init, act)
 

@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from umpjax.policies.policies import Policy, learned
+from umpjax.policies.policies import Policy, actor_policy
 from umpjax.sim import metrics
 from umpjax.sim.world import State, WorldParams, reset, sense, step
 
@@ -174,7 +174,7 @@ def evaluate_actor(
 ) -> dict[str, jax.Array]:
     """The greedy policy on held-out seeds: means of the Table I numbers, plus Fig. 2's
     average coverage Σ_t c(t)/T and collisions per agent Σ_t Σ_i p_i(t) / (N T)."""
-    trajectory = rollout_batch(learned(actor.apply, actor_params), keys, world)
+    trajectory = rollout_batch(actor_policy(actor, actor_params), keys, world)
     scores = {name: jnp.mean(v) for name, v in summarize(trajectory, world).items()}
     scores["coverage"] = jnp.mean(trajectory.coverage)
     # p_i is ordered, pairs are not: Σ_i p_i(t) = 2 · pairs(t).
