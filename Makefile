@@ -91,11 +91,13 @@ gpu-check: $(STAMP)
 
 # Every table and figure of the paper from the checkpoints of WORKDIR, and a report, in
 # runs/paper/<name of WORKDIR> (a shipped WORKDIR such as pretrained/cpu stays unmodified);
-# NUM_SIMS simulations per cell (the paper's 50; fewer for a quick look).
+# NUM_SIMS simulations per cell (the paper's 50; fewer for a quick look); IMPORT: modules
+# of one's own baselines, layouts, metrics or stages (--import, docs/api.md), space-separated.
 NUM_SIMS ?= 50
+IMPORT ?=
 paper: $(STAMP)
 	$(PY) -m umpjax.report --workdir=$(WORKDIR) --num_sims=$(NUM_SIMS) \
-	  --out=runs/paper/$(notdir $(abspath $(WORKDIR)))
+	  --out=runs/paper/$(notdir $(abspath $(WORKDIR))) $(addprefix --import=,$(IMPORT))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

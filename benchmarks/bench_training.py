@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from configs import il_rl
+from umpjax.configs import il_rl
 from umpjax.learning import apg, buffer, imitation, td3
 from umpjax.learning.hparams import APGParams, TrainingParams
 from umpjax.policies.policies import learned

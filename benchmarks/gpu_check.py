@@ -28,7 +28,7 @@ from bench_assignment import bench_solver, make_auction, make_hungarian, paper_i
 from bench_training import timed
 
 from bench_rollout import lsap_trajectories
-from configs import il_rl
+from umpjax.configs import il_rl
 from umpjax.learning import imitation, td3
 from umpjax.learning.hparams import TrainingParams
 from umpjax.runtime import devices

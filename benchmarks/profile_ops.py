@@ -35,7 +35,7 @@ from bench_assignment import paper_instances
 from bench_training import matmul_peak, scanned_updates, timed
 from scipy.optimize import linear_sum_assignment
 
-from configs import il_rl
+from umpjax.configs import il_rl
 from umpjax.learning import buffer, imitation
 from umpjax.learning.hparams import TrainingParams
 from umpjax.solver.assignment import auction

@@ -5,8 +5,8 @@ import os
 import subprocess
 import sys
 
-from configs import il_rl
 from umpjax import confighelp
+from umpjax.configs import il_rl
 from umpjax.evaluation.params import default_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -37,13 +37,13 @@ def test_each_field_shows_its_configs_default_and_its_validators_range():
 
 def test_the_variants_list_the_fields_they_change():
     text = confighelp.training_help()
-    assert "configs/il_rl.py:cpu  apg.average_epochs=20" in text
-    assert "configs/il.py:quick" in text and "stages='il,apg'" in text
-    assert "configs/evaluate.py:grid  density='0.2,0.5,1,2,5'" in confighelp.evaluation_help()
+    assert "  il_rl.py:cpu  apg.average_epochs=20" in text
+    assert "  il.py:quick" in text and "stages='il,apg'" in text
+    assert "  evaluate.py:grid  density='0.2,0.5,1,2,5'" in confighelp.evaluation_help()
     assert il_rl.get_config("cpu").world.n_agents == 50 and "world.n_agents=50" in text
 
 
-MINE = """from configs import il, il_rl
+MINE = """from umpjax.configs import il, il_rl
 
 
 def get_config(variant=None):

@@ -14,7 +14,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DESIGN = os.path.join(ROOT, "docs", "design.md")
-SOURCES = ("umpjax", "configs", "tests", "benchmarks", "docs")
+SOURCES = ("umpjax", "tests", "benchmarks", "docs", "examples")
 TOP_LEVEL = ("README.md", "train.py", "evaluate.py", "Makefile", "pyproject.toml")
 OLD_SPEC = re.compile(r"\b" + "SP" + r"EC\b")  # split so that this file does not match itself
 # "docs/design.md §3", "design.md §3, §4", "design.md §9 and §10", "design.md#observation"
@@ -182,7 +182,7 @@ def _apply(config, overrides):
 def _config_file(line, default):
     match = re.search(r"--config=configs/(\w+)\.py(?::(\w+))?", line)
     module, variant = (match.group(1), match.group(2)) if match else (default, None)
-    return importlib.import_module(f"configs.{module}").get_config(variant)
+    return importlib.import_module(f"umpjax.configs.{module}").get_config(variant)
 
 
 def test_the_readmes_command_lines_name_configs_fields_and_targets_that_exist():

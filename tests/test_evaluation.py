@@ -2,7 +2,6 @@
 the pictures."""
 
 import dataclasses
-import importlib.util
 import json
 import os
 import subprocess
@@ -11,23 +10,13 @@ import sys
 import numpy as np
 import pytest
 
+from umpjax.configs import evaluate as evaluate_config
 from umpjax.evaluation import cells, evaluation, plans
 from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
 from umpjax.reporting import plots, reporting
 from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
-
-
-def _load_config_module():
-    path = os.path.join(os.path.dirname(__file__), os.pardir, "configs", "evaluate.py")
-    spec = importlib.util.spec_from_file_location("configs_evaluate", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-evaluate_config = _load_config_module()
 
 CORE_KEYS = {
     "policy",

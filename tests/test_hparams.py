@@ -7,9 +7,9 @@ import jax
 import numpy as np
 import pytest
 
-from configs import il, il_rl
 from tiny_configs import tiny_config
 from umpjax import training
+from umpjax.configs import il, il_rl
 from umpjax.learning import hparams, stages
 from umpjax.policies import policy_names
 

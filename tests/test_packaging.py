@@ -5,11 +5,13 @@ import os
 import re
 import subprocess
 import sys
+import zipfile
 
 import pytest
 import setuptools
 
 import umpjax
+from umpjax import configs
 from umpjax.storage import pretrained
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -28,10 +30,48 @@ def test_the_version_is_pyprojects_and_the_changelogs_newest():
         assert f"version: {umpjax.__version__}\n" in f.read()
 
 
-def test_pyproject_lists_every_package_of_the_tree():
+def test_pyproject_lists_every_package_of_the_tree_and_no_top_level_but_umpjax():
     listed = set(re.search(r"^packages = \[(.*)\]", _pyproject(), re.M).group(1).split(", "))
-    found = setuptools.find_packages(ROOT, include=["umpjax*", "configs*"])
+    found = setuptools.find_packages(ROOT, include=["umpjax*"])
     assert {f'"{p}"' for p in found} | {'"umpjax._shipped"'} == listed
+    assert {p.strip('"').split(".")[0] for p in listed} == {"umpjax"}
+    assert not os.path.exists(os.path.join(ROOT, "configs"))  # in the package: umpjax/configs
+
+
+def test_shipped_configs_and_policies_are_found_by_name(tmp_path, monkeypatch):
+    from umpjax.evaluation import plans
+    from umpjax.evaluation.params import EvalParams
+
+    monkeypatch.chdir(tmp_path)  # no checkout here
+    shipped = os.path.join(ROOT, "umpjax", "configs", "il_rl.py")
+    for given in ("il_rl.py", "configs/il_rl.py", os.path.join(ROOT, "configs", "il_rl.py")):
+        assert os.path.samefile(configs.resolve(given), shipped), given
+    (tmp_path / "il_rl.py").write_text("")  # a file of one's own comes first
+    assert configs.resolve("il_rl.py") == "il_rl.py"
+    assert configs.resolve("other/il_rl.py") == "other/il_rl.py"  # not a configs folder
+    assert configs.names() == ["evaluate.py", "il.py", "il_rl.py"]
+    assert pretrained.resolve("edge") == pretrained.path("edge")
+    assert pretrained.resolve("runs/edge") == "runs/edge" and pretrained.resolve("") == ""
+    (tmp_path / "edge").mkdir()  # a directory of that name comes first
+    assert pretrained.resolve("edge") == "edge"
+    monkeypatch.chdir(ROOT)
+    plan = plans.make_plan(EvalParams(policies=("capt", "gnn_apg"), checkpoint="edge"))
+    assert plan.checkpoint == os.path.realpath(pretrained.path("edge"))
+
+
+def test_python_m_runs_the_commands_and_umpjax_commands_is_not_one(tmp_path):
+    commands = [["umpjax.train", "--help"], ["umpjax.evaluate", "--help"], ["umpjax.commands"]]
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-m", *c], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
+        for c in commands
+    ]
+    (train, _), (evaluate, _), (_, error) = (run.communicate(timeout=300) for run in runs)
+    assert [run.returncode for run in runs] == [0, 0, 1]
+    assert b"--config=il_rl.py[:VARIANT]" in train and b"il_rl.py:edge" in train
+    assert b"--config=evaluate.py[:VARIANT]" in evaluate and b"--import" in evaluate
+    assert error.decode().startswith("error: umpjax.commands is not a command; run python -m")
 
 
 def test_every_dependency_has_a_tested_upper_bound_and_an_exact_version():
@@ -61,6 +101,13 @@ def test_a_built_wheel_has_the_console_scripts_and_the_shipped_policy(tmp_path):
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
     subprocess.run([*pip, "wheel", "--no-deps", "-w", tmp_path / "dist", ROOT], check=True)
     (wheel,) = (tmp_path / "dist").iterdir()
+    with zipfile.ZipFile(wheel) as f:
+        files = f.namelist()
+    assert {name.split("/")[0] for name in files} == {
+        "umpjax",
+        f"umpjax-{umpjax.__version__}.dist-info",
+    }
+    assert "umpjax/configs/il_rl.py" in files and "umpjax/_shipped/edge/config.json" in files
     target = tmp_path / "site"
     subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
     env = os.environ | {"PYTHONPATH": str(target)}

@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from configs import il_rl
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
+from umpjax.configs import il_rl
 from umpjax.learning import td3
 from umpjax.learning.hparams import TrainingParams
 from umpjax.learning.imitation import make_imitation

@@ -1,6 +1,6 @@
 """The smallest configs that still exercise every code path (compile time dominates)."""
 
-from configs import il_rl
+from umpjax.configs import il_rl
 
 
 def tiny_config():

@@ -26,6 +26,7 @@ from jax._src import compilation_cache as jax_cache, lru_cache
 from jax._src.compilation_cache_interface import CacheInterface
 from ml_collections import config_flags
 
+from umpjax import configs
 from umpjax.storage import workdirs
 
 # The compile cache's directory comes from --compile_cache, else from this variable, else
@@ -230,9 +231,13 @@ def _config_error(path: str, error: BaseException) -> ConfigFileError:
 def load_config_module(path: str):
     """The module of the config file `path`, which defines get_config; ConfigFileError in
     one line if it does not exist, does not load (a syntax error, an import that fails)
-    or has no get_config."""
+    or has no get_config. A shipped config's name (`il_rl.py`, `configs/il_rl.py`) is
+    found in the package (`umpjax.configs.resolve`)."""
+    path = configs.resolve(path)
     if not os.path.isfile(path):
-        raise ConfigFileError(f"config={path!r}: no such file")
+        raise ConfigFileError(
+            f"config={path!r}: no such file, nor a shipped config ({', '.join(configs.names())})"
+        )
     spec = importlib.util.spec_from_file_location("umpjax_config_file", path)
     module = importlib.util.module_from_spec(spec)
     try:
@@ -242,7 +247,7 @@ def load_config_module(path: str):
     if not callable(getattr(module, "get_config", None)):
         raise ConfigFileError(
             f"{path}: defines no get_config(); a config file's get_config(variant=None) "
-            f"returns the config, as configs/il_rl.py's does"
+            f"returns the config, as umpjax/configs/il_rl.py's does"
         )
     return module
 
@@ -252,6 +257,7 @@ def load_config_file(spec: str):
     first colon, as ml_collections does); ConfigFileError in one line if it raises."""
     path, *variant = spec.split(":", 1)
     module = load_config_module(path)
+    path = configs.resolve(path)  # a shipped one's errors name its file
     try:
         config = module.get_config(*variant)
     except Exception as error:  # noqa: BLE001 — whatever get_config raises is its error
@@ -259,7 +265,7 @@ def load_config_file(spec: str):
     if not isinstance(config, (dict, ml_collections.ConfigDict)):
         raise ConfigFileError(
             f"{path}: get_config() returned {type(config).__name__}, not a config (an "
-            f"ml_collections.ConfigDict of the fields, as configs/il_rl.py's)"
+            f"ml_collections.ConfigDict of the fields, as umpjax/configs/il_rl.py's)"
         )
     return config
 

@@ -10,11 +10,11 @@ a command's module defines none), and its `--help` lists the config's variants a
 
 from __future__ import annotations
 
-import os
+import sys
 
 from absl import app, flags, logging
 
-from umpjax import cli
+from umpjax import cli, configs, extensions
 
 
 def _one_process(argv) -> None:
@@ -26,13 +26,17 @@ def _one_process(argv) -> None:
 
 
 def train() -> None:
-    """`train.py` / `umpjax-train`: `--config=configs/il_rl.py[:variant] --workdir=DIR`."""
-    import configs
+    """`train.py` / `umpjax-train`: `--config=il_rl.py[:variant] --workdir=DIR`."""
+    extensions.define_and_load()  # first: the default config has every registered stage
     from umpjax import confighelp
     from umpjax.training import train_and_evaluate
 
-    default = os.path.join(os.path.dirname(os.path.abspath(configs.__file__)), "il_rl.py")
-    cli.define_config_file("config", default, "Training configuration (default: configs/il_rl.py).")
+    cli.define_config_file(
+        "config",
+        configs.path("il_rl.py"),
+        "Training configuration FILE[:VARIANT] (default: il_rl.py; a bare name is a "
+        "shipped config of umpjax/configs/).",
+    )
     flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and plots.")
     flags.DEFINE_bool(
         "allow_config_change",
@@ -42,7 +46,9 @@ def train() -> None:
     )
     cli.define_distributed_flags()
     flags.mark_flags_as_required(["workdir"])
-    cli.describe(confighelp.training_help, ["config", "workdir", "allow_config_change"])
+    cli.describe(
+        confighelp.training_help, ["config", "workdir", "allow_config_change", extensions.FLAG]
+    )
 
     def main(argv):
         _one_process(argv)
@@ -56,16 +62,23 @@ def train() -> None:
 
 
 def evaluate() -> None:
-    """`evaluate.py` / `umpjax-evaluate`: `--config=configs/evaluate.py[:grid] --workdir=DIR`."""
+    """`evaluate.py` / `umpjax-evaluate`: `--config=evaluate.py[:grid] --workdir=DIR`."""
+    extensions.define_and_load()  # first: its policies and layouts are the config's values
     from umpjax import confighelp
     from umpjax.evaluation import evaluation
     from umpjax.evaluation.params import EvalParams
 
-    cli.define_config_file("config", None, "Evaluation configuration file.", lock_config=True)
+    cli.define_config_file(
+        "config",
+        configs.path("evaluate.py"),
+        "Evaluation configuration FILE[:VARIANT] (default: evaluate.py, Table I; a bare "
+        "name is a shipped config of umpjax/configs/).",
+        lock_config=True,
+    )
     flags.DEFINE_string("workdir", None, "Directory for results, tables and figures.")
     cli.define_distributed_flags()
-    flags.mark_flags_as_required(["config", "workdir"])
-    cli.describe(confighelp.evaluation_help, ["config", "workdir"])
+    flags.mark_flags_as_required(["workdir"])
+    cli.describe(confighelp.evaluation_help, ["config", "workdir", extensions.FLAG])
 
     def main(argv):
         _one_process(argv)
@@ -87,3 +100,10 @@ def export() -> None:
     from umpjax import export as command
 
     command.main()
+
+
+if __name__ == "__main__":
+    sys.exit(
+        "error: umpjax.commands is not a command; run python -m umpjax.train, umpjax.evaluate, "
+        "umpjax.report or umpjax.export (or umpjax-train, umpjax-evaluate, ...)"
+    )

@@ -12,7 +12,6 @@ one, or on a meaning of no field).
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 import textwrap
 
@@ -109,7 +108,7 @@ MEANINGS = {
     "apg.densities": "densities of the APG rollouts, cyclically, e.g. 0.5,1,2,5 ('': the world's)",
     # evaluation
     "policies": "policies evaluated, comma-separated (docs/design.md §6)",
-    "checkpoint": "a train.py --workdir (or pretrained/cpu); needed by the gnn policies",
+    "checkpoint": "a train.py --workdir or a shipped policy's name (edge); for the gnn policies",
     "reference": "a policy of the run: every other row gets its paired difference to it",
     "num_sims": "simulations per cell (paper: 50)",
     "chunk": "at most this many simulations per compiled call (bounds memory)",
@@ -156,7 +155,7 @@ def training_fields(config=None) -> list[tuple[str, object, str]]:
     from umpjax.sim.world import WorldParams
 
     if config is None:
-        from configs import il_rl
+        from umpjax.configs import il_rl
 
         config = il_rl.get_config()
     defaults = _flat(config)
@@ -247,29 +246,22 @@ def _document(title: str, usage: str, variants: list[str], fields, override: str
     )
 
 
-def _shipped(name: str) -> str:
-    """The path of configs/`name`."""
-    import configs
-
-    return os.path.join(os.path.dirname(os.path.abspath(configs.__file__)), name)
-
-
 def _given(spec: str | None, shipped: tuple[str, ...]) -> tuple[list[str], object, str]:
     """(the variants' lines, the config whose defaults are listed, the file named in the
     usage) of the command line's --config=FILE[:VARIANT] (`spec`), or of the `shipped`
-    files (configs/`name`: the first one's defaults) when there is none."""
-    from umpjax import cli
+    files (umpjax/configs/`name`: the first one's defaults) when there is none."""
+    from umpjax import cli, configs
 
     if spec is None:
-        lines = [line for name in shipped for line in _variants(_shipped(name), f"configs/{name}")]
-        return lines, None, f"configs/{shipped[0]}"
+        lines = [line for name in shipped for line in _variants(configs.path(name), name)]
+        return lines, None, shipped[0]
     path = spec.split(":", 1)[0]
     return _variants(path, path), cli.load_config_file(spec), path
 
 
 def training_help(spec: str | None = None) -> str:
     """train.py's --help: of the config file `spec` (FILE[:VARIANT], its defaults), or of
-    configs/il_rl.py and configs/il.py."""
+    il_rl.py and il.py (umpjax/configs/)."""
     variants, config, path = _given(spec, ("il_rl.py", "il.py"))
     return _document(
         "Train the GNN policy (README.md, docs/design.md §11).",
@@ -277,13 +269,13 @@ def training_help(spec: str | None = None) -> str:
         variants,
         training_fields(config),
         "--config.FIELD=VALUE"
-        + ("; configs/il.py has no rl or apg block" if spec is None else f" of {spec}"),
+        + ("; il.py has no rl or apg block" if spec is None else f" of {spec}"),
     )
 
 
 def evaluation_help(spec: str | None = None) -> str:
     """evaluate.py's --help: of the config file `spec` (FILE[:VARIANT], its defaults), or
-    of configs/evaluate.py."""
+    of evaluate.py (umpjax/configs/)."""
     variants, config, path = _given(spec, ("evaluate.py",))
     return _document(
         "Evaluate policies on cells (N, ρ, scenario, comm_interval) of the world "

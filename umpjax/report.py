@@ -20,13 +20,13 @@ import time
 
 from absl import flags, logging
 
-from umpjax import cli
+from umpjax import cli, extensions
 from umpjax.evaluation import evaluation, plans
 from umpjax.evaluation.params import EvalParams, default_config
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
-from umpjax.storage import checkpoints, workdirs
+from umpjax.storage import checkpoints, pretrained, workdirs
 
 # The scenarios table has every start layout (`world.LAYOUTS`), a sized one with each of
 # these sizes that divides N (clusters of C); the delay plot these communication
@@ -113,7 +113,10 @@ def write_report(
 
     table1 = default_config()
     table1.update(
-        policies=",".join(["lsap", "capt", *learned, "hop0", "hop1"]),
+        # and the baselines of the modules of --import (`umpjax.extensions`)
+        policies=",".join(
+            ["lsap", "capt", *learned, "hop0", "hop1", *extensions.IMPORTED_BASELINES]
+        ),
         checkpoint=workdir,
         num_sims=num_sims,
         reference=REFERENCE,
@@ -252,18 +255,24 @@ def write_report(
 def main() -> None:
     """The command (`python -m umpjax.report`, `umpjax-report`, `make paper`): defines its
     flags, so that importing this module defines none, then parses them and runs."""
-    flags.DEFINE_string("workdir", None, "The --workdir of a train.py run.")
+    extensions.define_and_load()
+    flags.DEFINE_string(
+        "workdir", None, "The --workdir of a train.py run, or a shipped policy's name (edge)."
+    )
     flags.DEFINE_string("out", "", "Output directory (default: <workdir>/paper).")
     flags.DEFINE_integer("num_sims", 50, "Simulations per cell (paper: 50).")
     flags.DEFINE_string("grid_policy", "", "Learned policy of the grid (default: latest stage).")
     flags.mark_flags_as_required(["workdir"])
-    cli.describe(__doc__, ["workdir", "out", "num_sims", "grid_policy"])
+    cli.describe(__doc__, ["workdir", "out", "num_sims", "grid_policy", extensions.FLAG])
 
     def run(argv):
         del argv
         logging.set_verbosity(logging.ERROR)
         write_report(
-            flags.FLAGS.workdir, flags.FLAGS.num_sims, flags.FLAGS.grid_policy, out=flags.FLAGS.out
+            pretrained.resolve(flags.FLAGS.workdir),
+            flags.FLAGS.num_sims,
+            flags.FLAGS.grid_policy,
+            out=flags.FLAGS.out,
         )
 
     cli.run(run)

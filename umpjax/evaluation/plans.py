@@ -14,6 +14,7 @@ from umpjax.learning import hparams
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim.world import WorldParams
+from umpjax.storage import pretrained
 
 # The world's fields that shape a learned policy's input: the observation holds the k
 # nearest goals and robots (docs/design.md §4); the radii, dt and the rest do not enter it.
@@ -117,7 +118,10 @@ def make_plan(params: EvalParams) -> Plan:
         )
     names, ns, world = params.policy_names, params.team_sizes, params.world
     num_sims, gif = params.num_sims, params.gif
-    checkpoint = os.path.realpath(params.checkpoint) if params.checkpoint else ""
+    # a directory, or a shipped policy's name (`checkpoint=edge`)
+    checkpoint = (
+        os.path.realpath(pretrained.resolve(params.checkpoint)) if params.checkpoint else ""
+    )
     stages = _learned_stages(names, checkpoint, world)
     seeds = len(seed_workdirs(checkpoint)) if stages else 1
     sims_per_call = cells.chunks(num_sims, params.chunk)[1]

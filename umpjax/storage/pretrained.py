@@ -8,6 +8,7 @@ wheel installs the same folders as the package data of `umpjax._shipped`.
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 _PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # umpjax/
@@ -38,3 +39,13 @@ def path(name: str = "cpu") -> str:
             f"pretrained={name!r}: no such shipped policy; shipped: {', '.join(names())}"
         )
     return directory
+
+
+def resolve(workdir: str) -> str:
+    """`workdir` if it is a directory, else the shipped policy of that name when there is
+    one (`edge`: `--config.checkpoint=edge`), else `workdir` unchanged (the caller's check
+    names it)."""
+    if workdir and not os.path.isdir(workdir) and os.sep not in workdir:
+        with contextlib.suppress(FileNotFoundError):
+            return path(workdir)
+    return workdir

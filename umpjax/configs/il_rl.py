@@ -6,7 +6,7 @@
 
 import ml_collections
 
-from configs import il
+from umpjax.configs import il
 from umpjax.learning import stages
 
 
