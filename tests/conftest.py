@@ -26,6 +26,32 @@ from umpjax.sim.world import WorldParams
 cli.enable_compile_cache(cli.default_compile_cache())
 
 
+@pytest.fixture
+def restored_registries():
+    """The extension registries (stages, baselines, learned policies, start layouts,
+    metrics) put back as they were before the test, whatever it registered."""
+    from umpjax import extensions
+    from umpjax.learning import stages
+    from umpjax.policies import policy_names
+    from umpjax.sim import metrics, world
+
+    registries = (
+        stages.REGISTRY,
+        policy_names.LEARNED,
+        policy_names.STAGE_LABELS,
+        policy_names.BASELINES,
+        world.LAYOUTS,
+        metrics.METRICS,
+    )
+    saved = [dict(registry) for registry in registries]
+    imported = list(extensions.IMPORTED_BASELINES)
+    yield
+    for registry, before in zip(registries, saved):
+        registry.clear()
+        registry.update(before)
+    extensions.IMPORTED_BASELINES[:] = imported
+
+
 def pytest_configure(config):
     config.addinivalue_line(
         "markers",

@@ -3,6 +3,8 @@
 import importlib.util
 import math
 import pathlib
+import subprocess
+import sys
 
 import pytest
 
@@ -30,3 +32,42 @@ def test_endgame_reports_the_idle_robots_of_the_shipped_policy(tmp_path, capsys)
 def test_endgame_refuses_an_empty_batch():
     with pytest.raises(SystemExit):
         _load("endgame").main(["--sims=0"])
+
+
+def test_a_baseline_of_ones_own_is_evaluated_paired_with_capt(
+    tmp_path, capsys, restored_registries
+):
+    results = _load("baseline").main(
+        ["--sims=2", "--n_agents=10", "--horizon=20", f"--workdir={tmp_path}"]
+    )
+    row = {r["policy"]: r for r in results["rows"]}["sticky_goal"]
+    assert row["paired_reference"] == "capt" and len(row["discounted_coverage_paired_ci95"]) == 2
+    assert "sticky_goal N=10: discounted coverage" in capsys.readouterr().out
+
+
+def test_the_baseline_module_is_known_to_the_commands_by_import(tmp_path):
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(EXAMPLES.parent / "evaluate.py"),
+            f"--import={EXAMPLES / 'baseline.py'}",
+        ]
+        + ["--config.policies=capt,sticky_goal", "--config.num_sims=2", "--config.n_agents=10"]
+        + ["--config.horizon=20", "--config.gif=False", f"--workdir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "| sticky_goal |" in run.stdout
+
+
+def test_the_sweep_pairs_the_two_shipped_policies_at_each_value(tmp_path, capsys):
+    out = _load("sweep").main(
+        ["--values=1,2", "--sims=2", "--n_agents=10", "--horizon=20", f"--workdir={tmp_path}"]
+    )
+    assert [o["value"] for o in out] == ["1", "2"]
+    assert all(o["paired_num_sims"] == 2 for o in out)
+    assert "density=2: edge " in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        _load("sweep").main(["--field=nope"])

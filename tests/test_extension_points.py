@@ -75,17 +75,8 @@ def reach(positions, goals, params: world.WorldParams):
 
 
 @pytest.fixture
-def registered():
+def registered(restored_registries):
     """The toy stage, baseline, layout and metric registered for one test, then gone."""
-    registries = (
-        stages.REGISTRY,
-        policy_names.LEARNED,
-        policy_names.STAGE_LABELS,
-        policy_names.BASELINES,
-        world.LAYOUTS,
-        metrics.METRICS,
-    )
-    saved = [dict(registry) for registry in registries]
     stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
     policy_names.register_baseline("stay", policy_names.Baseline(stay, "Stay", delay_free=True))
     world.register_layout("corner", world.Layout(corner, region=(0.25, 1.0)))
@@ -93,10 +84,6 @@ def registered():
         "reach",
         metrics.Metric("reach", reach, lambda steps, p: jnp.max(steps, -1), "reach (m)", 2, True),
     )
-    yield
-    for registry, before in zip(registries, saved):
-        registry.clear()
-        registry.update(before)
 
 
 def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(registered, tmp_path):
