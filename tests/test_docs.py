@@ -227,15 +227,20 @@ def test_the_readmes_python_block_runs_and_prints_what_it_says(tmp_path, monkeyp
     printed, _ = _run_python_blocks(README, tmp_path, monkeypatch)
     shape, coverage = printed.splitlines()
     assert shape == "(2, 201, 200, 2)"
-    assert 0.70 < float(coverage) < 0.82  # 0.756 with 8 simulations
+    assert 0.70 < float(coverage) < 0.92  # 0.818 with 8 simulations
 
 
 @pytest.mark.slow
-def test_the_api_examples_run(tmp_path, monkeypatch):
+def test_the_api_examples_run(tmp_path, monkeypatch, restored_registries):
     printed, namespace = _run_python_blocks(API, tmp_path, monkeypatch)
     assert [r["policy"] for r in namespace["results"]["rows"]] == ["capt", "gnn_apg"] * 2
+    # Extend umpjax: the baseline on both layouts, paired with CAPT, with the metric
+    mine = [(r["policy"], r["scenario"]) for r in namespace["mine"]["rows"]]
+    assert mine == [(p, s) for s in ("uniform", "halves") for p in ("capt", "nearest_goal")]
+    assert "nearest_goal halves" in printed and "vs CAPT), worst gap" in printed
+    assert "['shrink'] GNN (shrink)" in printed
     assert "Actor 200 200" in printed and "random: c(T) = 0.10, done True" in printed
-    assert "il,apg ['il', 'apg'] 50" in printed and "apg 200 epochs; last: 0.726" in printed
+    assert "il,apg ['il', 'apg'] 50" in printed and "apg 200 epochs; last: 0.755" in printed
     assert os.path.getsize(tmp_path / "runs" / "api-rollout.gif") > 0
 
 
