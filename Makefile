@@ -31,7 +31,7 @@ constraints: $(STAMP)
 	  > constraints.txt.new
 	mv constraints.txt.new constraints.txt
 
-# The main job (about 27 min on 2 idle cores): the shipped policy's pipeline,
+# The main job (21 min on 2 idle cores on a fresh clone): the shipped policy's pipeline,
 # configs/il_rl.py:edge (IL, then APG), then Table I against the baselines (paired with
 # CAPT), the shipped policy (pretrained/edge) on the same 50 worlds, and the run's APG
 # policy paired with the shipped one. No GIFs, for time (evaluate.py draws them by default).
