@@ -366,6 +366,12 @@ def test_export_respects_a_training_s_lock_and_names_its_process(interrupted_run
     with pytest.raises(ValueError, match=f"in use by process {os.getpid()}"):
         trained.export_policies(str(top / "seed_0"), str(tmp_path / "out"))
     assert not (tmp_path / "out").exists()
+    # the paper's report too: before any evaluation, nothing written
+    from umpjax import report
+
+    with pytest.raises(ValueError, match=f"in use by process {os.getpid()}, a training still"):
+        report.write_report(workdir, num_sims=1, out=str(tmp_path / "paper"))
+    assert not (tmp_path / "paper").exists()
 
 
 # tensorstore's reads still running when orbax gave up end in a closed event loop

@@ -26,7 +26,7 @@ from umpjax.evaluation.params import EvalParams, default_config
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
-from umpjax.storage import checkpoints, pretrained, workdirs
+from umpjax.storage import checkpoints, pretrained, trained, workdirs
 
 # The scenarios table has every start layout (`world.LAYOUTS`), a sized one with each of
 # these sizes that divides N (clusters of C); the delay plot these communication
@@ -107,6 +107,12 @@ def write_report(
     stages = checkpoints.trained_stages(workdir)
     if not stages:
         raise FileNotFoundError(f"workdir={workdir!r}: no checkpoints; run train.py first")
+    owner = trained.training_owner(workdir)
+    if owner is not None:  # its tables would mix the epochs each evaluation found
+        raise ValueError(
+            f"workdir={workdir!r}: in use by process {owner}, a training still running; "
+            f"make its report when it has finished"
+        )
     out = out or os.path.join(workdir, "paper")
     learned = [policy_names.learned_name(s) for s in stages]
     started = time.time()
