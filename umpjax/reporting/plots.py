@@ -138,21 +138,27 @@ def _draw_curves(ax, curves: Mapping[str, Curve], dt: float, colors: Sequence[st
 
 
 def plot_coverage(
-    curves: Mapping[str, Curve], dt: float, path: str, title: str | None = None
+    curves: Mapping[str, Curve],
+    dt: float,
+    path: str,
+    title: str | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> str:
     """Fig. 3: c(t) of several policies, mean line, ±std band and 95 % interval band each.
 
-    curves: {policy name: (mean (T+1,), std (T+1,), ci95 (2, T+1))}; dt: seconds per step.
+    curves: {policy name: (mean (T+1,), std (T+1,), ci95 (2, T+1))}; dt: seconds per step;
+    labels: {policy name: its legend entry} (default: the paper's name).
     """
+    labels = labels or {}
     fig = _figure(6, 4)
     ax = fig.add_subplot()
     _draw_curves(
         ax,
-        {policy_label(name): curve for name, curve in curves.items()},
+        {labels.get(name, policy_label(name)): curve for name, curve in curves.items()},
         dt,
         map(policy_color, curves),
     )
-    ax.legend(loc="lower right")
+    ax.legend(loc="lower right", title="discounted coverage" if labels else None)
     if title:
         ax.set_title(title)
     fig.text(0.5, 0.0, BANDS, ha="center", va="top", fontsize=7)

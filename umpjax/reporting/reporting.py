@@ -443,11 +443,21 @@ def write_figures(
     ci95 `(2, T+1)`.
     """
     n0, d0 = grid.center
+    centre = {name: _lookup(rows, grid.key(name, n0, d0)) for name in grid.policies}
     written = [
         plots.plot_coverage(
             {name: curves[grid.key(name, n0, d0)] for name in grid.policies},
             dt,
             os.path.join(workdir, "coverage.png"),
+            labels={  # each policy's discounted coverage, and the paper's where it has one
+                name: f"{plots.policy_label(name)}: {row['discounted_coverage']:.3f}"
+                + (
+                    f" (paper {row['paper_discounted_coverage']:.2f})"
+                    if "paper_discounted_coverage" in row
+                    else ""
+                )
+                for name, row in centre.items()
+            },
             title=f"coverage, N={n0}, ρ={d0:g}, {grid.scenarios[0]} layout "
             f"({rows[0]['num_sims']} simulations)",
         )
