@@ -2,6 +2,7 @@
 params with its default, allowed values and meaning, and every config variant."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -58,7 +59,10 @@ def test_the_help_of_a_config_file_lists_its_own_defaults(tmp_path):
     path.write_text(MINE)
     text = confighelp.training_help(str(path))
     assert "il.epochs = 7" in text and "il.epochs = 161" not in text
-    assert f"--config={path}[:VARIANT]" in text and f"{path}:cpu  " in text
+    # a long path may put the variant's fields on the next line
+    assert f"--config={path}[:VARIANT]" in text and re.search(
+        rf"{re.escape(str(path))}:cpu\s", text
+    )
     assert "rl.epochs = 40" in confighelp.training_help(f"{path}:quick")
     assert "rl.epochs = " not in confighelp.training_help(f"{path}:il")  # no rl block
     evaluating = confighelp.evaluation_help(os.path.join(ROOT, "configs", "evaluate.py:grid"))

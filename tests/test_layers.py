@@ -10,7 +10,17 @@ import re
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE = os.path.join(ROOT, "umpjax")
 # Bottom first; the modules directly in umpjax/ (the programs) sit above them all.
-LAYERS = ("runtime", "solver", "sim", "policies", "learning", "storage", "reporting", "evaluation")
+LAYERS = (
+    "runtime",
+    "solver",
+    "sim",
+    "policies",
+    "learning",
+    "storage",
+    "reporting",
+    "evaluation",
+    "configs",
+)
 
 
 def _modules() -> dict[str, str]:
