@@ -71,3 +71,46 @@ def test_the_sweep_pairs_the_two_shipped_policies_at_each_value(tmp_path, capsys
     assert "density=2: edge " in capsys.readouterr().out
     with pytest.raises(SystemExit):
         _load("sweep").main(["--field=nope"])
+
+
+def test_with_memory_wraps_a_shipped_policy_unchanged(tmp_path):
+    """The memory actor of the new workdir acts as the memoryless policy it was made of
+    (the read-back starts at zero), whatever its robots' states."""
+    import jax
+    import numpy as np
+
+    from umpjax.learning import hparams
+    from umpjax.policies import gnn
+    from umpjax.sim.world import WorldParams
+    from umpjax.storage import checkpoints, pretrained, trained
+
+    script = _load("with_memory")
+    out = script.with_memory(pretrained.path("cpu"), str(tmp_path / "mem"), 4)
+    actor, params, _ = trained.load_actor_params(pretrained.path("cpu"))
+    config = checkpoints.read_config(pretrained.path("cpu"))
+    network = hparams.NetworkParams.from_config({**config.network, "memory": 4})
+    remembering = gnn.actor_from_config(network)
+    world = WorldParams(n_agents=8)
+    like = jax.eval_shape(lambda: params)
+    wrapped, _ = checkpoints.restore_policy(
+        out, "il", jax.eval_shape(lambda: remembering.init(jax.random.PRNGKey(0), _graph(world)))
+    )
+    assert jax.tree.structure(like) != jax.tree.structure(wrapped)
+    graph = _graph(world)
+    hidden = np.ones((8, 4), np.float32)
+    np.testing.assert_array_equal(
+        remembering.apply(wrapped, graph, hidden=hidden)[0], actor.apply(params, graph)
+    )
+    with pytest.raises(FileExistsError, match="has policies already"):
+        script.with_memory(pretrained.path("cpu"), out, 4)
+    with pytest.raises(ValueError, match="memory=0: must be an integer >= 1"):
+        script.with_memory(pretrained.path("cpu"), str(tmp_path / "other"), 0)
+
+
+def _graph(world):
+    import jax
+
+    from umpjax.sim.world import observe, reset
+
+    start = reset(jax.random.PRNGKey(1), world)
+    return observe(start.positions, start.goals, start.velocity, world)
