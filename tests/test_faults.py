@@ -351,6 +351,14 @@ def test_export_refuses_what_it_cannot_do(interrupted_run, exported, tmp_path):
     assert not (tmp_path / "out").exists() and not (tmp_path / "again").exists()
 
 
+def test_export_names_its_own_flag_for_a_workdir_that_is_not_one(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"^workdir='.*nowhere': no such directory; pass"):
+        trained.export_policies(str(tmp_path / "nowhere"), str(tmp_path / "out"))
+    with pytest.raises(FileNotFoundError, match=r"^workdir='.*': no config.json there; pass"):
+        trained.export_policies(str(tmp_path), str(tmp_path / "out"))
+    assert not (tmp_path / "out").exists()
+
+
 def test_export_respects_a_training_s_lock_and_names_its_process(interrupted_run, tmp_path):
     workdir = str(tmp_path / "running")
     shutil.copytree(interrupted_run[0], workdir)

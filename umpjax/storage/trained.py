@@ -78,6 +78,11 @@ def export_policies(workdir: str, out: str) -> list[str]:
     `policies/<stage>/{params,record.json}` per stage, and the training logs and curves.
     Returns the stages exported. `out` must not exist yet (nothing is overwritten), nor
     lie inside a workdir's checkpoints or policies; a failed export leaves nothing."""
+    if not os.path.isfile(os.path.join(workdir, "config.json")):
+        missing = "no such directory" if not os.path.isdir(workdir) else "no config.json there"
+        raise FileNotFoundError(
+            f"workdir={workdir!r}: {missing}; pass the --workdir of a train.py run"
+        )
     checkpoints.check_one_seed(workdir)
     owner = training_owner(workdir)
     if owner is not None:
