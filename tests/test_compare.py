@@ -178,3 +178,15 @@ def test_the_same_row_on_both_sides_is_refused_and_equal_numbers_are_said(table1
     )
     assert text[1] == "  note: both rows hold the same numbers on every world: a − b is 0"
     assert "a − b +0.000 [+0.000, +0.000]" in text[2]
+
+
+def test_one_world_a_side_is_refused_an_interval_needs_two(table1):
+    def one_world(results):
+        results["config"]["num_sims"] = 1
+        for row in results["rows"]:
+            row["num_sims"] = 1
+            row["per_simulation"] = {m: v[:1] for m, v in row["per_simulation"].items()}
+
+    one = table1[1]("one.json", one_world)
+    with pytest.raises(ValueError, match=r"^paired on 1 world: a mean difference's interval"):
+        compare.compare(compare.load_row(one + ":gnn_apg"), compare.load_row(one + ":capt"))

@@ -378,7 +378,7 @@ def test_export_respects_a_training_s_lock_and_names_its_process(interrupted_run
     from umpjax import report
 
     with pytest.raises(ValueError, match=f"in use by process {os.getpid()}, a training still"):
-        report.write_report(workdir, num_sims=1, out=str(tmp_path / "paper"))
+        report.write_report(workdir, num_sims=2, out=str(tmp_path / "paper"))
     assert not (tmp_path / "paper").exists()
 
 

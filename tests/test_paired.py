@@ -98,6 +98,15 @@ def test_a_reference_outside_the_policies_is_refused_in_one_line():
     )
 
 
+def test_a_reference_with_one_simulation_is_refused_before_any_work():
+    """A paired interval of one world would be [d, d]: refused, with its way out."""
+    with pytest.raises(
+        ValueError, match=r"^reference='lsap': a paired difference's interval needs"
+    ):
+        plans.make_plan(tiny_params(policies="hop0,lsap", reference="lsap", num_sims=1))
+    assert plans.make_plan(tiny_params(policies="hop0,lsap", reference="", num_sims=1))
+
+
 def test_the_report_summary_sets_the_learned_policy_against_the_best_baseline(paired):
     from umpjax import report
 

@@ -67,7 +67,7 @@ def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path):
     small = dict(horizon=8, gif=False)
     path = report.write_report(
         workdir,
-        num_sims=1,
+        num_sims=2,
         log=lambda *a: None,
         out=str(tmp_path / "paper"),
         table1_overrides=dict(small, n_agents="6", density="1"),

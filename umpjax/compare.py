@@ -69,6 +69,12 @@ def compare(a: tuple[dict, dict], b: tuple[dict, dict]) -> dict:
     for what, value_a, value_b in checks:
         if value_a != value_b:
             raise ValueError(f"not the same worlds: {what} {value_a} against {value_b}")
+    worlds = min(row_a["num_sims"], row_b["num_sims"])
+    if worlds < 2:
+        raise ValueError(
+            f"paired on {worlds} world: a mean difference's interval needs at least 2 "
+            f"simulations on both sides (evaluate with --config.num_sims >= 2)"
+        )
     return reporting.paired_fields(row_a, row_b, results_a["config"]["seed"])
 
 

@@ -187,6 +187,11 @@ class EvalParams(hparams.Block):
                 f"reference={reference!r}: must be one of policies={self.policies!r}, or '' "
                 f"for no paired differences"
             )
+        if reference and self.num_sims < 2:
+            raise ValueError(
+                f"reference={reference!r}: a paired difference's interval needs num_sims >= 2 "
+                f"(num_sims={self.num_sims}); or reference='' for none"
+            )
         talking = [n for n in names if not (policy_names.is_learned(n) or delay_free(n))]
         if any(c > 0 for c in self.comm_intervals) and talking:
             free = [n for n in policy_names.BASELINES if delay_free(n)]
