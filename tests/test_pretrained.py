@@ -80,4 +80,5 @@ def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path):
     for section in ("Table I", "Table II", "Start layouts", "Communication delay"):
         assert section in text, section
     assert os.path.exists(tmp_path / "paper" / "delay" / "delay.png")
+    assert os.path.exists(tmp_path / "paper" / "grid" / "delta_vs_capt.png")
     assert sorted(os.listdir(workdir)) == before

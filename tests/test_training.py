@@ -402,7 +402,9 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         assert os.path.exists(os.path.join(paper, figure)), figure
         assert figure in text, figure
     rows = _csv(os.path.join(paper, "grid", "table2.csv"))
-    assert len(rows) == 2  # one row per density, for the one learned policy
+    assert len(rows) == 4  # one row per density, for the learned policy and CAPT beside it
+    assert os.path.exists(os.path.join(paper, "grid", "delta_vs_capt.png"))
+    assert "grid/delta_vs_capt.png" in text
 
 
 @pytest.mark.slow

@@ -129,10 +129,11 @@ def write_report(
         **(table1_overrides or {}),
     )
     grid = default_config("grid")
-    grid.update(
-        policies=grid_policy or learned[-1],
+    grid.update(  # CAPT beside the learned policy: the grid's Δ map (delta_vs_capt.png)
+        policies=f"{grid_policy or learned[-1]},{REFERENCE}",
         checkpoint=workdir,
         num_sims=num_sims,
+        reference=REFERENCE,
         **(grid_overrides or {}),
     )
     n_agents = int(table1.n_agents)
@@ -218,6 +219,12 @@ def write_report(
             os.path.join(out, "grid", "coverage_heatmap.png"),
             out,
             "Fig. 6: discounted coverage over team size and density",
+        ),
+        _image(
+            os.path.join(out, "grid", f"delta_vs_{REFERENCE}.png"),
+            out,
+            f"discounted coverage minus {REFERENCE.upper()}'s on the same worlds, per cell, "
+            f"with its paired 95 % interval (bold: the interval excludes 0)",
         ),
         _image(
             os.path.join(out, "grid", "coverage_by_n.png"),
