@@ -727,3 +727,15 @@ def test_train_py_stops_in_one_line_when_its_peer_dies_after_the_meeting(tmp_pat
         f"to process 0 closed before the run ended: killed or crashed, see its output); "
         f"stopping process 0 too: run every process's command again to resume"
     ]
+
+
+def test_a_write_thread_not_yet_running_is_waited_for_not_a_runtime_error():
+    """A failed save waits for orbax's write threads; one created but not yet started
+    (joining it raises RuntimeError) is waited for until it runs and ends."""
+    import threading
+
+    ran = []
+    writer = threading.Thread(target=lambda: ran.append(time.sleep(0.05)))
+    threading.Timer(0.05, writer.start).start()
+    checkpoints._join_by(writer, time.monotonic() + 5)
+    assert ran and not writer.is_alive()

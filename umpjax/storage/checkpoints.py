@@ -172,10 +172,22 @@ def _written(what: str, temporaries: str, remedy: str):
     except (OSError, ValueError) as error:
         deadline = time.monotonic() + 10
         for thread in set(threading.enumerate()) - running:  # its writes still under way
-            thread.join(timeout=max(deadline - time.monotonic(), 0.0))
+            _join_by(thread, deadline)
         for tmp in glob.glob(temporaries):
             shutil.rmtree(tmp, ignore_errors=True)
         raise OSError(f"{what}: cannot be written ({_write_failure(error)}); {remedy}") from None
+
+
+def _join_by(thread: threading.Thread, deadline: float) -> None:
+    """Waits for `thread` until `deadline` (time.monotonic); one started but not yet
+    running (join raises RuntimeError then) is waited for until it runs."""
+    while True:
+        try:
+            return thread.join(timeout=max(deadline - time.monotonic(), 0.0))
+        except RuntimeError:
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.01)
 
 
 def save(mngr: ocp.CheckpointManager, epoch: int, state: Any, record: dict) -> None:
