@@ -395,6 +395,29 @@ def test_a_policy_trained_with_another_k_is_refused_in_one_line(tmp_path):
     )
 
 
+def test_learned_policies_observe_the_goals_their_checkpoint_was_trained_with(tmp_path):
+    """goal_sensing '' takes the checkpoint's; a value evaluates the policy under it."""
+    import shutil
+
+    checkpoint = str(tmp_path / "free")
+    shutil.copytree(
+        os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu"), checkpoint
+    )
+    with open(os.path.join(checkpoint, "config.json")) as f:
+        config = json.load(f)
+    config["world"]["goal_sensing"] = "free"
+    with open(os.path.join(checkpoint, "config.json"), "w") as f:
+        json.dump(config, f)
+    for sensing, expected in (("", "free"), ("nearest", "nearest")):
+        params = tiny_params(policies="gnn,hop0", checkpoint=checkpoint, goal_sensing=sensing)
+        assert plans.make_plan(params).world.goal_sensing == expected
+    assert plans.make_plan(tiny_params()).world.goal_sensing == "nearest"  # no checkpoint
+    with pytest.raises(ValueError, match="^goal_sensing='free': .* n_agents < 1000"):
+        plans.make_plan(tiny_params(policies="gnn", checkpoint=checkpoint, n_agents="6,1000"))
+    with pytest.raises(ValueError, match="^goal_sensing='all': allowed: '' .*, nearest, free$"):
+        tiny_params(goal_sensing="all")
+
+
 def test_a_garbage_config_json_in_the_checkpoint_names_the_file(tmp_path):
     checkpoint = _checkpoint_config(tmp_path, text="garbage")
     with pytest.raises(ValueError, match=str(tmp_path / "config.json")):

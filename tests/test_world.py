@@ -352,6 +352,39 @@ def test_observation_layout_by_hand():
     np.testing.assert_array_equal(obs.nearest_goals[1], [1, 2, 3])
 
 
+def test_free_goal_sensing_skips_the_goals_other_robots_hold():
+    """goal_sensing='free' (docs/design.md §4): a robot observes the k nearest goals that no
+    other robot holds; a goal two robots cover is held by the nearer; too few left: the
+    nearest held ones follow. The baselines' `nearest_goals` stay the geometric ones."""
+    robots = jnp.array([[0.0, 0.0], [1.0, 0.0], [1.05, 0.0]])
+    goals = jnp.array([[1.0, 0.0], [0.5, 0.0], [3.0, 0.0], [-2.0, 0.0]])
+    picked = world.free_goals(robots, goals, 3, 0.2)
+    # Robot 1 holds goal 0 (robot 2 covers it too, 0.05 m off): robots 0 and 2 skip it.
+    np.testing.assert_array_equal(picked, [[1, 3, 2], [0, 1, 2], [1, 2, 3]])
+    # Each robot holds one goal: its own, then the other robot's.
+    held = jnp.array([[0.0, 0.0], [1.0, 0.0]])
+    np.testing.assert_array_equal(world.free_goals(held, held, 2, 0.2), [[0, 1], [1, 0]])
+    # Out of reach of the radius a goal is nobody's: robot 1 sees goal 0 before its own.
+    apart = jnp.array([[0.0, 0.0], [0.9, 0.0]])
+    np.testing.assert_array_equal(world.free_goals(apart, held, 2, 0.2), [[0, 1], [1, 0]])
+    np.testing.assert_array_equal(world.free_goals(apart, held + 0.45, 2, 0.2), [[0, 1], [0, 1]])
+
+    state = make_state(SCENE_ROBOTS, SCENE_GOALS, np.zeros((5, 2)), t=0)
+    nearest, free = (sense_jit(state, P5.replace(goal_sensing=g)) for g in world.GOAL_SENSING)
+    np.testing.assert_array_equal(free.nearest_goals, nearest.nearest_goals)
+    picked = world.free_goals(state.positions, state.goals, 3, P5.coverage_radius)
+    offsets = state.goals[picked] - state.positions[:, None, :]
+    np.testing.assert_allclose(free.observation[:, 2:8], offsets.reshape(5, 6), atol=1e-6)
+    np.testing.assert_array_equal(free.observation[:, 8:], nearest.observation[:, 8:])
+
+
+def test_free_goal_sensing_is_refused_where_the_grid_ranks_neighbours():
+    with pytest.raises(ValueError, match="goal_sensing='free': .* n_agents < 1000"):
+        WorldParams(n_agents=1000, goal_sensing="free")
+    with pytest.raises(ValueError, match="goal_sensing='any': allowed: nearest, free"):
+        WorldParams(goal_sensing="any")
+
+
 def test_observation_velocity_is_zero_at_reset_then_the_last_clipped_action(reset_single):
     state = reset_single(jax.random.PRNGKey(5))
     obs = sense_jit(state, SMALL).observation

@@ -25,6 +25,8 @@ _WORLD = {
     "max_speed": "largest speed u_max (m/s); actions are clipped to it",
     "horizon": "steps T of an episode",
     "k": "nearest robots and goals each robot senses and talks to",
+    "goal_sensing": "the goals a robot observes: nearest, or free (the nearest no other robot "
+    "holds); evaluation: '' the checkpoint's",
     "coverage_radius": "a goal is covered by a robot within this distance (m)",
     "gamma": "discount of the discounted coverage (eq. 10)",
     "scenario": "start layout of robots and goals (docs/design.md §3)",

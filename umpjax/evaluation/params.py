@@ -22,10 +22,13 @@ from umpjax.learning import hparams
 from umpjax.learning.hparams import COUNT, check_bool, check_seed, field
 from umpjax.policies import policy_names
 from umpjax.reporting.reporting import AXES
-from umpjax.sim.world import WorldParams
+from umpjax.sim.world import GOAL_SENSING, WorldParams
 
-# The world's fields that are one value for every cell of the grid (its axes are lists).
-WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(WorldParams) if f.name not in AXES)
+# The world's fields that are one value for every cell of the grid (its axes are lists);
+# the goals a learned policy observes are its checkpoint's (`EvalParams.goal_sensing`).
+WORLD_FIELDS = tuple(
+    f.name for f in dataclasses.fields(WorldParams) if f.name not in (*AXES, "goal_sensing")
+)
 
 
 def split(name: str, value) -> list[str]:
@@ -101,6 +104,13 @@ def _check_checkpoint(name: str, value) -> None:
         )
 
 
+def _check_goal_sensing(name: str, value) -> None:
+    if value != "" and value not in GOAL_SENSING:
+        raise ValueError(
+            f"{name}={value!r}: allowed: '' (the checkpoint's), {', '.join(GOAL_SENSING)}"
+        )
+
+
 def _check_comm_intervals(value, intervals: Sequence[float], world: WorldParams) -> None:
     """Each Δ at most the horizon and a whole number (>= 1) of steps of dt, no two the
     same number of steps; ValueError in one line naming the value (`WorldParams` checks
@@ -156,6 +166,10 @@ class EvalParams(hparams.Block):
     # A policy of `policies` (e.g. capt): every other policy's row of a cell gets the mean
     # paired difference to it on the same worlds and its 95 % interval; '' none.
     reference: str = field("", lambda name, value: None)
+    # The goals the learned policies observe (`WorldParams.goal_sensing`): '' the ones the
+    # checkpoint was trained with, or nearest / free to evaluate them under another. The
+    # baselines plan with the nearest goals whatever it is.
+    goal_sensing: str = field("", _check_goal_sensing)
     # The world of docs/design.md §3 but the axes, at the first cell's N and ρ (the flat
     # fields of the config, beside the evaluation's).
     world: WorldParams = field(WorldParams(), lambda name, value: None)

@@ -123,6 +123,11 @@ def make_plan(params: EvalParams) -> Plan:
         os.path.realpath(pretrained.resolve(params.checkpoint)) if params.checkpoint else ""
     )
     stages = _learned_stages(names, checkpoint, world)
+    world = world.replace(  # validates the largest team's world (raises ValueError)
+        goal_sensing=params.goal_sensing
+        or (_trained_world(checkpoint).goal_sensing if stages else "nearest")
+    )
+    world.replace(n_agents=max(ns))
     seeds = len(seed_workdirs(checkpoint)) if stages else 1
     sims_per_call = cells.chunks(num_sims, params.chunk)[1]
     all_pairs = any(n in ("lsap", "capt") for n in names)

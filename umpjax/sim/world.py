@@ -16,7 +16,15 @@ import jax
 import jax.numpy as jnp
 import jraph
 
-from umpjax.sim.neighbors import NEIGHBOR_CELLS, nearest, squared_distances, uses_grid
+from umpjax.sim.neighbors import (
+    CELL_LIST_MIN_N,
+    NEIGHBOR_CELLS,
+    k_nearest,
+    nearest,
+    pairwise_distances,
+    squared_distances,
+    uses_grid,
+)
 
 # Random sequential adsorption: each new point draws this many uniform candidates at once
 # and keeps the first one that respects the separation.
@@ -29,9 +37,13 @@ _FIRST_CANDIDATES = 8
 # Longest rollout accepted (500 times the paper's T = 200): per-step outputs of longer ones
 # fill memory without a word.
 MAX_HORIZON = 100_000
+# What a robot's k observed goals are (`WorldParams.goal_sensing`, docs/design.md §4).
+GOAL_SENSING = ("nearest", "free")
 # Area fraction (of disks of diameter `min_separation`) above which sequential sampling
 # with that many candidates can run out of room; denser requests are refused up front.
 _MAX_PACKING_FRACTION = 0.2
+# Added to the distance of a goal another robot holds (`free_goals`), in metres.
+_HELD_OFFSET = 1e4
 
 
 class Layout(NamedTuple):
@@ -90,6 +102,7 @@ class WorldParams:
     max_speed: float = 0.5
     horizon: int = 200
     k: int = 3
+    goal_sensing: str = "nearest"
     coverage_radius: float = 0.2
     gamma: float = 0.99
     scenario: str = "uniform"
@@ -103,6 +116,15 @@ class WorldParams:
         _require(
             isinstance(self.k, int) and 1 <= self.k < self.n_agents,
             f"k={self.k!r}: must be an integer with 1 <= k < n_agents={self.n_agents}",
+        )
+        _require(
+            self.goal_sensing in GOAL_SENSING,
+            f"goal_sensing={self.goal_sensing!r}: allowed: {', '.join(GOAL_SENSING)}",
+        )
+        _require(
+            self.goal_sensing == "nearest" or not uses_grid(self.n_agents),
+            f"goal_sensing={self.goal_sensing!r}: ranks every goal for every robot, so it "
+            f"takes n_agents < {CELL_LIST_MIN_N} (n_agents={self.n_agents}); use 'nearest'",
         )
         _require(
             isinstance(self.horizon, int) and 1 <= self.horizon <= MAX_HORIZON,
@@ -218,9 +240,10 @@ class State(NamedTuple):
 
 
 class Sensing(NamedTuple):
-    """What each robot perceives (§II-B). observation: (N, 2(1+2k));
-    neighbors: (N, k) its k nearest other robots, nearest first (the graph's in-edges);
-    nearest_goals: (N, k) its k nearest goals, nearest first."""
+    """What each robot perceives (§II-B). observation: (N, 2(1+2k)), its goals those of
+    `WorldParams.goal_sensing`; neighbors: (N, k) its k nearest other robots, nearest
+    first (the graph's in-edges); nearest_goals: (N, k) its k nearest goals, nearest
+    first (what the baselines plan with, whatever the sensing)."""
 
     observation: jax.Array
     neighbors: jax.Array
@@ -451,13 +474,31 @@ def step(state: State, action: jax.Array, params: WorldParams) -> State:
     return state._replace(positions=state.positions + params.dt * u, velocity=u, t=state.t + 1)
 
 
+def free_goals(positions: jax.Array, goals: jax.Array, k: int, radius: float) -> jax.Array:
+    """(N, k) the k nearest goals of each robot that no other robot holds, nearest first
+    (`goal_sensing='free'`, docs/design.md §4). Robot m holds goal j when it is the
+    robot nearest to j and closer than `radius` (so a goal shared by two robots stays
+    with the nearer one); if fewer than k goals are left to a robot, the nearest held
+    ones follow, nearest first."""
+    d = pairwise_distances(positions, goals)  # (robots, goals)
+    holder = jnp.min(d, axis=0, keepdims=True)  # (1, goals): the nearest robot's distance
+    held = (holder < radius) & (holder < d)  # by a robot other than the row's
+    # Every distance is below the square's diagonal, far below the offset.
+    return k_nearest(jnp.where(held, d + _HELD_OFFSET, d), k)
+
+
 def sense(state: State, params: WorldParams) -> Sensing:
     """Observations and kNN graph of §II-B: o_i = [v_i, g_(1..k) - x_i, x_(1..k) - x_i]."""
     x = state.positions
     n = params.n_agents
     neighbors = nearest(x, x, params.k, exclude_self=True)
     nearest_goals = nearest(state.goals, x, params.k, exclude_self=False)
-    goal_offsets = state.goals[nearest_goals] - x[:, None, :]
+    sensed = (
+        nearest_goals
+        if params.goal_sensing == "nearest"
+        else free_goals(x, state.goals, params.k, params.coverage_radius)
+    )
+    goal_offsets = state.goals[sensed] - x[:, None, :]
     robot_offsets = x[neighbors] - x[:, None, :]
     observation = jnp.concatenate(
         [state.velocity, goal_offsets.reshape(n, -1), robot_offsets.reshape(n, -1)], axis=1
