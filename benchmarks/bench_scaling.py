@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from umpjax.learning import trained
 from umpjax.policies import policies, rollout
 from umpjax.sim import neighbors
 from umpjax.sim.world import WorldParams, reset, sense
-from umpjax.storage import trained
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "edge")
 SIZES = (100, 200, 500, 1000, 2000, 5000, 10000)

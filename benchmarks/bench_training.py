@@ -33,8 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from umpjax.configs import il_rl
-from umpjax.learning import apg, buffer, imitation, td3
-from umpjax.learning.hparams import APGParams, TrainingParams
+from umpjax.learning import buffer
+from umpjax.learning.apg import learner as apg
+from umpjax.learning.apg.params import APGParams
+from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.imitation import learner as imitation
+from umpjax.learning.td3 import learner as td3
 from umpjax.policies.policies import learned
 from umpjax.policies.rollout import evaluate_actor, rollout_batch
 from umpjax.sim.world import reset
@@ -205,18 +209,17 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
     """TD3's collection (a group of trajectories, scaled) and its updates: a whole number
     of actor periods (the critic every update, the actor and the targets every d-th, d
     the policy delay), on a buffer holding one group's transitions."""
-    rl = config.rl
+    block = config.td3
     small = config.copy_and_resolve_references()
-    small.rl.trajectories = min(rl.trajectories, max_group)
+    small.td3.trajectories = min(block.trajectories, max_group)
     learner = td3.make_td3(TrainingParams.from_config(small))
-    collect = jax.jit(
-        lambda p, k: td3.collect(learner.actor, p, k, world, small.rl, config.expert_warm_eps_start)
-    )
+    warm = config.expert_warm_eps_start
+    collect = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, small.td3, warm))
     key = jax.random.PRNGKey(3)
     collect_s, collect_c = timed(collect, actor_params, key, repeats=1)
     state = learner.init(jax.random.PRNGKey(4), actor_params)
     state = state._replace(buffer=buffer.add_batch(state.buffer, collect(actor_params, key)))
-    delay = rl.policy_delay
+    delay = block.policy_delay
     updates = max(1, max_updates // delay) * delay
     update_s, update_c, update_samples = timed_beside_peak(
         scanned_updates, learner.update, state, jax.random.split(key, updates)
@@ -235,18 +238,18 @@ def bench_td3(config, world, actor_params, max_group: int, max_updates: int):
         )
         for at in (0, delay - 1)
     ]
-    robot_samples = updates * rl.batch_size * world.n_agents
+    robot_samples = updates * block.batch_size * world.n_agents
     return [
         part(
             "TD3 collection (actor + expert reward)",
             collect_s,
-            rl.trajectories / small.rl.trajectories,
+            block.trajectories / small.td3.trajectories,
             collect_c,
         ),
         part(
             "TD3 updates",
             update_s,
-            rl.updates_per_epoch / updates,
+            block.updates_per_epoch / updates,
             update_c,
             robot_samples,
             updates * counts[0] + (updates // delay) * (counts[1] - counts[0]),
@@ -290,7 +293,7 @@ def main():
         stages = [s.strip() for s in config.stages.split(",")]
         if "apg" in stages:
             rows += bench_apg(config, world, actor_params)
-        if "rl" in stages:
+        if "td3" in stages:
             rows += bench_td3(config, world, actor_params, args.max_group, args.max_updates)
         results[name] = {"stages": stages, "n_agents": world.n_agents, "parts": rows}
         for row in rows:

@@ -29,8 +29,9 @@ from bench_training import timed
 
 from bench_rollout import lsap_trajectories
 from umpjax.configs import il_rl
-from umpjax.learning import imitation, td3
 from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.imitation import learner as imitation
+from umpjax.learning.td3 import learner as td3
 from umpjax.runtime import devices
 from umpjax.sim.world import WorldParams
 
@@ -95,10 +96,10 @@ def training_config(quick: bool):
     if quick:
         config.world.update(n_agents=6, horizon=8)
         config.network.update(features=8, filter_taps=2, num_layers=1, mlp_layers=1, mlp_features=8)
-        for block in (config.il, config.rl):
+        for block in (config.il, config.td3):
             block.update(trajectories=2, buffer_size=64, batch_size=4, updates_per_epoch=2)
         config.eval_sims = 2
-    for block in (config.il, config.rl):  # rollout_group is 0: the trajectories split
+    for block in (config.il, config.td3):  # rollout_group is 0: the trajectories split
         block.update(
             trajectories=devices.round_up(block.trajectories),
             batch_size=devices.round_up(block.batch_size),
@@ -122,19 +123,19 @@ def training(config) -> dict:
             "peak_device_bytes": peak_memory(),
         }
     }
-    rl = td3.make_td3(params)
-    rl_state = rl.init(jax.random.PRNGKey(1), state.policy_params)
+    td3_learner = td3.make_td3(params)
+    rl_state = td3_learner.init(jax.random.PRNGKey(1), state.policy_params)
     epochs = config.epochs_per_chunk
     rl_s, rl_compile = timed(
-        lambda s: rl.train_chunk(jax.tree.map(jnp.copy, s), epochs), rl_state, repeats=1
+        lambda s: td3_learner.train_chunk(jax.tree.map(jnp.copy, s), epochs), rl_state, repeats=1
     )
     result["td3_chunk"] = {
         "seconds": rl_s,
         "compile_seconds": rl_compile,
         "epochs": epochs,
-        "trajectories": config.rl.trajectories,
-        "batch_size": config.rl.batch_size,
-        "updates_per_epoch": config.rl.updates_per_epoch,
+        "trajectories": config.td3.trajectories,
+        "batch_size": config.td3.batch_size,
+        "updates_per_epoch": config.td3.updates_per_epoch,
         "peak_device_bytes": peak_memory(),
     }
     return result

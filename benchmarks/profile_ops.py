@@ -36,8 +36,9 @@ from bench_training import matmul_peak, scanned_updates, timed
 from scipy.optimize import linear_sum_assignment
 
 from umpjax.configs import il_rl
-from umpjax.learning import buffer, imitation
+from umpjax.learning import buffer
 from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.imitation import learner as imitation
 from umpjax.solver.assignment import auction
 from umpjax.training import world_from_config
 

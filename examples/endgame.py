@@ -22,11 +22,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from umpjax.learning import trained  # noqa: E402
 from umpjax.policies import policies  # noqa: E402
 from umpjax.policies.rollout import rollout_batch  # noqa: E402
 from umpjax.reporting import plots  # noqa: E402
 from umpjax.sim.world import WorldParams  # noqa: E402
-from umpjax.storage import pretrained, trained  # noqa: E402
+from umpjax.storage import pretrained  # noqa: E402
 
 TAIL = 50  # steps of the idle robots' paths shown and measured
 

@@ -15,10 +15,10 @@ import os
 
 import jax
 
-from umpjax.learning import hparams, stages
-from umpjax.policies import gnn
+from umpjax.learning import hparams, stages, trained
+from umpjax.policies.network_params import NetworkParams
 from umpjax.sim.world import observe, reset
-from umpjax.storage import checkpoints, trained
+from umpjax.storage import checkpoints
 
 
 def with_memory(workdir: str, out: str, memory: int, stage: str | None = None) -> str:
@@ -29,9 +29,9 @@ def with_memory(workdir: str, out: str, memory: int, stage: str | None = None) -
         raise FileExistsError(f"out={out!r}: has policies already; choose a new directory")
     _, params, record = trained.load_actor_params(workdir, stage)
     config = checkpoints.read_config(workdir)
-    network = hparams.NetworkParams.from_config({**config.network, "memory": memory})
+    network = NetworkParams.from_config({**config.network, "memory": memory})
     world = hparams.world_from_config(config.world)
-    actor = gnn.actor_from_config(network, world.max_speed, world.horizon)
+    actor = network.actor(world.max_speed, world.horizon)
     start = reset(jax.random.PRNGKey(0), world)
     fresh = actor.init(
         jax.random.PRNGKey(0), observe(start.positions, start.goals, start.velocity, world)

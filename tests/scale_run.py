@@ -6,9 +6,9 @@ device and on several can be compared.
     python tests/scale_run.py seeds OUT
     python tests/scale_run.py distributed OUT CROSS   (with JAX_COORDINATOR_ADDRESS, ...)
 
-writes OUT/train (the training workdir), OUT/eval (lsap and gnn_rl of OUT/train on 7
+writes OUT/train (the training workdir), OUT/eval (lsap and gnn_td3 of OUT/train on 7
 simulations: not a multiple of 4, so the simulations are padded to 8) and, with CROSS (the
-OUT of another run), OUT/cross: gnn_rl of CROSS/train, a checkpoint written on another
+OUT of another run), OUT/cross: gnn_td3 of CROSS/train, a checkpoint written on another
 number of devices, evaluated here (and OUT/eval then holds lsap alone).
 
 `seeds` trains IL with num_seeds=3 into OUT/seeds and each of its seeds alone into
@@ -20,7 +20,7 @@ cache or not.
 
 `distributed` is one process of a multi-process run (`jax.distributed`, the process given
 by JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID): every process trains IL
-into OUT/train, evaluates lsap into OUT/eval and gnn_rl of CROSS/train (a one-process
+into OUT/train, evaluates lsap into OUT/eval and gnn_td3 of CROSS/train (a one-process
 checkpoint) into OUT/cross; process 0 writes the files.
 """
 
@@ -44,7 +44,7 @@ from umpjax.training import train_and_evaluate  # noqa: E402
 def training_config():
     config = tiny_config()
     config.il.update(trajectories=4, rollout_group=4, batch_size=8)
-    config.rl.update(trajectories=4, batch_size=8)
+    config.td3.update(trajectories=4, batch_size=8)
     return config
 
 
@@ -69,10 +69,10 @@ def main(out: str, cross: str | None = None):
     cli.enable_compile_cache(cli.default_compile_cache())
     train = os.path.join(out, "train")
     train_and_evaluate(training_config(), train)
-    # With CROSS, gnn_rl of this run is left out: the test compares CROSS's own.
-    evaluate(train, "lsap" if cross else "lsap,gnn_rl", os.path.join(out, "eval"))
+    # With CROSS, gnn_td3 of this run is left out: the test compares CROSS's own.
+    evaluate(train, "lsap" if cross else "lsap,gnn_td3", os.path.join(out, "eval"))
     if cross:
-        evaluate(os.path.join(cross, "train"), "gnn_rl", os.path.join(out, "cross"))
+        evaluate(os.path.join(cross, "train"), "gnn_td3", os.path.join(out, "cross"))
 
 
 def seeds(out: str):
@@ -105,7 +105,7 @@ def distributed(out: str, cross: str):
     config.stages = "il"
     train_and_evaluate(config, os.path.join(out, "train"))
     evaluate("", "lsap", os.path.join(out, "eval"))
-    evaluate(os.path.join(cross, "train"), "gnn_rl", os.path.join(out, "cross"))
+    evaluate(os.path.join(cross, "train"), "gnn_td3", os.path.join(out, "cross"))
 
 
 if __name__ == "__main__":

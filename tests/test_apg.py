@@ -10,9 +10,10 @@ import pytest
 
 from tiny_configs import tiny_config
 from umpjax.evaluation import memory
-from umpjax.learning import apg
-from umpjax.learning.hparams import APGParams, TrainingParams
-from umpjax.learning.imitation import make_imitation
+from umpjax.learning.apg import learner as apg
+from umpjax.learning.apg.params import APGParams
+from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.imitation.learner import make_imitation
 from umpjax.policies import gnn, policies
 from umpjax.sim.world import WorldParams, observe, reset
 from umpjax.training import world_from_config

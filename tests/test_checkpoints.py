@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
+from umpjax.learning import trained
 from umpjax.learning.hparams import TrainingParams
-from umpjax.storage import checkpoints, trained
+from umpjax.storage import checkpoints
 
 STATE = {"a": jnp.arange(1000.0), "b": {"c": jnp.ones((30, 30))}}
 
@@ -99,7 +100,7 @@ def test_a_garbage_config_json_is_one_line_naming_the_file(tmp_path):
 
 
 def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
-    from umpjax.learning.imitation import make_imitation
+    from umpjax.learning.imitation.learner import make_imitation
 
     config = tiny_config()
     state = make_imitation(TrainingParams.from_config(config)).init(jax.random.PRNGKey(0))

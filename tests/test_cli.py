@@ -85,9 +85,9 @@ def test_train_refuses_n_agents_it_cannot_hold_in_memory(existing_workdir):
 COMMANDS = [
     (["train.py", "--config.nagents=5"], None, "error: config.nagents: no such config field"),
     (
-        ["train.py", "--config.rl.ramp_epochs=0"],
+        ["train.py", "--config.td3.ramp_epochs=0"],
         "elsewhere",  # finds configs/il_rl.py
-        "error: rl.ramp_epochs=0: must be an integer >= 1",
+        "error: td3.ramp_epochs=0: must be an integer >= 1",
     ),
     (
         ["train.py", "--config.seed=99999999999999999999"],

@@ -87,8 +87,8 @@ def test_a_missing_file_policy_or_name_is_one_line(table1):
         compare.load_row(path)
     with pytest.raises(ValueError, match="no such results.json"):
         compare.load_row(path + "x:gnn_apg")
-    with pytest.raises(ValueError, match="no row of policy 'gnn_rl'; it has capt, gnn_apg"):
-        compare.load_row(path + ":gnn_rl")
+    with pytest.raises(ValueError, match="no row of policy 'gnn_td3'; it has capt, gnn_apg"):
+        compare.load_row(path + ":gnn_td3")
     old = write("old.json", lambda r: [row.pop("per_simulation") for row in r["rows"]])
     with pytest.raises(ValueError, match="no per-simulation numbers"):
         compare.load_row(old + ":gnn_apg")

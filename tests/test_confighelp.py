@@ -13,25 +13,37 @@ from umpjax.evaluation.params import default_config
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_every_field_has_one_meaning_and_every_meaning_a_field():
-    fields = {name for name, _, _ in confighelp.training_fields()}
-    fields |= {name for name, _, _ in confighelp.evaluation_fields()}
-    assert fields == set(confighelp.MEANINGS)
+def test_every_field_has_its_declared_help_and_allowed_values():
+    rows = confighelp.training_fields() + confighelp.evaluation_fields()
+    assert rows and all(meaning and allowed for _, _, allowed, meaning in rows)
+    # every field of the shipped configs is listed, and only those
+    assert {r[0] for r in confighelp.training_fields()} == set(_flat_names(il_rl.get_config()))
+
+
+def _flat_names(config, prefix=""):
+    for name, value in config.items():
+        if hasattr(value, "items"):
+            yield from _flat_names(value, f"{prefix}{name}.")
+        else:
+            yield prefix + name
 
 
 def test_each_field_shows_its_configs_default_and_its_validators_range():
-    training = {name: (default, allowed) for name, default, allowed in confighelp.training_fields()}
-    assert training["stages"] == ("il,rl", "one of il, rl, apg (comma-separated, in order)")
+    training = {name: (d, a) for name, d, a, _ in confighelp.training_fields()}
+    assert training["stages"] == (
+        "il,td3",
+        "registered stages (docs/design.md §2), comma-separated, in order",
+    )
     assert training["il.epochs"] == (161, "an integer >= 1")
-    assert training["world.k"] == (3, "an integer with 1 <= k < n_agents=100")
+    assert training["world.k"] == (3, "an integer, 1 <= k < N")
     assert training["apg.collision_gamma"] == (0.99, "a finite number in [0, 1]")
-    evaluating = {name: (d, a) for name, d, a in confighelp.evaluation_fields()}
+    evaluating = {name: (d, a) for name, d, a, _ in confighelp.evaluation_fields()}
     assert evaluating["num_sims"] == (50, "an integer >= 1")
     assert evaluating["gif"] == (True, "True or False")
-    # at its default, a description (the validator's error for -1 read as one)
+    # a field checked against the others says so in its declaration
     assert evaluating["reference"] == (
         "",
-        "one of policies='lsap,capt,hop0,hop1', or '' for no paired differences",
+        "one of policies (num_sims >= 2), or '' for no paired differences",
     )
     assert set(evaluating) == set(default_config())
 
@@ -45,6 +57,8 @@ def test_the_variants_list_the_fields_they_change():
 
 
 MINE = """from umpjax.configs import il, il_rl
+
+VARIANTS = (*il_rl.VARIANTS, "il")
 
 
 def get_config(variant=None):
@@ -63,8 +77,8 @@ def test_the_help_of_a_config_file_lists_its_own_defaults(tmp_path):
     assert f"--config={path}[:VARIANT]" in text and re.search(
         rf"{re.escape(str(path))}:cpu\s", text
     )
-    assert "rl.epochs = 40" in confighelp.training_help(f"{path}:quick")
-    assert "rl.epochs = " not in confighelp.training_help(f"{path}:il")  # no rl block
+    assert "td3.epochs = 40" in confighelp.training_help(f"{path}:quick")
+    assert "td3.epochs = " not in confighelp.training_help(f"{path}:il")  # no td3 block
     evaluating = confighelp.evaluation_help(os.path.join(ROOT, "configs", "evaluate.py:grid"))
     assert "n_agents = '20,50,100,200,500'" in evaluating
 

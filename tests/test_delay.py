@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax.policies import gnn, policies
+from umpjax.policies import gnn, graph_filter, policies
 from umpjax.sim import world
 from umpjax.sim.world import State, WorldParams
 
@@ -16,7 +16,7 @@ N, T = 6, 12
 CHAIN = jnp.array([[1], [2], [3], [4], [5], [4]], jnp.int32)
 
 
-@pytest.fixture(scope="module", params=gnn.AGGREGATIONS)
+@pytest.fixture(scope="module", params=graph_filter.AGGREGATIONS)
 def actor(request):
     """The actor with each shift: eq. 14's sum, the edge and the attention messages."""
     module = gnn.Actor(

@@ -210,9 +210,9 @@ NUMBERS = ("discounted_coverage", "collisions", "near_collisions", "final_covera
 def test_evaluation_on_four_devices_equals_one_device(runs):
     one, four = runs.one, runs.four
     a, b = rows(one / "eval"), rows(four / "eval")
-    # lsap, and one device's checkpoint of gnn_rl evaluated on four devices: bit for bit.
-    b["gnn_rl"] = rows(four / "cross")["gnn_rl"]
-    for policy in ("lsap", "gnn_rl"):
+    # lsap, and one device's checkpoint of gnn_td3 evaluated on four devices: bit for bit.
+    b["gnn_td3"] = rows(four / "cross")["gnn_td3"]
+    for policy in ("lsap", "gnn_td3"):
         for metric in NUMBERS + tuple(f"{m}_std" for m in NUMBERS[:3]):
             assert a[policy][metric] == b[policy][metric], (policy, metric)
 
@@ -221,7 +221,7 @@ def test_evaluation_on_four_devices_equals_one_device(runs):
 @uses_runs
 def test_training_on_four_devices_matches_one_device_epoch_by_epoch(runs):
     one, four = runs.one, runs.four
-    for stage in ("il", "rl"):
+    for stage in ("il", "td3"):
         a, b = history(one, stage), history(four, stage)
         assert len(a) == len(b) == 2
         for row_a, row_b in zip(a, b):
@@ -357,7 +357,7 @@ def test_two_processes_of_two_devices_give_the_single_process_numbers(runs):
     one, two = runs.one, runs.two_processes
     for metric in NUMBERS:  # the evaluations, a baseline's and a learned policy's: bit for bit
         assert rows(two / "eval")["lsap"][metric] == rows(one / "eval")["lsap"][metric]
-        assert rows(two / "cross")["gnn_rl"][metric] == rows(one / "eval")["gnn_rl"][metric]
+        assert rows(two / "cross")["gnn_td3"][metric] == rows(one / "eval")["gnn_td3"][metric]
     for row_a, row_b in zip(history(one, "il"), history(two, "il"), strict=True):
         for name in row_a:
             np.testing.assert_allclose(row_a[name], row_b[name], rtol=1e-4, atol=1e-5)

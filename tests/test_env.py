@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
+from umpjax.learning import trained
 from umpjax.learning.env import Env
 from umpjax.policies import policies
 from umpjax.policies.rollout import rollout_batch
 from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams, graphs_tuple
-from umpjax.storage import trained
 
 WORLD = WorldParams(n_agents=6, density=1.0, horizon=12)
 ENV = Env(WORLD)

@@ -200,7 +200,7 @@ BAD_EVALUATION_FIELDS = [
     (dict(chunk=0), "chunk=0"),
     (dict(n_agents="3", k=3), "k=3"),
     (dict(policies="gnn"), "checkpoint"),
-    (dict(policies="gnn_rl", checkpoint="/no/such/dir"), "/no/such/dir"),
+    (dict(policies="gnn_td3", checkpoint="/no/such/dir"), "/no/such/dir"),
     (dict(horizon=100_000_000), "horizon=100000000: must be an integer between 1 and 100000"),
     (
         dict(n_agents="10000000"),
@@ -269,8 +269,8 @@ def test_paper_numbers_go_beside_the_matching_cells():
     assert reporting.paper_values("LSAP", spec_world.replace(n_agents=50)) == {}
     assert reporting.paper_values("LSAP", spec_world.replace(horizon=50)) == {}
     assert reporting.paper_values(None, spec_world) == {}
-    rl = reporting.paper_values("GNN (RL)", spec_world.replace(n_agents=500, density=0.2))
-    assert rl == {"paper_collisions_per_100": 57.76, "paper_reference": "GNN (RL)"}
+    rl = reporting.paper_values("GNN (TD3)", spec_world.replace(n_agents=500, density=0.2))
+    assert rl == {"paper_collisions_per_100": 57.76, "paper_reference": "GNN (TD3)"}
 
 
 def test_policy_names_parse_label_and_map_stages():
@@ -281,8 +281,8 @@ def test_policy_names_parse_label_and_map_stages():
     with pytest.raises(ValueError, match="stage='foo'"):
         policy_names.learned_name("foo")
     # gnn is labelled by the stage it loaded; gnn_<stage> by its own
-    assert policy_names.paper_label("gnn", "rl") == policy_names.paper_label("gnn_rl")
-    assert policy_names.paper_label("gnn_rl") == "GNN (RL)"
+    assert policy_names.paper_label("gnn", "td3") == policy_names.paper_label("gnn_td3")
+    assert policy_names.paper_label("gnn_td3") == "GNN (TD3)"
     assert policy_names.paper_label("hop1") == "1-Hop"
     assert policy_names.paper_label("hop2") is None
     assert "gnn_apg" in policy_names.unknown("astar")

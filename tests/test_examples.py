@@ -79,17 +79,17 @@ def test_with_memory_wraps_a_shipped_policy_unchanged(tmp_path):
     import jax
     import numpy as np
 
-    from umpjax.learning import hparams
-    from umpjax.policies import gnn
+    from umpjax.learning import trained
+    from umpjax.policies.network_params import NetworkParams
     from umpjax.sim.world import WorldParams
-    from umpjax.storage import checkpoints, pretrained, trained
+    from umpjax.storage import checkpoints, pretrained
 
     script = _load("with_memory")
     out = script.with_memory(pretrained.path("cpu"), str(tmp_path / "mem"), 4)
     actor, params, _ = trained.load_actor_params(pretrained.path("cpu"))
     config = checkpoints.read_config(pretrained.path("cpu"))
-    network = hparams.NetworkParams.from_config({**config.network, "memory": 4})
-    remembering = gnn.actor_from_config(network)
+    network = NetworkParams.from_config({**config.network, "memory": 4})
+    remembering = network.actor()
     world = WorldParams(n_agents=8)
     like = jax.eval_shape(lambda: params)
     wrapped, _ = checkpoints.restore_policy(

@@ -1,7 +1,11 @@
 """Each extension point is one registration (docs/design.md §2): a training stage, a
 baseline, a start layout and a metric, each defined and registered here, in this file
-alone, are trained and evaluated by the package's own loop, evaluation, tables and
-command-line checks."""
+alone, are trained and evaluated by the package's own loop, evaluation, tables,
+command-line checks and --help.
+
+A stage in the package is one folder, umpjax/learning/<stage>/, laid out as this file's
+stage: its params (`params.py`, here `ToyParams`), its learner (`learner.py`, here
+`make_toy`) and one registration line (`__init__.py`, here in the `registered` fixture)."""
 
 import dataclasses
 import json
@@ -14,23 +18,24 @@ import ml_collections
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax import training
+from umpjax import confighelp, training
 from umpjax.evaluation import evaluation
 from umpjax.evaluation.params import EvalParams
 from umpjax.learning import hparams, stages
-from umpjax.policies import gnn, policy_names
+from umpjax.policies import policy_names
 from umpjax.policies.policies import Policy
+from umpjax.runtime.config import COUNT, field
 from umpjax.sim import metrics, world
 from umpjax.storage import checkpoints
 
 
 # ------------------------------------------------------------------ a stage, in one module
 @dataclasses.dataclass(frozen=True)
-class ToyParams(hparams.Block):
+class ToyParams(stages.StageParams):
     """A stage that keeps the actor it starts with: all a stage needs, and nothing else."""
 
     name = "toy"
-    epochs: int = hparams.field(2, hparams.COUNT)
+    epochs: int = field(2, COUNT, "epochs of doing nothing")
 
 
 class ToyState(NamedTuple):
@@ -40,7 +45,7 @@ class ToyState(NamedTuple):
 
 def make_toy(params: hparams.TrainingParams) -> stages.Learner:
     world_params = params.world
-    actor = gnn.actor_from_config(params.network, world_params.max_speed, world_params.horizon)
+    actor = params.network.actor(world_params.max_speed, world_params.horizon)
 
     def init(key, actor_params=None):
         if actor_params is None:  # zero weights: the actor stays where it is
@@ -127,6 +132,12 @@ def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(regist
 
 def test_registrations_are_checked_and_the_lists_derive_from_them(registered):
     assert "toy" in hparams.parse_stages("il,toy")
+    config = tiny_config()
+    config.toy = ml_collections.ConfigDict(ToyParams().to_config_dict())
+    rows = {
+        name: (allowed, meaning) for name, _, allowed, meaning in confighelp.training_fields(config)
+    }
+    assert rows["toy.epochs"] == ("an integer >= 1", "epochs of doing nothing")
     assert "stay" in policy_names.unknown("nope") and "gnn_toy" in policy_names.unknown("nope")
     assert "corner" in world.layouts_allowed()
     # the corner's region is a quarter of the square: a quarter of the uniform density fits
@@ -142,3 +153,13 @@ def test_registrations_are_checked_and_the_lists_derive_from_them(registered):
         hparams.parse_stages("late")
     with pytest.raises(ValueError, match="must come before it in the pipeline"):
         stages.register(stages.StageSpec("early", ToyParams, make_toy, "toy", "early", 5))
+
+
+def test_each_built_in_stage_is_one_folder_of_its_params_and_its_learner():
+    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "umpjax")
+    for name, spec in stages.REGISTRY.items():
+        folder = os.path.dirname(spec.make.__code__.co_filename)
+        assert os.path.relpath(folder, root).startswith("learning" + os.sep), name
+        modules = sorted(f for f in os.listdir(folder) if f.endswith(".py"))
+        assert modules == ["__init__.py", "learner.py", "params.py"], (name, modules)
+        assert spec.params.__module__.endswith(".params") and spec.params.name == name

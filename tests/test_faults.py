@@ -24,7 +24,8 @@ from PIL import Image
 
 from tiny_configs import tiny_config
 from umpjax import cli, training
-from umpjax.storage import checkpoints, trained, workdirs
+from umpjax.learning import trained
+from umpjax.storage import checkpoints, workdirs
 
 STATE = {"a": jnp.arange(6.0), "b": {"c": jnp.ones((2, 3))}}
 
@@ -417,9 +418,9 @@ def test_an_exported_workdir_missing_its_final_stage_is_refused(exported, tmp_pa
     out = str(tmp_path / "partial")
     shutil.copytree(exported, out)
     config = json.load(open(os.path.join(out, "config.json")))
-    config["stages"] = "il,rl"  # as if policies/rl had been lost
+    config["stages"] = "il,td3"  # as if policies/td3 had been lost
     json.dump(config, open(os.path.join(out, "config.json"), "w"))
-    with pytest.raises(FileNotFoundError, match=r"without .*policies/rl: it is incomplete"):
+    with pytest.raises(FileNotFoundError, match=r"without .*policies/td3: it is incomplete"):
         trained.load_actor_params(out)
     assert trained.load_actor_params(out, "il")[2]["epoch"] == 2
 

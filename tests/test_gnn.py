@@ -4,12 +4,12 @@ import chex
 import jax
 import jax.numpy as jnp
 import jraph
-import ml_collections
 import numpy as np
 import optax
 import pytest
 
-from umpjax.policies import gnn
+from umpjax.policies import gnn, graph_filter
+from umpjax.policies.network_params import NetworkParams
 
 F_IN = 14
 SMALL = dict(features=16, filter_taps=3, num_layers=2, mlp_layers=2, mlp_features=32)
@@ -121,7 +121,7 @@ def test_graph_shift_matches_dense_adjacency(graph):
     s_mat = np.zeros((n, n))
     s_mat[np.asarray(graph.receivers), np.asarray(graph.senders)] = 1.0  # S_ij = 1 iff j ∈ N_i
     z = np.asarray(graph.nodes)
-    taps = gnn.graph_filter_taps(graph.nodes, graph.senders, graph.receivers, 3)
+    taps = graph_filter.graph_filter_taps(graph.nodes, graph.senders, graph.receivers, 3)
     np.testing.assert_allclose(taps[0], z, rtol=1e-6)
     np.testing.assert_allclose(taps[1], s_mat @ z, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(taps[2], s_mat @ s_mat @ z, rtol=1e-5, atol=1e-5)
@@ -267,13 +267,11 @@ def test_adam_lowers_mse(actor, graph):
     assert float(final) < 0.5 * float(losses[0])
 
 
-def test_from_config_and_paper_shapes():
-    cfg = ml_collections.ConfigDict(
-        dict(features=128, filter_taps=3, num_layers=5, mlp_layers=3, mlp_features=256)
-    )
-    actor = gnn.actor_from_config(cfg, max_speed=0.5)
-    critic = gnn.critic_from_config(cfg)
-    twin = gnn.twin_critic_from_config(cfg)
+def test_network_params_build_the_papers_shapes():
+    cfg = NetworkParams(features=128, filter_taps=3, num_layers=5, mlp_layers=3, mlp_features=256)
+    actor = cfg.actor(max_speed=0.5)
+    critic = cfg.critic()
+    twin = cfg.twin_critic()
     assert (actor.features, actor.filter_taps, actor.num_layers, actor.max_speed) == (
         128,
         3,
@@ -298,5 +296,5 @@ def test_from_config_and_paper_shapes():
     assert pc["readout"]["dense_2"]["kernel"].shape == (256, 1)
     pt = jax.eval_shape(twin.init, jax.random.PRNGKey(0), g, a)["params"]["critics"]["gnn"]
     assert pt["readout"]["dense_2"]["kernel"].shape == (2, 256, 1)
-    with pytest.raises(KeyError):
-        gnn.actor_from_config(ml_collections.ConfigDict(dict(features=8)))
+    with pytest.raises(ValueError, match="network.feature: no such config field"):
+        NetworkParams.from_config(dict(feature=8))

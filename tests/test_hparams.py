@@ -11,30 +11,33 @@ from tiny_configs import tiny_config
 from umpjax import training
 from umpjax.configs import il, il_rl
 from umpjax.learning import hparams, stages
+from umpjax.learning.imitation.params import ILParams
+from umpjax.learning.td3.params import TD3Params
 from umpjax.policies import policy_names
+from umpjax.policies.network_params import NetworkParams
 
 # (field, bad value, what the message must say). Each case is one line naming the field.
 BAD_TRAINING_FIELDS = [
-    ("rl.ramp_epochs", 0, "rl.ramp_epochs=0: must be an integer >= 1"),
-    ("rl.policy_delay", 0, "rl.policy_delay=0: must be an integer >= 1"),
-    ("rl.policy_delay", 3, "rl.policy_delay=3: must be <= rl.updates_per_epoch=2"),
-    ("rl.batch_size", 0, "rl.batch_size=0: must be an integer >= 1"),
+    ("td3.ramp_epochs", 0, "td3.ramp_epochs=0: must be an integer >= 1"),
+    ("td3.policy_delay", 0, "td3.policy_delay=0: must be an integer >= 1"),
+    ("td3.policy_delay", 3, "td3.policy_delay=3: must be <= td3.updates_per_epoch=2"),
+    ("td3.batch_size", 0, "td3.batch_size=0: must be an integer >= 1"),
     ("il.batch_size", 0, "il.batch_size=0: must be an integer >= 1"),
     ("il.updates_per_epoch", 0, "il.updates_per_epoch=0"),
-    ("rl.updates_per_epoch", 0, "rl.updates_per_epoch=0"),
+    ("td3.updates_per_epoch", 0, "td3.updates_per_epoch=0"),
     ("il.learning_rate", float("nan"), "il.learning_rate=nan: must be a finite number in (0"),
     ("il.learning_rate", -1e-3, "il.learning_rate=-0.001"),
     ("il.learning_rate_final", float("inf"), "il.learning_rate_final=inf"),
-    ("rl.critic_lr", float("nan"), "rl.critic_lr=nan"),
-    ("rl.actor_lr_final", -1e-5, "rl.actor_lr_final=-1e-05"),
-    ("rl.critic_lr_final", 0.0, "rl.critic_lr_final=0.0"),
-    ("rl.buffer_size", 2, "rl.buffer_size=2: must be >= rl.batch_size=4"),
+    ("td3.critic_lr", float("nan"), "td3.critic_lr=nan"),
+    ("td3.actor_lr_final", -1e-5, "td3.actor_lr_final=-1e-05"),
+    ("td3.critic_lr_final", 0.0, "td3.critic_lr_final=0.0"),
+    ("td3.buffer_size", 2, "td3.buffer_size=2: must be >= td3.batch_size=4"),
     ("il.buffer_size", 2, "il.buffer_size=2: must be >= il.batch_size=4"),
-    ("rl.epochs", -1, "rl.epochs=-1: must be an integer >= 1"),
-    ("rl.epochs", 0, "rl.epochs=0"),
+    ("td3.epochs", -1, "td3.epochs=-1: must be an integer >= 1"),
+    ("td3.epochs", 0, "td3.epochs=0"),
     ("il.epochs", 0, "il.epochs=0: must be an integer >= 1"),  # not il.average_epochs
     ("il.trajectories", 0, "il.trajectories=0: must be an integer >= 1"),
-    ("rl.trajectories", 0, "rl.trajectories=0"),
+    ("td3.trajectories", 0, "td3.trajectories=0"),
     ("il.average_epochs", 3, "il.average_epochs=3: must be between 1"),
     (
         "il.rollout_group",
@@ -44,13 +47,13 @@ BAD_TRAINING_FIELDS = [
     ("il.expert_prob", 1.5, "il.expert_prob=1.5: must be a finite number in [0, 1]"),
     ("il.velocity_dropout", -0.1, "il.velocity_dropout=-0.1"),
     ("il.weight_decay", float("nan"), "il.weight_decay=nan"),
-    ("rl.gamma", 0.0, "rl.gamma=0.0: must be a finite number in (0, 1]"),
-    ("rl.tau", 2.0, "rl.tau=2.0"),
-    ("rl.beta", 0.0, "rl.beta=0.0"),
-    ("rl.alpha", -1.0, "rl.alpha=-1.0"),
-    ("rl.explore_noise", float("nan"), "rl.explore_noise=nan"),
-    ("rl.bc_weight", -1.0, "rl.bc_weight=-1.0"),
-    ("rl.actor_frozen_epochs", -1, "rl.actor_frozen_epochs=-1: must be an integer >= 0"),
+    ("td3.gamma", 0.0, "td3.gamma=0.0: must be a finite number in (0, 1]"),
+    ("td3.tau", 2.0, "td3.tau=2.0"),
+    ("td3.beta", 0.0, "td3.beta=0.0"),
+    ("td3.alpha", -1.0, "td3.alpha=-1.0"),
+    ("td3.explore_noise", float("nan"), "td3.explore_noise=nan"),
+    ("td3.bc_weight", -1.0, "td3.bc_weight=-1.0"),
+    ("td3.actor_frozen_epochs", -1, "td3.actor_frozen_epochs=-1: must be an integer >= 0"),
     ("apg.epochs", 0, "apg.epochs=0: must be an integer >= 1"),
     ("apg.learning_rate", float("nan"), "apg.learning_rate=nan"),
     ("apg.average_epochs", 3, "apg.average_epochs=3: must be between 1"),
@@ -66,9 +69,10 @@ BAD_TRAINING_FIELDS = [
     ("seed", -1, "seed=-1"),
     ("eval_seed", 2**32, "eval_seed=4294967296"),
     ("expert_warm_eps_start", 0.0, "expert_warm_eps_start=0.0"),
-    ("stages", "il,ppo", "stages='il,ppo': unknown stage 'ppo'; allowed: il, rl, apg"),
-    ("stages", "", "stages='': name at least one of il, rl, apg"),
-    ("stages", "il,il", "stages='il,il': a stage appears twice"),
+    ("stages", "il,ppo", "stages='il,ppo': unknown stage 'ppo'; allowed: il, td3, apg"),
+    ("stages", "", "stages='': name at least one of il, td3, apg"),
+    ("stages", "il,il", "stages='il,il': a value appears twice"),
+    ("stages", "il,rl", "stages='il,rl': unknown stage 'rl', which is called 'td3'; allowed"),
     ("network.features", 0, "network.features=0: must be an integer >= 1"),
     ("network.num_layers", -2, "network.num_layers=-2"),
     ("world.n_agents", 1, "world.n_agents=1: must be an integer >= 2"),
@@ -88,7 +92,7 @@ BAD_TRAINING_FIELDS = [
 
 
 def with_field(config, field: str, value):
-    """A copy of `config` with `field` ('rl.epochs', 'seed') set, or added if unknown."""
+    """A copy of `config` with `field` ('td3.epochs', 'seed') set, or added if unknown."""
     config = config.copy_and_resolve_references()
     *blocks, name = field.split(".")
     holder = config
@@ -131,16 +135,16 @@ def test_the_shipped_configs_are_valid(config):
 
 def test_a_stage_needs_its_block():
     config = il.get_config()
-    config.stages = "il,rl"
-    with pytest.raises(ValueError, match="no 'rl' block"):
+    config.stages = "il,td3"
+    with pytest.raises(ValueError, match="no 'td3' block"):
         hparams.TrainingParams.from_config(config)
 
 
 def test_the_config_defaults_are_the_dataclass_defaults():
     config = il_rl.get_config()
-    assert dict(config.il) == dataclasses.asdict(hparams.ILParams())
-    assert dict(config.rl) == dataclasses.asdict(hparams.TD3Params())
-    assert dict(config.network) == dataclasses.asdict(hparams.NetworkParams())
+    assert dict(config.il) == dataclasses.asdict(ILParams())
+    assert dict(config.td3) == dataclasses.asdict(TD3Params())
+    assert dict(config.network) == dataclasses.asdict(NetworkParams())
     run = hparams.RunParams.from_config(
         {
             k: config[k]
@@ -160,7 +164,7 @@ def test_a_block_from_an_older_version_takes_the_old_defaults():
         "action_noise",
     ):
         del old[name]
-    params = hparams.ILParams.from_config(old)
+    params = ILParams.from_config(old)
     assert params.learning_rate_final == params.learning_rate  # a constant rate back then
     assert (
         params.velocity_dropout,
@@ -168,12 +172,12 @@ def test_a_block_from_an_older_version_takes_the_old_defaults():
         params.rollout_group,
         params.action_noise,
     ) == (0.0, 1, 0, 0.0)
-    assert hparams.ILParams.from_config({**old, "epochs": 3.0}).epochs == 3  # JSON's 3.0
+    assert ILParams.from_config({**old, "epochs": 3.0}).epochs == 3  # JSON's 3.0
 
 
 def test_every_stage_has_a_validated_block_and_registers_in_pipeline_order():
     # the order is that of the stages' PRNG keys (training.stage_key): it never changes
-    assert tuple(stages.REGISTRY)[:3] == ("il", "rl", "apg")
+    assert tuple(stages.REGISTRY)[:3] == ("il", "td3", "apg")
     for name, spec in stages.REGISTRY.items():
         assert spec.name == spec.params.name == name
         assert spec.starts_from is None or spec.starts_from in stages.REGISTRY
@@ -185,18 +189,18 @@ def test_stage_keys_and_order_do_not_depend_on_the_order_of_registration():
     saved = dict(stages.REGISTRY)
     learned = (dict(policy_names.LEARNED), dict(policy_names.STAGE_LABELS))
     keys = {name: training.stage_key(3, name) for name in saved}
-    for index, name in enumerate(("il", "rl", "apg")):  # the keys trained numbers were made with
+    for index, name in enumerate(("il", "td3", "apg")):  # the keys trained numbers were made with
         np.testing.assert_array_equal(keys[name], jax.random.fold_in(jax.random.PRNGKey(3), index))
     try:
         stages.REGISTRY.clear()
         policy_names.LEARNED.clear()
         for spec in reversed(saved.values()):
             stages.register(spec)
-        assert tuple(stages.REGISTRY) == tuple(saved)
+        assert tuple(stages.REGISTRY) == tuple(saved) == tuple(policy_names.stages())
         for name, key in keys.items():
             np.testing.assert_array_equal(training.stage_key(3, name), key)
-        with pytest.raises(ValueError, match="key_index=1 is stage 'rl'"):
-            stages.register(saved["rl"]._replace(name="other"))
+        with pytest.raises(ValueError, match="key_index=1 is stage 'td3'"):
+            stages.register(saved["td3"]._replace(name="other"))
     finally:
         stages.REGISTRY.clear()
         stages.REGISTRY.update(saved)
@@ -208,7 +212,18 @@ def test_stage_keys_and_order_do_not_depend_on_the_order_of_registration():
 def test_differences_name_the_changed_fields_of_trained_stages_only():
     old = hparams.TrainingParams.from_config(tiny_config())
     config = tiny_config()
-    config.il.epochs, config.rl.epochs, config.stages = 3, 5, "il"
+    config.il.epochs, config.td3.epochs, config.stages = 3, 5, "il"
     new = hparams.TrainingParams.from_config(config)
     assert hparams.differences(old, new, ["il"]) == {"il.epochs": (2, 3)}
-    assert hparams.differences(old, new, ["il", "rl"]) == {"il.epochs": (2, 3), "rl.epochs": (2, 5)}
+    assert hparams.differences(old, new, ["il", "td3"]) == {
+        "il.epochs": (2, 3),
+        "td3.epochs": (2, 5),
+    }
+
+
+def test_an_old_rl_block_on_a_command_line_is_refused_naming_td3():
+    config = tiny_config()
+    with config.unlocked():
+        config.rl = config.td3
+    with pytest.raises(ValueError, match=r"^rl: no such config block; the stage is called 'td3'"):
+        hparams.TrainingParams.from_config(config)

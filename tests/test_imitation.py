@@ -12,7 +12,7 @@ from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax.learning import buffer
 from umpjax.learning.hparams import TrainingParams
-from umpjax.learning.imitation import (
+from umpjax.learning.imitation.learner import (
     Sample,
     collect,
     drop_velocity,

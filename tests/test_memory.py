@@ -8,9 +8,9 @@ import jax
 import pytest
 
 from umpjax.evaluation import memory
+from umpjax.learning import trained
 from umpjax.policies import policies, rollout
 from umpjax.sim.world import WorldParams
-from umpjax.storage import trained
 from umpjax.storage.pretrained import path as shipped_path
 
 HORIZON = 2  # the per-step outputs are a few bytes a step: the size is set by N

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax.learning import hparams
-from umpjax.policies import gnn
+from umpjax.policies import gnn, graph_filter
+from umpjax.policies.network_params import NetworkParams
 from umpjax.sim.world import WorldParams, graphs_tuple, reset, sense
 
 SMALL = dict(features=16, filter_taps=3, num_layers=2, mlp_layers=2, mlp_features=32)
@@ -27,7 +27,7 @@ def test_edge_offsets_are_sender_minus_receiver(scene):
     graph = graphs_tuple(sensing.observation, sensing.neighbors)
     x = np.asarray(states.positions).reshape(-1, 2)
     expected = x[np.asarray(graph.senders)] - x[np.asarray(graph.receivers)]
-    np.testing.assert_allclose(gnn.edge_offsets(graph), expected, atol=1e-6)
+    np.testing.assert_allclose(graph_filter.edge_offsets(graph), expected, atol=1e-6)
 
 
 def _apply(actor, graph, seed=0):
@@ -42,8 +42,8 @@ def test_edge_messages_tell_which_neighbour_sent_what(scene):
     _, sensing = scene
     graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
     y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
-    shift = gnn.EdgeMessages(8)
-    offsets = gnn.edge_offsets(graph)
+    shift = graph_filter.EdgeMessages(8)
+    offsets = graph_filter.edge_offsets(graph)
     params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
     out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
     # Robot 0's in-edges are 0..k-1; exchange the offsets of its first two senders.
@@ -59,8 +59,8 @@ def test_attention_weighs_each_receivers_messages_to_one(scene):
     _, sensing = scene
     graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
     y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
-    offsets = gnn.edge_offsets(graph)
-    shift = gnn.AttentionMessages(8)
+    offsets = graph_filter.edge_offsets(graph)
+    shift = graph_filter.AttentionMessages(8)
     params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
     # Every message σ(b): W = V = 0, the queries and keys as initialized.
     bias = jnp.linspace(-1.0, 2.0, 8)
@@ -68,7 +68,7 @@ def test_attention_weighs_each_receivers_messages_to_one(scene):
     params["params"]["W"] = {"kernel": zeros(params["params"]["W"]["kernel"]), "bias": bias}
     params["params"]["V"] = zeros(params["params"]["V"])
     out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
-    expected = np.broadcast_to(np.asarray(gnn.default_activation(bias)), out.shape)
+    expected = np.broadcast_to(np.asarray(graph_filter.default_activation(bias)), out.shape)
     np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-6)
 
 
@@ -79,8 +79,8 @@ def test_attention_is_the_softmax_of_queries_and_keys(scene):
     _, sensing = scene
     graph = graphs_tuple(sensing.observation[0], sensing.neighbors[0])
     y = jax.random.normal(jax.random.PRNGKey(1), (graph.nodes.shape[0], 8))
-    offsets = gnn.edge_offsets(graph)
-    shift = gnn.AttentionMessages(8)
+    offsets = graph_filter.edge_offsets(graph)
+    shift = graph_filter.AttentionMessages(8)
     params = shift.init(jax.random.PRNGKey(2), y, graph.senders, graph.receivers, offsets)
     out = shift.apply(params, y, graph.senders, graph.receivers, offsets)
     p = jax.tree_util.tree_map(np.asarray, params["params"])
@@ -89,7 +89,7 @@ def test_attention_is_the_softmax_of_queries_and_keys(scene):
     heads, width = shift.heads, 8 // shift.heads
     sent = y[senders[edges]]
     values = np.asarray(
-        gnn.default_activation(
+        graph_filter.default_activation(
             sent @ p["W"]["kernel"] + p["W"]["bias"] + offsets[edges] @ p["V"]["kernel"]
         )
     )
@@ -123,13 +123,15 @@ def test_time_feature_reads_each_simulations_step(scene):
     _, sensing = scene
     t = jnp.array([0, 10], jnp.int32)
     graph = graphs_tuple(sensing.observation, sensing.neighbors, t)
-    timed = gnn.with_time(graph, WORLD.horizon)
+    timed = graph_filter.with_time(graph, WORLD.horizon)
     n = WORLD.n_agents
     np.testing.assert_array_equal(timed.nodes[:, :-1], graph.nodes)
     np.testing.assert_array_equal(timed.nodes[:n, -1], 0.0)
     np.testing.assert_array_equal(timed.nodes[n:, -1], 0.5)
     # No globals (an init, a shape): t = 0.
-    plain = gnn.with_time(graphs_tuple(sensing.observation, sensing.neighbors), WORLD.horizon)
+    plain = graph_filter.with_time(
+        graphs_tuple(sensing.observation, sensing.neighbors), WORLD.horizon
+    )
     np.testing.assert_array_equal(plain.nodes[:, -1], 0.0)
 
 
@@ -147,15 +149,15 @@ def test_time_feature_changes_the_action_and_only_with_the_option(scene):
     )
 
 
-def test_from_config_reads_the_options():
-    network = hparams.NetworkParams(**SMALL, aggregation="edge", time_feature=True)
-    actor = gnn.actor_from_config(network, 0.5, horizon=40)
+def test_network_params_build_networks_with_the_options():
+    network = NetworkParams(**SMALL, aggregation="edge", time_feature=True)
+    actor = network.actor(0.5, horizon=40)
     assert (actor.aggregation, actor.time_feature, actor.horizon) == ("edge", True, 40)
-    critic = gnn.twin_critic_from_config(network, horizon=40)
+    critic = network.twin_critic(horizon=40)
     assert (critic.aggregation, critic.time_feature, critic.horizon) == ("edge", True, 40)
     # An older config without the fields: eq. 14 and no time.
-    old = {k: v for k, v in SMALL.items()}
-    assert (gnn.actor_from_config(old).aggregation, gnn.actor_from_config(old).time_feature) == (
+    old = NetworkParams.from_config(SMALL)
+    assert (old.actor().aggregation, old.actor().time_feature) == (
         "sum",
         False,
     )
@@ -170,7 +172,7 @@ def test_from_config_reads_the_options():
 )
 def test_bad_options_are_one_line(field, value, message):
     with pytest.raises(ValueError, match=message):
-        hparams.NetworkParams(**{field: value})
+        NetworkParams(**{field: value})
 
 
 def test_attention_needs_features_its_heads_divide():
@@ -178,8 +180,8 @@ def test_attention_needs_features_its_heads_divide():
         ValueError,
         match="network.features=66: network.aggregation='attention' needs a multiple of its 4",
     ):
-        hparams.NetworkParams(features=66, aggregation="attention")
-    hparams.NetworkParams(features=66, aggregation="edge")
+        NetworkParams(features=66, aggregation="attention")
+    NetworkParams(features=66, aggregation="edge")
 
 
 def test_a_memory_network_starts_as_the_memoryless_one_and_then_remembers(scene):

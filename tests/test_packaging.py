@@ -116,7 +116,7 @@ def test_a_built_wheel_has_the_console_scripts_and_the_shipped_policy(tmp_path):
     subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
     env = os.environ | {"PYTHONPATH": str(target)}
     check = (
-        "import umpjax, umpjax.storage.pretrained as p; from umpjax.storage import trained; "
+        "import umpjax, umpjax.storage.pretrained as p; from umpjax.learning import trained; "
         f"assert umpjax.__file__.startswith({str(target)!r}), umpjax.__file__; "
         "print(trained.load_actor_params(p.path('cpu'), 'apg')[2]['epoch'])"
     )

@@ -135,8 +135,8 @@ def test_the_delay_table_lists_a_policy_without_messages_once(paired):
 
 def test_the_paper_table_ii_goes_beside_ours_in_the_paper_world_only(paired):
     _, results = paired
-    row = dict(results["rows"][0], policy="gnn_rl", n_agents=20, collisions_per_100=0.5)
-    assert reporting.format_paper_table2(dict(results, rows=[row]), "gnn_rl") is None  # T = 10
+    row = dict(results["rows"][0], policy="gnn_td3", n_agents=20, collisions_per_100=0.5)
+    assert reporting.format_paper_table2(dict(results, rows=[row]), "gnn_td3") is None  # T = 10
     paper_world = dict(results, rows=[row], config={"world": dataclasses.asdict(WorldParams())})
-    table = reporting.format_paper_table2(paper_world, "gnn_rl")
+    table = reporting.format_paper_table2(paper_world, "gnn_td3")
     assert "| ρ \\ N | 20 |" in table and "| 1 | 0.50 / 0.20 |" in table

@@ -9,9 +9,10 @@ import numpy as np
 
 from umpjax.evaluation import evaluation
 from umpjax.evaluation.params import EvalParams
+from umpjax.learning import trained
 from umpjax.policies.rollout import rollout_batch, summarize
 from umpjax.sim.world import WorldParams
-from umpjax.storage import checkpoints, pretrained, trained
+from umpjax.storage import checkpoints, pretrained
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 

@@ -11,9 +11,9 @@ import pytest
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax.configs import il_rl
-from umpjax.learning import td3
 from umpjax.learning.hparams import TrainingParams
-from umpjax.learning.imitation import make_imitation
+from umpjax.learning.imitation.learner import make_imitation
+from umpjax.learning.td3 import learner as td3
 from umpjax.training import world_from_config
 
 
@@ -22,15 +22,15 @@ from umpjax.training import world_from_config
     [(0, 0.0, 1e-4), (99, 0.0, 1e-4), (125, 5e-6, 7.5e-5), (150, 1e-5, 5e-5), (400, 1e-5, 5e-5)],
 )
 def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
-    rl = il_rl.get_config().rl
-    got_actor, got_critic = td3.learning_rates(epoch, rl)
+    block = il_rl.get_config().td3
+    got_actor, got_critic = td3.learning_rates(epoch, block)
     np.testing.assert_allclose(
         [got_actor, got_critic], [actor_lr, critic_lr], rtol=1e-5, atol=1e-12
     )
 
 
 def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
-    rl = types.SimpleNamespace(gamma=0.9, target_noise=100.0, target_noise_clip=0.25)
+    block = types.SimpleNamespace(gamma=0.9, target_noise=100.0, target_noise_clip=0.25)
     nodes = 64
     actor = types.SimpleNamespace(apply=lambda params, graph: jnp.zeros((nodes, 2)))
     seen = {}
@@ -42,7 +42,7 @@ def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
     critic = types.SimpleNamespace(apply=critic_apply)
     reward = jnp.arange(nodes, dtype=jnp.float32)
     y = td3.td3_target(
-        critic, None, None, actor, None, reward, jax.random.PRNGKey(0), rl, max_speed=1e6
+        critic, None, None, actor, None, reward, jax.random.PRNGKey(0), block, max_speed=1e6
     )
     noise = seen["action"]
     # σ = 100 ≫ c: every smoothing-noise component is clipped to exactly ±c.
@@ -83,12 +83,12 @@ def test_transitions_record_the_lsap_expert_action_at_each_state():
     params = TrainingParams.from_config(config)
     learner = td3.make_td3(params)
     actor_params = make_imitation(params).init(jax.random.PRNGKey(0)).actor.params
-    transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.rl))(
+    transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, config.td3))(
         actor_params, jax.random.PRNGKey(3)
     )
     transitions = jax.tree.map(np.asarray, transitions)
     assert transitions.expert_action.shape == (
-        config.rl.trajectories * world.horizon,
+        config.td3.trajectories * world.horizon,
         world.n_agents,
         2,
     )

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
-from umpjax.learning import stages
+from umpjax.learning import stages, trained
 from umpjax.learning.hparams import TrainingParams
 from umpjax.policies.rollout import rollout_batch, summarize
-from umpjax.storage import checkpoints, trained
+from umpjax.storage import checkpoints
 from umpjax.training import stage_key, train_and_evaluate, world_from_config
 
 
@@ -68,20 +68,20 @@ def test_each_stage_compiles_its_chunk_once(il_rl_run, il_rl_lowerings):
     """RL starts from IL's restored actor, placed on the device mesh: its first chunk is
     given the same placement as the chunks after it, and is not compiled again."""
     config, _ = il_rl_run
-    assert config.il.epochs == config.rl.epochs == 2 and config.epochs_per_chunk == 1
+    assert config.il.epochs == config.td3.epochs == 2 and config.epochs_per_chunk == 1
     assert il_rl_lowerings.names.count("jit(train_chunk)") == 2, il_rl_lowerings.names
 
 
 @pytest.mark.slow
 def test_il_then_rl_in_one_workdir(il_rl_run):
     config, workdir = il_rl_run
-    for stage, epochs in (("il", config.il.epochs), ("rl", config.rl.epochs)):
+    for stage, epochs in (("il", config.il.epochs), ("td3", config.td3.epochs)):
         rows = _csv(os.path.join(workdir, "logs", f"{stage}.csv"))
         assert [int(r["epoch"]) for r in rows] == list(range(1, epochs + 1))
         assert os.path.exists(os.path.join(workdir, f"training_{stage}.png"))
         assert os.listdir(os.path.join(workdir, "logs", stage)), "no TensorBoard events"
-    assert checkpoints.latest_stage(workdir) == "rl"
-    rl_rows = _csv(os.path.join(workdir, "logs", "rl.csv"))
+    assert checkpoints.latest_stage(workdir) == "td3"
+    rl_rows = _csv(os.path.join(workdir, "logs", "td3.csv"))
     assert {"critic_loss", "actor_loss", "q", "reward", "discounted_coverage", "collisions"} <= set(
         rl_rows[0]
     )
@@ -101,7 +101,7 @@ def test_tensorboard_reads_back_scalars_config_hparams_and_images(il_rl_run):
         )
         return reader.Reload()
 
-    for stage in ("il", "rl"):
+    for stage in ("il", "td3"):
         rows = _csv(os.path.join(workdir, "logs", f"{stage}.csv"))
         run = events(stage)
         coverage = run.Scalars(f"{stage}/discounted_coverage")
@@ -135,7 +135,7 @@ def test_rl_starts_from_the_final_il_actor(il_rl_run):
     # The actor is frozen during RL's first epoch, and both stages score on the same
     # held-out seeds: RL's first evaluation is IL's last one, number for number.
     il_last = _csv(os.path.join(workdir, "logs", "il.csv"))[-1]
-    rl_first = _csv(os.path.join(workdir, "logs", "rl.csv"))[0]
+    rl_first = _csv(os.path.join(workdir, "logs", "td3.csv"))[0]
     for name in ("discounted_coverage", "collisions", "near_collisions"):
         assert il_last[name] == rl_first[name], name
 
@@ -185,7 +185,7 @@ def test_a_killed_run_with_a_damaged_latest_step_finishes_as_an_uninterrupted_on
         os.remove(chunk)
 
     train_and_evaluate(config, str(tmp_path))  # the same command again
-    for stage in ("il", "rl"):
+    for stage in ("il", "td3"):
         assert _csv(os.path.join(tmp_path, "logs", f"{stage}.csv")) == _csv(
             os.path.join(workdir, "logs", f"{stage}.csv")
         ), stage
@@ -235,7 +235,7 @@ def test_logging_fields_may_change_when_asked(il_rl_run, tmp_path, capsys):
     config = config.copy_and_resolve_references()
     config.epochs_per_chunk = 2
     train_and_evaluate(config, str(tmp_path / "run"), allow_config_change=True)
-    assert "[rl] already complete (2/2 epochs)" in capsys.readouterr().out
+    assert "[td3] already complete (2/2 epochs)" in capsys.readouterr().out
     assert checkpoints.read_config(str(tmp_path / "run")).epochs_per_chunk == 2
 
 
@@ -252,7 +252,7 @@ def test_a_stage_refuses_an_upstream_that_changed_under_it(il_rl_run, tmp_path):
     checkpoints.save(mngr, 3, state, {**record, "epoch": 3})
     with pytest.raises(
         ValueError,
-        match="rl: trained from il epoch 2, but il's checkpoint "
+        match="td3: trained from il epoch 2, but il's checkpoint "
         ".* is now epoch 3: the stages are out of step",
     ):
         train_and_evaluate(config, run)
@@ -338,7 +338,7 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path):
 
 
 def test_checkpoint_of_another_network_is_a_clear_error(tmp_path):
-    from umpjax.learning.imitation import make_imitation
+    from umpjax.learning.imitation.learner import make_imitation
 
     config = tiny_config()
     learner = make_imitation(TrainingParams.from_config(config))
@@ -388,7 +388,7 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         "Training",
     ):
         assert section in text, section
-    for policy in ("lsap", "capt", "gnn_il", "gnn_rl", "hop0", "hop1"):
+    for policy in ("lsap", "capt", "gnn_il", "gnn_td3", "hop0", "hop1"):
         assert f"| {policy} |" in text, policy
     for figure in (
         "table1/coverage.png",
@@ -397,7 +397,7 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
         "grid/coverage_by_density.png",
         "delay/delay.png",
         "training_il.png",
-        "training_rl.png",
+        "training_td3.png",
     ):
         assert os.path.exists(os.path.join(paper, figure)), figure
         assert figure in text, figure
@@ -450,14 +450,14 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
 
     config, workdir = il_rl_run
     out = str(tmp_path / "shipped")
-    assert trained.export_policies(workdir, out) == ["il", "rl"]
+    assert trained.export_policies(workdir, out) == ["il", "td3"]
     assert not os.path.exists(os.path.join(out, "checkpoints"))  # no buffers, no optimizers
-    for stage in ("il", "rl"):
+    for stage in ("il", "td3"):
         _, exported, record = trained.load_actor_params(out, stage)
         _, params, params_record = trained.load_actor_params(workdir, stage)
         jax.tree.map(np.testing.assert_array_equal, exported, params)
         assert record == params_record
-    assert checkpoints.latest_stage(out) == "rl"
+    assert checkpoints.latest_stage(out) == "td3"
     before = sorted(os.walk(out))
     small = dict(horizon=config.world.horizon, gif=False)
     paper = str(tmp_path / "paper")
@@ -529,15 +529,15 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
 def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
     from umpjax import training
 
-    estimate = training.Estimate({"il": 400, "rl": 300})
+    estimate = training.Estimate({"il": 400, "td3": 300})
     first = estimate.lines("il", 30.0, 1, "cpu")
     assert first == [
-        "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (rl's 300 epochs not timed yet)",
+        "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (td3's 300 epochs not timed yet)",
         f"[il] more than 2 hours on this CPU: {training.CPU_VARIANT}",
     ]
     assert "configs/il_rl.py:edge" in training.CPU_VARIANT and "min" in training.CPU_VARIANT
-    assert estimate.lines("rl", 30.0, 0, "cpu") == [
-        "[rl] 30 s an epoch: ETA rl 2h30m, the run 2h30m"
+    assert estimate.lines("td3", 30.0, 0, "cpu") == [
+        "[td3] 30 s an epoch: ETA td3 2h30m, the run 2h30m"
     ]
     assert len(training.Estimate({"il": 400}).lines("il", 30.0, 1, "gpu")) == 1
     assert len(training.Estimate({"il": 400}).lines("il", 1.0, 1, "cpu")) == 1

@@ -17,7 +17,7 @@ def tiny_config():
         learning_rate_final=3e-3,
         average_epochs=2,
     )
-    config.rl.update(
+    config.td3.update(
         epochs=2,
         actor_frozen_epochs=0,
         ramp_epochs=1,

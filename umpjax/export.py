@@ -3,7 +3,7 @@
     python -m umpjax.export --workdir=runs/cpu --out=pretrained/cpu
 
 The result holds config.json, each stage's exported policy parameters and record, and the
-training logs (no replay buffers or optimizer states; see `umpjax.storage.trained`).
+training logs (no replay buffers or optimizer states; see `umpjax.learning.trained`).
 `evaluate.py --config.checkpoint=<out>`, `trained.load_policy(<out>)` and
 `make paper WORKDIR=<out>` work on it as on the training workdir.
 """
@@ -13,7 +13,7 @@ from __future__ import annotations
 from absl import flags, logging
 
 from umpjax import cli
-from umpjax.storage import trained
+from umpjax.learning import trained
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """Every table and figure of the paper from one training workdir, and a markdown report.
 
-    python -m umpjax.report --workdir=runs/il_rl [--out=DIR] [--num_sims=50] [--grid_policy=gnn_rl]
+    python -m umpjax.report --workdir=runs/il_rl [--out=DIR] [--num_sims=50] [--grid_policy=gnn_td3]
 
 Writes under `--out` (default `<workdir>/paper/`; `make paper` uses `runs/paper/<name>`,
 so a shipped workdir such as `pretrained/cpu` stays unmodified): `table1/` (Table I, Fig. 3,
@@ -23,10 +23,11 @@ from absl import flags, logging
 from umpjax import cli, extensions
 from umpjax.evaluation import evaluation, plans
 from umpjax.evaluation.params import EvalParams, default_config
+from umpjax.learning import trained
 from umpjax.policies import policy_names
 from umpjax.reporting import reporting
 from umpjax.sim import world
-from umpjax.storage import checkpoints, pretrained, trained, workdirs
+from umpjax.storage import checkpoints, pretrained, workdirs
 
 # The scenarios table has every start layout (`world.LAYOUTS`), a sized one with each of
 # these sizes that divides N (clusters of C); the delay plot these communication
@@ -36,7 +37,7 @@ COMM_INTERVALS = "0,0.1,0.2,0.5,1"
 
 
 # The reference of Table I's paired differences: the baseline the paper sets its GNN
-# against (Table I: CAPT 0.70, GNN (RL) 0.76).
+# against (Table I: CAPT 0.70, GNN (TD3) 0.76).
 REFERENCE = "capt"
 
 

@@ -24,12 +24,12 @@ from tensorboardX import SummaryWriter
 from tensorboardX.proto.summary_pb2 import Summary
 
 from umpjax.evaluation import memory
-from umpjax.learning import hparams, stages
+from umpjax.learning import hparams, stages, trained
 from umpjax.policies import policies, rollout
 from umpjax.reporting import plots, reporting
 from umpjax.runtime import devices, finite, progress
 from umpjax.sim.world import WorldParams
-from umpjax.storage import checkpoints, trained, workdirs
+from umpjax.storage import checkpoints, workdirs
 
 # The held-out numbers a stage's hparams entry reports (TensorBoard's HPARAMS tab).
 HPARAM_METRICS = ("discounted_coverage", "collisions")

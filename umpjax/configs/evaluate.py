@@ -13,6 +13,8 @@ import ml_collections
 
 from umpjax.evaluation import params
 
+VARIANTS = params.VARIANTS
+
 
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     return params.default_config(variant)

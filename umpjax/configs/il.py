@@ -8,7 +8,9 @@ import dataclasses
 
 import ml_collections
 
-from umpjax.learning.hparams import ILParams, NetworkParams, RunParams
+from umpjax.learning.hparams import RunParams
+from umpjax.learning.imitation.params import ILParams
+from umpjax.policies.network_params import NetworkParams
 from umpjax.sim.world import WorldParams
 
 
@@ -55,15 +57,18 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+# get_config's variants besides the default (''), each a function of the default config.
+VARIANTS = {"quick": quick}
+
+
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
-    # stages, seed, eval_sims, eval_seed, epochs_per_chunk, expert_warm_eps_start
-    # (documented in `RunParams`).
+    # The run-level fields (`RunParams`: stages, seed, eval_sims, ...).
     config = ml_collections.ConfigDict(RunParams().to_config_dict())
     config.world = world_config()
     config.network = network_config()
     config.il = il_config()
-    if variant == "quick":
-        return quick(config)
-    if variant not in (None, ""):
-        raise ValueError(f"variant={variant!r}: configs/il.py knows '' and 'quick'")
-    return config
+    if variant in (None, ""):
+        return config
+    if variant not in VARIANTS:
+        raise ValueError(f"variant={variant!r}: configs/il.py knows '', 'quick'")
+    return VARIANTS[variant](config)

@@ -1,7 +1,7 @@
 """The whole pipeline: imitation learning, then TD3 fine-tuning (paper §III, §IV).
 
 `python train.py --config=configs/il_rl.py --workdir=runs/il_rl` is the paper's setting;
-`--config=configs/il_rl.py:quick` is the CPU variant.
+`--config=configs/il_rl.py:quick` is the CPU variant; `VARIANTS` names them all.
 """
 
 import ml_collections
@@ -16,7 +16,7 @@ def quick(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     # ramp, then 20 more, with a faster critic and actor. Plain TD3 at this budget traded
     # the coverage for fewer collisions (actor lr 1e-4: coverage 0.08 within 15 epochs;
     # 1e-5: 0.22 after 40), so the quick actor is anchored to the expert (TD3+BC).
-    config.rl.update(
+    config.td3.update(
         epochs=40,
         actor_frozen_epochs=10,
         ramp_epochs=10,
@@ -73,24 +73,22 @@ def wide(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+# get_config's variants besides the default (''), each a function of the default config.
+VARIANTS = {"quick": quick, "cpu": cpu, "edge": edge, "wide": wide}
+
+
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
     config = il.get_config()
-    config.stages = "il,rl"
+    config.stages = "il,td3"
     # Every other registered stage's block at its defaults: the paper's TD3 settings
     # (`TD3Params`), APG's (`APGParams`); the fields are documented there.
     for name, spec in stages.REGISTRY.items():
         if name not in config:
             config[name] = ml_collections.ConfigDict(spec.params().to_config_dict())
-    if variant == "quick":
-        return quick(config)
-    if variant == "cpu":
-        return cpu(config)
-    if variant == "edge":
-        return edge(config)
-    if variant == "wide":
-        return wide(config)
-    if variant not in (None, ""):
+    if variant in (None, ""):
+        return config
+    if variant not in VARIANTS:
         raise ValueError(
-            f"variant={variant!r}: configs/il_rl.py knows '', 'quick', 'cpu', 'edge' and 'wide'"
+            f"variant={variant!r}: configs/il_rl.py knows '', {', '.join(map(repr, VARIANTS))}"
         )
-    return config
+    return VARIANTS[variant](config)

@@ -1,6 +1,6 @@
 """The evaluation settings, typed and validated once: `EvalParams`, a frozen dataclass built
-like the training's blocks (`umpjax.learning.hparams.Block`: each field's default and check
-in its declaration, the checks between fields in `_check_fields`).
+like the training's blocks (`umpjax.runtime.config.Block`: each field's default, check and
+help in its declaration, the checks between fields in `_check_fields`).
 
 `EvalParams.from_config(config)` validates a flat config (configs/evaluate.py,
 `default_config`), the world's fields (`WorldParams` but its axes) beside the evaluation's;
@@ -13,15 +13,23 @@ allowed. What needs the files (the checkpoint's stages, the memory gate) is chec
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 
 import ml_collections
 
-from umpjax.learning import hparams
-from umpjax.learning.hparams import COUNT, check_bool, check_seed, field
 from umpjax.policies import policy_names
 from umpjax.reporting.reporting import AXES
+from umpjax.runtime.config import (
+    BOOL,
+    COUNT,
+    SEED,
+    Block,
+    Check,
+    field,
+    parse_list,
+    refuse_unknown,
+    unchecked,
+)
 from umpjax.sim.world import GOAL_SENSING, WorldParams
 
 # The world's fields that are one value for every cell of the grid (its axes are lists);
@@ -31,66 +39,21 @@ WORLD_FIELDS = tuple(
 )
 
 
-def split(name: str, value) -> list[str]:
-    """'a,b' (or a list) -> ['a', 'b']; ValueError for an empty list or item, or a repeat."""
-    if isinstance(value, (list, tuple)):
-        items = [str(v).strip() for v in value]
-    else:
-        items = [s.strip() for s in str(value).split(",")]
-    if not items or items == [""]:
-        raise ValueError(f"{name}={value!r}: empty list; give comma-separated values")
-    if "" in items:
-        raise ValueError(f"{name}={value!r}: empty item in the comma-separated list")
-    if len(set(items)) != len(items):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return items
-
-
-def _parse_numbers(name: str, value, ok, expected: str) -> list[float]:
-    out = []
-    for item in split(name, value):
-        try:
-            number = float(item)
-        except ValueError:
-            number = math.nan
-        if not (math.isfinite(number) and ok(number)):
-            raise ValueError(f"{name}={value!r}: {item!r} is not {expected}")
-        out.append(number)
-    if len(set(out)) != len(out):
-        raise ValueError(f"{name}={value!r}: a value appears twice")
-    return out
-
-
 def parse_ints(name: str, value) -> tuple[int, ...]:
     """'20,50,100' (or 100, or [20, 50]) -> (20, 50, 100); ValueError naming the value."""
-    return tuple(
-        int(x)
-        for x in _parse_numbers(
-            name,
-            value,
-            float.is_integer,
-            "an integer; expected comma-separated integers, e.g. 20,50,100",
-        )
-    )
+    return parse_list(name, value, int)
 
 
 def parse_floats(name: str, value, allow_zero: bool = False) -> tuple[float, ...]:
     """'0.5,1' (or 1.0, or [0.5, 1]) -> (0.5, 1.0); ValueError naming the value."""
-    return tuple(
-        _parse_numbers(
-            name,
-            value,
-            (lambda x: x >= 0) if allow_zero else (lambda x: x > 0),
-            f"a {'non-negative' if allow_zero else 'positive'} number; expected "
-            f"comma-separated numbers, e.g. {'0,0.5,1' if allow_zero else '0.5,1,2'}",
-        )
-    )
+    return parse_list(name, value, float, "non-negative" if allow_zero else "positive")
 
 
 def parse_policies(value) -> tuple[str, ...]:
     """'lsap,hop1,gnn' (or a list) -> ('lsap', 'hop1', 'gnn'); ValueError naming an unknown
-    name and the allowed ones."""
-    names = tuple(split("policies", value))
+    name and the allowed ones. An earlier version's name is read as today's ('gnn_rl' ->
+    'gnn_td3', `policy_names.current`)."""
+    names = tuple(policy_names.current(name) for name in parse_list("policies", value))
     for name in names:
         if not (policy_names.is_baseline(name) or policy_names.is_learned(name)):
             raise ValueError(f"policies={value!r}: {policy_names.unknown(name)}")
@@ -145,34 +108,69 @@ def delay_free(name: str) -> bool:
 
 
 @dataclasses.dataclass(frozen=True)
-class EvalParams(hparams.Block):
+class EvalParams(Block):
     """The evaluation settings: Table I's by default (N=100, ρ=1, 50 simulations). Lists
     are comma-separated strings (or lists)."""
 
-    # lsap, capt, hop0, hopD (D >= 1); gnn (latest stage of `checkpoint`), gnn_<stage>
-    # (`policy_names`).
-    policies: str = field("lsap,capt,hop0,hop1", lambda name, value: parse_policies(value))
-    checkpoint: str = field("", _check_checkpoint)  # --workdir of a train.py run; gnn needs it
+    policies: str = field(
+        "lsap,capt,hop0,hop1",
+        Check(
+            "baselines and learned policies, comma-separated (docs/design.md §6)",
+            lambda name, value: parse_policies(value),
+        ),
+        "policies evaluated: lsap, capt, hop0, hopD (D >= 1); gnn (the latest stage of "
+        "checkpoint), gnn_<stage>",
+    )
+    checkpoint: str = field(
+        "",
+        Check("a path (a training or exported workdir) or '' for none", _check_checkpoint),
+        "a train.py --workdir or a shipped policy's name (edge); for the gnn policies",
+    )
     # Every combination of these is one cell, one row of results.json.
-    n_agents: str = field("100", parse_ints)
-    density: str = field("1.0", parse_floats)
-    scenario: str = field("uniform", split)  # start layouts (`world.LAYOUTS`), e.g. uniform,circle
-    # s between communication rounds; 0: every step
-    comm_interval: str = field("0", lambda name, value: parse_floats(name, value, True))
-    num_sims: int = field(50, COUNT)  # paper: 50 simulations per cell
-    seed: int = field(0, check_seed)  # initial conditions depend on (seed, N, ρ) only: paired
-    chunk: int = field(50, COUNT)  # at most this many simulations per compiled call (memory)
-    gif: bool = field(True, check_bool)  # animate one rollout of each policy in the first cell
-    # A policy of `policies` (e.g. capt): every other policy's row of a cell gets the mean
-    # paired difference to it on the same worlds and its 95 % interval; '' none.
-    reference: str = field("", lambda name, value: None)
-    # The goals the learned policies observe (`WorldParams.goal_sensing`): '' the ones the
-    # checkpoint was trained with, or nearest / free to evaluate them under another. The
-    # baselines plan with the nearest goals whatever it is.
-    goal_sensing: str = field("", _check_goal_sensing)
+    n_agents: str = field(
+        "100", Check("integers, comma-separated", parse_ints), "robots N of each cell"
+    )
+    density: str = field(
+        "1.0",
+        Check("positive numbers, comma-separated", parse_floats),
+        "robots per m² of each cell: the square's side is w = sqrt(N / density)",
+    )
+    scenario: str = field(
+        "uniform",
+        Check("start layouts, comma-separated", parse_list),
+        "start layouts of robots and goals (docs/design.md §3), e.g. uniform,circle",
+    )
+    comm_interval: str = field(
+        "0",
+        Check(
+            "non-negative numbers, comma-separated: multiples of dt up to the horizon",
+            lambda name, value: parse_floats(name, value, True),
+        ),
+        "s between communication rounds (a grid axis); 0: every step",
+    )
+    num_sims: int = field(50, COUNT, "simulations per cell (paper: 50)")
+    seed: int = field(
+        0, SEED, "seed of the initial conditions, which depend on (seed, N, ρ) only: paired"
+    )
+    chunk: int = field(50, COUNT, "at most this many simulations per compiled call (bounds memory)")
+    gif: bool = field(True, BOOL, "animate one rollout of each policy in the first cell")
+    reference: str = field(
+        "",
+        unchecked("one of policies (num_sims >= 2), or '' for no paired differences"),
+        "a policy of the run: every other row of a cell gets the mean paired difference to "
+        "it on the same worlds and its 95 % interval",
+    )
+    goal_sensing: str = field(
+        "",
+        Check(f"'' (the checkpoint's), {', '.join(GOAL_SENSING)}", _check_goal_sensing),
+        "the goals the learned policies observe (`WorldParams.goal_sensing`): '' the ones "
+        "the checkpoint was trained with; the baselines plan with the nearest goals",
+    )
     # The world of docs/design.md §3 but the axes, at the first cell's N and ρ (the flat
     # fields of the config, beside the evaluation's).
-    world: WorldParams = field(WorldParams(), lambda name, value: None)
+    world: WorldParams = field(
+        WorldParams(), unchecked("a WorldParams"), "the world's fields but the axes"
+    )
 
     @property
     def policy_names(self) -> tuple[str, ...]:
@@ -188,14 +186,14 @@ class EvalParams(hparams.Block):
 
     @property
     def scenarios(self) -> tuple[str, ...]:
-        return tuple(split("scenario", self.scenario))
+        return parse_list("scenario", self.scenario)
 
     @property
     def comm_intervals(self) -> tuple[float, ...]:
         return parse_floats("comm_interval", self.comm_interval, allow_zero=True)
 
     def _check_fields(self):
-        names, reference = self.policy_names, self.reference or ""
+        names, reference = self.policy_names, policy_names.current(self.reference or "")
         if reference and reference not in names:
             raise ValueError(
                 f"reference={reference!r}: must be one of policies={self.policies!r}, or '' "
@@ -231,7 +229,7 @@ class EvalParams(hparams.Block):
         """Validates a flat evaluation config (`default_config`'s fields); ValueError in one
         line."""
         own = [f.name for f in dataclasses.fields(cls) if f.name != "world"]
-        hparams.refuse_unknown("", config, own + list(WORLD_FIELDS))
+        refuse_unknown("", config, own + list(WORLD_FIELDS))
         values = {name: config[name] for name in own if name in config}
         first = {  # the world is built at the first cell
             "n_agents": parse_ints("n_agents", values.get("n_agents", cls.n_agents))[0],
@@ -245,6 +243,9 @@ class EvalParams(hparams.Block):
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         world = dataclasses.asdict(values.pop("world"))
         return values | {name: world[name] for name in WORLD_FIELDS}
+
+
+VARIANTS = ("grid",)  # default_config's variants besides the default ('')
 
 
 def default_config(variant: str | None = None) -> ml_collections.ConfigDict:

@@ -33,7 +33,7 @@ class Plan:
     gif: bool
     checkpoint: str  # resolved: absolute, symbolic links and trailing slash gone ('' none)
     world: WorldParams  # the axes' fields are replaced per cell
-    stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'rl', ...)
+    stages: dict  # learned policy name -> the checkpoint stage it loads ('il', 'td3', ...)
     reference: str = ""  # the policy of the paired differences ('' none)
 
     def params(
@@ -169,7 +169,7 @@ def load_learned(plan: Plan, log=None) -> dict:
     holds non-finite parameters, is refused before any work); `policies.delayed` makes
     the policy of a cell's comm_interval. A stage's newest finished step is loaded; `log`
     gets one line per policy saying which, and whether the checkpoint is still training."""
-    from umpjax.storage import trained
+    from umpjax.learning import trained
 
     try:
         learned = {

@@ -1,6 +1,7 @@
-"""Learning: the typed training parameters (`hparams`), the replay buffer (`buffer`), the
-stages' learners (`imitation`, `td3`, `apg`), the stage registry (`stages`) and the
-environment API (`env`).
+"""Learning: one folder per training stage (`imitation`, `td3`, `apg`: each its params and
+its learner), the stage registry (`stages`), the whole typed training config (`hparams`),
+what IL and APG share over the epochs (`optim`), the replay buffer (`buffer`), the
+environment API (`env`) and the trained policies of a workdir (`trained`).
 
 Layers: docs/design.md §2."""
 

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from umpjax.learning import hparams
+from umpjax.learning.td3.params import TD3Params
 from umpjax.policies import policies, rollout
 from umpjax.sim import metrics, world
 from umpjax.sim.world import Sensing, WorldParams
@@ -45,7 +46,7 @@ class EnvState(NamedTuple):
     lsap: policies.LsapCarry
 
 
-_TD3 = hparams.TD3Params()
+_TD3 = TD3Params()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +54,7 @@ class Env:
     """N robots and N goals in a w × w square, T steps (`params`, docs/design.md §3).
 
     alpha, beta: eq. 17, r_i = exp(−d_i²/β²) − α·p_i(t) with d_i the distance of robot i
-    to its goal in the LSAP of the state after the step (the RL config's defaults);
+    to its goal in the LSAP of the state after the step (the `td3` block's defaults);
     warm_eps_start: the first ε of that LSAP's warm-started solve (§6); auto_reset: the
     step that ends an episode returns a fresh one (`reset` with the step's key), as
     gymnax does, and the observations it ended with in info["terminal_observation"].

@@ -1,18 +1,19 @@
 """The training stages behind one interface, and the registry that names them.
 
-A stage is one module that defines its learner and registers one `StageSpec` (its name, its
-config block's typed params, its learner's factory, the stage it starts from, its policy's
-label) with `register`; everything else derives from `REGISTRY`: the config blocks that
-`hparams.TrainingParams` validates, the checkpoint stages and their PRNG keys, the learned
-policy `gnn_<name>` that evaluation loads, `--help`. The built-in stages (`imitation`,
-`td3`, `apg`) register when `umpjax.learning` is imported.
+A stage is one folder, `umpjax/learning/<stage>/`: its config block's params (`params.py`,
+a `StageParams`), its learner (`learner.py`) and, in its `__init__.py`, the one line that
+registers its `StageSpec` (its name, params, learner's factory, the stage it starts from,
+its policy's label) with `register`. Everything else derives from `REGISTRY`: the config
+blocks that `hparams.TrainingParams` validates, the checkpoint stages and their PRNG keys,
+the learned policy `gnn_<name>` that evaluation loads, `--help`. The built-in stages
+(`imitation`, `td3`, `apg`) register when `umpjax.learning` is imported.
 
 A factory returns a `Learner`, the one shape of every stage: its `actor`, its
 `init(key, actor_params=None)`, its jitted `train_chunk(state, epochs)` (`chunk` builds it
 from the stage's one-epoch step) and its last epoch; its state has `.epoch` and
 `.policy_params`. Learner
 states hold their networks as flax `TrainState`s; a learner checkpoint written before they
-did (IL, RL or APG) does not fit them and is refused in one line (train again in a new
+did (IL, TD3 or APG) does not fit them and is refused in one line (train again in a new
 workdir). Exported policies, params only (`pretrained/`), are not affected.
 """
 
@@ -26,12 +27,26 @@ import jax
 
 from umpjax.policies import gnn, policy_names
 from umpjax.runtime import devices
+from umpjax.runtime.config import Block
 from umpjax.sim.world import WorldParams, observe, reset
+
+
+class StageParams(Block):
+    """A stage's config block: a `Block` with an `epochs` field, checked against the world
+    it trains in, whose batches split over the devices."""
+
+    def split_batches(self) -> dict[str, int]:
+        """Qualified field -> size of each batch the stage splits over the devices
+        (docs/design.md §19)."""
+        return {}
+
+    def check_world(self, world: WorldParams) -> None:
+        """Checks against the world the stage trains in; ValueError in one line."""
 
 
 class StageSpec(NamedTuple):
     name: str  # its config block's key, its checkpoints/<name>, its policy gnn_<name>
-    params: type  # its config block's typed params (an `hparams.Block`, with `epochs`)
+    params: type  # its config block's typed params (a `StageParams`)
     # The validated training config (`hparams.TrainingParams`: the stage's block is its
     # `blocks[name]`) -> the stage's `Learner`.
     make: Callable[[Any], Any]
@@ -76,6 +91,9 @@ def register(spec: StageSpec) -> StageSpec:
     ordered = sorted(REGISTRY.values(), key=lambda s: s.key)
     REGISTRY.clear()
     REGISTRY.update((s.name, s) for s in ordered)
+    labels = dict(policy_names.STAGE_LABELS)  # the same order, for the layers below
+    policy_names.STAGE_LABELS.clear()
+    policy_names.STAGE_LABELS.update((name, labels[name]) for name in REGISTRY)
     return spec
 
 

@@ -7,6 +7,10 @@ training stage (`umpjax.learning.stages.register`): `gnn_<stage>` loads that sta
 checkpoint, `gnn` the latest trained one. Everything else (the allowed list of the one-line
 error, the checkpoint stage of a name, the paper's labels, which policies take a
 communication delay) is read from here.
+
+Earlier versions called the TD3 stage `rl`: its config block, its `stages` entry, its
+checkpoint folders and its policy `gnn_rl`. `RENAMED` is the one alias through which
+their workdirs, exports and results files are read (`current`).
 """
 
 from __future__ import annotations
@@ -33,9 +37,19 @@ class Family(NamedTuple):
 BASELINES: dict[str, Baseline] = {}
 FAMILIES: list[Family] = []
 # Learned policy name -> its checkpoint stage (None: the latest trained one), and each
-# stage's label, filled by `umpjax.learning.stages.register`.
+# stage's label in pipeline order, filled by `umpjax.learning.stages.register`.
 LEARNED: dict[str, str | None] = {"gnn": None}
 STAGE_LABELS: dict[str, str] = {}
+# A stage's name in workdirs and results files of earlier versions -> its name.
+RENAMED = {"rl": "td3"}
+
+
+def current(name: str) -> str:
+    """A stage's or a learned policy's name as this version calls it ('rl' -> 'td3',
+    'gnn_rl' -> 'gnn_td3'); any other name unchanged."""
+    prefix = "gnn_" if name.startswith("gnn_") else ""
+    stage = name.removeprefix(prefix)
+    return prefix + RENAMED.get(stage, stage)
 
 
 def register_baseline(name: str, baseline: Baseline) -> Baseline:
@@ -78,6 +92,11 @@ def is_learned(name: str) -> bool:
     return name in LEARNED
 
 
+def stages() -> list[str]:
+    """The registered training stages, in pipeline order (what a workdir may hold)."""
+    return list(STAGE_LABELS)
+
+
 def baselines_allowed() -> str:
     return ", ".join([*BASELINES, *(family.allowed for family in FAMILIES)])
 
@@ -88,7 +107,7 @@ def unknown(name: str) -> str:
 
 
 def learned_name(stage: str) -> str:
-    """The name of the learned policy of checkpoint stage `stage` ('rl' -> 'gnn_rl')."""
+    """The name of the learned policy of checkpoint stage `stage` ('td3' -> 'gnn_td3')."""
     name = f"gnn_{stage}"
     if LEARNED.get(name) != stage:
         raise ValueError(
@@ -99,7 +118,7 @@ def learned_name(stage: str) -> str:
 
 
 def paper_label(name: str, stage: str | None = None) -> str | None:
-    """The paper's label of a policy ('LSAP', '1-Hop', 'GNN (RL)'), or None.
+    """The paper's label of a policy ('LSAP', '1-Hop', 'GNN (TD3)'), or None.
 
     stage: the checkpoint stage a learned policy loaded (it names `gnn` too).
     """

@@ -55,7 +55,7 @@ _POLICY_COLORS = {
     "hop0": "tab:red",
     "hop1": "tab:purple",
     "gnn_il": "tab:cyan",
-    "gnn_rl": "tab:blue",
+    "gnn_td3": "tab:blue",
     "gnn_apg": "tab:green",
     "gnn": "tab:olive",
 }

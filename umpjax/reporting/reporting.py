@@ -35,11 +35,11 @@ PAPER_TABLE1 = {
     "LSAP": (0.84, 4.10, 42.80),
     "CAPT": (0.70, 0.00, 2.18),
     "GNN (IL)": (0.72, 45.20, 75.90),
-    "GNN (RL)": (0.76, 0.02, 1.28),
+    "GNN (TD3)": (0.76, 0.02, 1.28),
     "0-Hop": (0.57, 10241.38, 10614.20),
     "1-Hop": (0.70, 40.90, 147.58),
 }
-# Paper Table II: GNN (RL) collisions per 100 robots, {ρ: values for N = 20..500}.
+# Paper Table II: GNN (TD3) collisions per 100 robots, {ρ: values for N = 20..500}.
 PAPER_TABLE2_NS = (20, 50, 100, 200, 500)
 PAPER_TABLE2 = {
     0.2: (152.20, 119.56, 99.94, 72.45, 57.76),
@@ -53,7 +53,7 @@ PAPER_TABLE2 = {
 def paper_values(label: str | None, params: WorldParams) -> dict:
     """The paper's numbers for the cell `params` of the policy it calls `label`.
 
-    label: 'LSAP', 'GNN (RL)', ... (`policy_names.paper_label`), or None. The numbers are
+    label: 'LSAP', 'GNN (TD3)', ... (`policy_names.paper_label`), or None. The numbers are
     the `paper_*` fields of a results.json row, given only where the paper has the cell
     and the world is the default one (docs/design.md §3, §14).
     """
@@ -68,7 +68,7 @@ def paper_values(label: str | None, params: WorldParams) -> dict:
             )
         )
     if (
-        label == "GNN (RL)"
+        label == "GNN (TD3)"
         and params.density in PAPER_TABLE2
         and params.n_agents in PAPER_TABLE2_NS
     ):
@@ -332,7 +332,7 @@ def distinct_delay_rows(rows: Sequence[dict]) -> tuple[list[dict], list[str]]:
 
 
 def format_paper_table2(results: dict, name: str) -> str | None:
-    """Markdown table of `name`'s collisions per 100 robots beside the paper's GNN (RL)
+    """Markdown table of `name`'s collisions per 100 robots beside the paper's GNN (TD3)
     Table II, in the cells of the paper's grid that `results` holds; None when the world
     is not the paper's (docs/design.md §3) or no cell is the paper's."""
     fields = {f.name for f in dataclasses.fields(WorldParams)} - set(AXES)
@@ -346,7 +346,7 @@ def format_paper_table2(results: dict, name: str) -> str | None:
     if not ns or not densities:
         return None
     lines = [
-        f"Collisions per 100 robots of {name} / the paper's GNN (RL); rows ρ, columns N.",
+        f"Collisions per 100 robots of {name} / the paper's GNN (TD3); rows ρ, columns N.",
         "",
         "| ρ \\ N | " + " | ".join(map(str, ns)) + " |",
         "|" + "---|" * (len(ns) + 1),

@@ -514,7 +514,7 @@ def graphs_tuple(
     observation: (..., N, F), neighbors: (..., N, k) -> one GraphsTuple holding every
     simulation of the leading dims as its own graph, nodes (B·N, F), edges grouped by
     receiver in ascending order. t: the step of each simulation, int (...,), kept as the
-    graphs' `globals` (B, 1) for a network that observes time (gnn.with_time); None: no
+    graphs' `globals` (B, 1) for a network that observes time (graph_filter.with_time); None: no
     globals.
     """
     n, k = neighbors.shape[-2:]

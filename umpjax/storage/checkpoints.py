@@ -1,13 +1,13 @@
 """Checkpoints with orbax: atomic saves of a training stage, resume, exported policies.
 
 This module reads and writes files only; what a stage's state looks like, and so how a
-workdir's policy is loaded, is `umpjax.storage.trained`'s business (through
+workdir's policy is loaded, is `umpjax.learning.trained`'s business (through
 `umpjax.learning.stages`).
 
 Layout of a workdir: `config.json` (the training config, written once), and one orbax
 `CheckpointManager` directory per stage, `checkpoints/<stage>/<epoch>`, each step holding
 the stage's whole learner state (so a killed run resumes exactly) and a JSON record of the
-epoch. An exported workdir (`umpjax.storage.trained.export_policies`, what `pretrained/` ships)
+epoch. An exported workdir (`umpjax.learning.trained.export_policies`, what `pretrained/` ships)
 holds instead, per stage, only the policy the stage exports, `policies/<stage>` (a few
 hundred kB, no replay buffer or optimizer state), and its record; it evaluates and
 analyses like a training workdir but cannot resume training.
@@ -32,7 +32,7 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
-from umpjax.learning.stages import REGISTRY
+from umpjax.policies import policy_names
 from umpjax.runtime import devices
 from umpjax.storage import workdirs
 
@@ -44,12 +44,23 @@ def warn(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def _stage_folder(workdir: str, kind: str, stage: str) -> str:
+    """`workdir/<kind>/<stage>`, or the folder of the stage's name in an earlier version
+    (`policy_names.RENAMED`: `checkpoints/rl`) when only that one exists."""
+    new = os.path.join(os.path.abspath(workdir), kind, stage)
+    for old, name in policy_names.RENAMED.items():
+        renamed = os.path.join(os.path.abspath(workdir), kind, old)
+        if name == stage and not os.path.exists(new) and os.path.exists(renamed):
+            return renamed
+    return new
+
+
 def stage_dir(workdir: str, stage: str) -> str:
-    return os.path.join(os.path.abspath(workdir), "checkpoints", stage)
+    return _stage_folder(workdir, "checkpoints", stage)
 
 
 def policy_dir(workdir: str, stage: str) -> str:
-    return os.path.join(os.path.abspath(workdir), "policies", stage)
+    return _stage_folder(workdir, "policies", stage)
 
 
 def seed_workdirs(workdir: str, config) -> list[str]:
@@ -104,7 +115,7 @@ def trained_stages(workdir: str) -> list[str]:
     """The stages of `workdir` with a trained policy, in pipeline order (of a multi-seed
     top folder: those every seed has)."""
     dirs = seed_dirs(workdir) or [workdir]
-    return [stage for stage in REGISTRY if all(has_policy(d, stage) for d in dirs)]
+    return [stage for stage in policy_names.stages() if all(has_policy(d, stage) for d in dirs)]
 
 
 def manager(workdir: str, stage: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -353,21 +364,36 @@ def read_config(workdir: str) -> ml_collections.ConfigDict:
             raise ValueError(
                 f"{path}: not a training config written by train.py (no {block!r} block)"
             )
-    return config
+    return _renamed(config)
+
+
+def _renamed(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """A config.json of an earlier version in this version's names (`policy_names.RENAMED`):
+    its `rl` block as `td3`, its `stages` 'il,rl' as 'il,td3'."""
+    values = config.to_dict()
+    for old, new in policy_names.RENAMED.items():
+        if old in values and new not in values:
+            values[new] = values.pop(old)
+    planned = values.get("stages")
+    if isinstance(planned, str) and any(old in planned.split(",") for old in policy_names.RENAMED):
+        values["stages"] = ",".join(policy_names.current(s) for s in planned.split(","))
+    return ml_collections.ConfigDict(values)
 
 
 def latest_stage(workdir: str) -> str:
-    """The last stage with a trained policy ('rl' or 'apg' after fine-tuning, else 'il')."""
+    """The last stage with a trained policy ('td3' or 'apg' after fine-tuning, else 'il')."""
     stages = trained_stages(workdir)
     if not stages:
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: no checkpoint of any stage "
-            f"({', '.join(REGISTRY)}) under {stage_dir(workdir, '*')}"
+            f"({', '.join(policy_names.stages())}) under {stage_dir(workdir, '*')}"
         )
     planned = str(read_config(workdir).get("stages", ""))
     final = planned.split(",")[-1].strip()
     exported = not os.path.isdir(os.path.join(workdir, "checkpoints"))
-    if exported and final in REGISTRY and final not in stages:  # not a training in progress
+    if (
+        exported and final in policy_names.stages() and final not in stages
+    ):  # not a training in progress
         raise FileNotFoundError(
             f"checkpoint={workdir!r}: an exported workdir of stages {planned} without "
             f"{policy_dir(workdir, final)}: it is incomplete; export it again, or name "

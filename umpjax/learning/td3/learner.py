@@ -24,7 +24,8 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import buffer, stages
-from umpjax.learning.hparams import TD3Params, TrainingParams
+from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.td3.params import TD3Params
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
 from umpjax.runtime import devices
@@ -66,15 +67,15 @@ class Transition(NamedTuple):
     t: jax.Array  # () int32, the step of the state (for a network that observes time)
 
 
-def learning_rates(epoch, rl) -> tuple[jax.Array, jax.Array]:
+def learning_rates(epoch, td3) -> tuple[jax.Array, jax.Array]:
     """(actor lr, critic lr) at `epoch` (§IV-B): frozen actor and critic lr `critic_lr` for
     `actor_frozen_epochs`; linear over `ramp_epochs` to `actor_lr_final`, `critic_lr_final`;
     then constant. Paper: 100 epochs at (0, 1e-4), 50 to (1e-5, 5e-5), constant to 500."""
     progress = jnp.clip(
-        (jnp.asarray(epoch, jnp.float32) - rl.actor_frozen_epochs) / rl.ramp_epochs, 0.0, 1.0
+        (jnp.asarray(epoch, jnp.float32) - td3.actor_frozen_epochs) / td3.ramp_epochs, 0.0, 1.0
     )
-    actor_lr = progress * rl.actor_lr_final
-    critic_lr = rl.critic_lr + progress * (rl.critic_lr_final - rl.critic_lr)
+    actor_lr = progress * td3.actor_lr_final
+    critic_lr = td3.critic_lr + progress * (td3.critic_lr_final - td3.critic_lr)
     return actor_lr, critic_lr
 
 
@@ -86,7 +87,7 @@ def td3_target(
     next_graph,
     reward_,
     key,
-    rl,
+    td3,
     max_speed,
 ) -> jax.Array:
     """y = r + γ·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per robot.
@@ -95,13 +96,13 @@ def td3_target(
     """
     next_action = actor.apply(target_actor_params, next_graph)
     noise = jnp.clip(
-        rl.target_noise * jax.random.normal(key, next_action.shape),
-        -rl.target_noise_clip,
-        rl.target_noise_clip,
+        td3.target_noise * jax.random.normal(key, next_action.shape),
+        -td3.target_noise_clip,
+        td3.target_noise_clip,
     )
     next_action = clip_speed(next_action + noise, max_speed)
     q_next = critic.apply(target_critic_params, next_graph, next_action)  # (2, nodes)
-    return reward_ + rl.gamma * jnp.min(q_next, axis=0)
+    return reward_ + td3.gamma * jnp.min(q_next, axis=0)
 
 
 def actor_objective(
@@ -127,7 +128,7 @@ def actor_objective(
 
 
 def collect(
-    actor, actor_params, key, world: WorldParams, rl, expert_warm_eps_start: float | None = None
+    actor, actor_params, key, world: WorldParams, td3, expert_warm_eps_start: float | None = None
 ) -> Transition:
     """Noisy rollouts of the actor; returns every transition, fields (B·T, N, ...).
 
@@ -136,7 +137,7 @@ def collect(
     assignment of eq. 17's reward.
     """
     driver = policies.with_noise(
-        policies.actor_policy(actor, actor_params), rl.explore_noise, world.max_speed
+        policies.actor_policy(actor, actor_params), td3.explore_noise, world.max_speed
     )
 
     def record(lsap, state, action, extras, next_state):
@@ -145,7 +146,12 @@ def collect(
         )
         lsap = policies.lsap_solve(next_state, lsap, expert_warm_eps_start)
         r = metrics.reward(
-            next_state.positions, next_state.goals, lsap.assignment, world.radius, rl.alpha, rl.beta
+            next_state.positions,
+            next_state.goals,
+            lsap.assignment,
+            world.radius,
+            td3.alpha,
+            td3.beta,
         )
         return lsap, Transition(
             state.positions, state.goals, state.velocity, action, r, expert_u, state.t
@@ -158,30 +164,30 @@ def collect(
             driver, state, noise_key, world, world.horizon, record, policies.lsap_solve(state, None)
         )[1]
 
-    transitions = jax.vmap(one)(devices.split(jax.random.split(key, rl.trajectories)))
+    transitions = jax.vmap(one)(devices.split(jax.random.split(key, td3.trajectories)))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
 
 
 def make_td3(params: TrainingParams) -> stages.Learner:
-    """The TD3 learner of `params`: its `rl` block (`TD3Params`) in its world, its `network`
+    """The TD3 learner of `params`: its `td3` block (`TD3Params`) in its world, its `network`
     (sizing both actor and critics), and its run's `eval_sims` and `eval_seed`."""
-    rl, world, run = params.blocks[TD3Params.name], params.world, params.run
-    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
-    critic = gnn.twin_critic_from_config(params.network, world.horizon)
+    td3, world, run = params.blocks[TD3Params.name], params.world, params.run
+    actor = params.network.actor(world.max_speed, world.horizon)
+    critic = params.network.twin_critic(world.horizon)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
     actor_optimizer = optax.inject_hyperparams(optax.adamw)(
-        learning_rate=0.0, weight_decay=rl.weight_decay
+        learning_rate=0.0, weight_decay=td3.weight_decay
     )
     critic_optimizer = optax.inject_hyperparams(optax.adamw)(
-        learning_rate=rl.critic_lr, weight_decay=rl.weight_decay
+        learning_rate=td3.critic_lr, weight_decay=td3.weight_decay
     )
     eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 
     def init(key, actor_params=None) -> TD3State:
         if actor_params is None:
             raise ValueError(
-                "rl fine-tunes a trained actor: pass actor_params (the policy "
+                "td3 fine-tunes a trained actor: pass actor_params (the policy "
                 "of the stage it starts from)"
             )
         critic_key, state_key, key = jax.random.split(key, 3)
@@ -204,7 +210,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
             gnn.train_state(critic, critic_params, critic_optimizer),
             copy(actor_params),
             copy(critic_params),
-            buffer.init(example, rl.buffer_size),
+            buffer.init(example, td3.buffer_size),
             key,
             jnp.array(0, jnp.int32),
         )
@@ -215,7 +221,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
 
     def update(state: TD3State, key):
         sample_key, noise_key = jax.random.split(key)
-        batch = devices.split(buffer.sample(state.buffer, sample_key, rl.batch_size))
+        batch = devices.split(buffer.sample(state.buffer, sample_key, td3.batch_size))
         graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
         action = batch.action.reshape(-1, 2)
         before = State(
@@ -235,7 +241,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
             next_graph,
             batch.reward.reshape(-1),
             noise_key,
-            rl,
+            td3,
             world.max_speed,
         )
         (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -251,7 +257,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
                 critic_state.params,
                 graph,
                 batch.expert_action.reshape(-1, 2),
-                rl.bc_weight,
+                td3.bc_weight,
                 world.max_speed,
             )
             actor_state = state.actor.apply_gradients(grads=grads)
@@ -259,8 +265,8 @@ def make_td3(params: TrainingParams) -> stages.Learner:
                 actor_state,
                 a_loss,
                 bc,
-                optax.incremental_update(actor_state.params, state.target_actor_params, rl.tau),
-                optax.incremental_update(critic_state.params, state.target_critic_params, rl.tau),
+                optax.incremental_update(actor_state.params, state.target_actor_params, td3.tau),
+                optax.incremental_update(critic_state.params, state.target_critic_params, td3.tau),
             )
 
         def skip(_):
@@ -274,7 +280,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
 
         # state.critic.step: critic updates before this one.
         actor_state, a_loss, bc, target_actor, target_critic = jax.lax.cond(
-            state.critic.step % rl.policy_delay == rl.policy_delay - 1, delayed, skip, None
+            state.critic.step % td3.policy_delay == td3.policy_delay - 1, delayed, skip, None
         )
         state = state._replace(
             actor=actor_state,
@@ -288,7 +294,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         def with_lr(opt_state, lr):
             return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": lr})
 
-        actor_lr, critic_lr = learning_rates(state.epoch, rl)
+        actor_lr, critic_lr = learning_rates(state.epoch, td3)
         return state._replace(
             actor=state.actor.replace(opt_state=with_lr(state.actor.opt_state, actor_lr)),
             critic=state.critic.replace(opt_state=with_lr(state.critic.opt_state, critic_lr)),
@@ -298,11 +304,11 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         key, collect_key, update_key = jax.random.split(state.key, 3)
         state = set_learning_rates(state._replace(key=key))
         transitions = collect(
-            actor, state.actor.params, collect_key, world, rl, run.expert_warm_eps_start
+            actor, state.actor.params, collect_key, world, td3, run.expert_warm_eps_start
         )
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(
-            update, state, jax.random.split(update_key, rl.updates_per_epoch)
+            update, state, jax.random.split(update_key, td3.updates_per_epoch)
         )
         scores = evaluate_actor(actor, state.actor.params, eval_keys, world)
         scores.update(
@@ -316,7 +322,4 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         )
         return state._replace(epoch=state.epoch + 1), scores
 
-    return stages.Learner(actor, init, stages.chunk(epoch), rl.epochs, update)
-
-
-STAGE = stages.register(stages.StageSpec("rl", TD3Params, make_td3, "il", "GNN (RL)", key_index=1))
+    return stages.Learner(actor, init, stages.chunk(epoch), td3.epochs, update)

@@ -1,4 +1,6 @@
 """The trained policies of a workdir: loaded as parameters or as a `Policy`, and exported.
+It sits in `learning`, above `storage`, because a learner checkpoint is read back through
+the learner that wrote it.
 
 A stage's learner checkpoint restores into the abstract state of the stage's own `init`
 (`stages.abstract_state`); an exported policy (`policies/<stage>`, what `pretrained/`
@@ -15,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from umpjax.learning import hparams, stages
-from umpjax.policies import gnn
+from umpjax.policies.network_params import NetworkParams
 from umpjax.policies.policies import Policy, delayed
 from umpjax.runtime.finite import nonfinite_leaves
 from umpjax.storage import checkpoints, workdirs
@@ -35,9 +37,7 @@ def load_actor_params(workdir: str, stage: str | None = None, warn=checkpoints.w
     config = checkpoints.read_config(workdir)
     stage = checkpoints.latest_stage(workdir) if stage is None else stage
     world = hparams.world_from_config(config.world)
-    actor = gnn.actor_from_config(
-        hparams.NetworkParams.from_config(config.network), world.max_speed, world.horizon
-    )
+    actor = NetworkParams.from_config(config.network).actor(world.max_speed, world.horizon)
     if checkpoints.has_checkpoint(workdir, stage):
         learner = stages.make_stage(hparams.TrainingParams.from_config(config), stage)
         like = stages.abstract_state(learner, world)

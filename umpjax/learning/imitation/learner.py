@@ -19,7 +19,9 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import buffer, stages
-from umpjax.learning.hparams import ILParams, TrainingParams
+from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.imitation.params import ILParams
+from umpjax.learning.optim import cosine_schedule, tail_average
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
 from umpjax.runtime import devices
@@ -49,29 +51,11 @@ def expert_probability(epoch, config) -> jax.Array:
     return config.expert_prob * config.expert_decay ** jnp.asarray(epoch, jnp.float32)
 
 
-def cosine_schedule(initial: float, final: float, steps: int) -> float | optax.Schedule:
-    """`initial` throughout when `final` equals it, else a cosine decay to `final` over
-    `steps` updates (a small network's late updates then refine rather than jitter)."""
-    if final == initial:
-        return initial
-    return optax.cosine_decay_schedule(initial, steps, alpha=final / initial)
-
-
 def learning_rate_schedule(il: ILParams) -> float | optax.Schedule:
     """IL learning rate: `learning_rate` throughout (paper), or a cosine decay to
     `learning_rate_final` over all `epochs·updates_per_epoch` updates."""
     return cosine_schedule(
         il.learning_rate, il.learning_rate_final, il.epochs * il.updates_per_epoch
-    )
-
-
-def tail_average(average, params, epoch, epochs: int, average_epochs: int):
-    """Running mean of the end-of-epoch `params` over the last `average_epochs` of `epochs`
-    epochs (stochastic weight averaging, Izmailov et al. 2018); before that window it is
-    `params` itself. `epoch`: epochs completed, this one included (1-based)."""
-    k = epoch - (epochs - average_epochs)  # 1 on the window's first epoch
-    return jax.tree.map(
-        lambda a, p: jnp.where(k <= 1, p, a + (p - a) / jnp.asarray(k, p.dtype)), average, params
     )
 
 
@@ -145,7 +129,7 @@ def make_imitation(params: TrainingParams) -> stages.Learner:
     """The IL learner of `params`: its `il` block (`ILParams`), its world, its `network`,
     and its run's `eval_sims`, `eval_seed` (the held-out evaluation after each epoch)."""
     il, world, run = params.blocks[ILParams.name], params.world, params.run
-    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
+    actor = params.network.actor(world.max_speed, world.horizon)
     adamw = optimizer(il)
     eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 
@@ -212,8 +196,3 @@ def make_imitation(params: TrainingParams) -> stages.Learner:
         return state._replace(actor=train_state, buffer=replay), loss
 
     return stages.Learner(actor, init, stages.chunk(epoch), il.epochs, update_state)
-
-
-STAGE = stages.register(
-    stages.StageSpec("il", ILParams, make_imitation, None, "GNN (IL)", key_index=0)
-)

@@ -44,8 +44,9 @@ import optax
 from flax.training.train_state import TrainState
 
 from umpjax.learning import stages
-from umpjax.learning.hparams import APGParams, TrainingParams, parse_densities
-from umpjax.learning.imitation import cosine_schedule, tail_average
+from umpjax.learning.apg.params import APGParams
+from umpjax.learning.hparams import TrainingParams
+from umpjax.learning.optim import cosine_schedule, tail_average
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor
 from umpjax.runtime import devices
@@ -158,7 +159,7 @@ def start_states(key: jax.Array, world: WorldParams, apg: APGParams) -> State:
     the square of side sqrt(N / ρ_b), ρ_b the b-th density of `apg.densities` cyclically,
     or the world's density when none is given."""
     keys = jax.random.split(key, apg.trajectories)
-    densities = parse_densities("apg.densities", apg.densities)
+    densities = apg.rollout_densities()
     if not densities:
         return jax.vmap(lambda k: reset(k, world))(keys)
     sides = [world.replace(density=d).width for d in densities]
@@ -175,7 +176,7 @@ def make_apg(params: TrainingParams) -> stages.Learner:
     world = apg.stage_world(params.world)  # the held-out evaluation's
     rollout_worlds = [params.world.replace(n_agents=n) for n in apg.sizes(params.world)]
     windows = world.horizon // apg.window
-    actor = gnn.actor_from_config(params.network, world.max_speed, world.horizon)
+    actor = params.network.actor(world.max_speed, world.horizon)
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(
@@ -268,8 +269,3 @@ def make_apg(params: TrainingParams) -> stages.Learner:
         return APGState(train_state, policy_params, key, state.epoch + 1), metrics
 
     return stages.Learner(actor, init, stages.chunk(epoch), apg.epochs)
-
-
-STAGE = stages.register(
-    stages.StageSpec("apg", APGParams, make_apg, "il", "GNN (APG)", key_index=2)
-)
