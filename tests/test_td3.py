@@ -124,3 +124,44 @@ def test_actor_objective_is_td3_or_td3_plus_bc():
     # Stationary: −1/u_x + 100·2(u_x − 0.2)/0.25 = 0.
     u_x = (0.2 + np.sqrt(0.2**2 + 4 * 0.25 / 200.0)) / 2
     np.testing.assert_allclose(u, [u_x, -0.1], atol=1e-4)
+
+
+def test_an_old_workdir_that_calls_the_stage_rl_is_read_as_td3(tmp_path):
+    """A workdir of an earlier version (an `rl` block, stages 'il,rl', checkpoints/rl,
+    policies/rl) loads, lists and exports its TD3 policy through the one alias,
+    `policy_names.RENAMED`; a results row `gnn_rl` reads as `gnn_td3`."""
+    import json
+    import os
+    import shutil
+
+    from umpjax import training
+    from umpjax.evaluation.params import parse_policies
+    from umpjax.learning import trained
+    from umpjax.storage import checkpoints
+
+    config = tiny_config()
+    config.stages = "il,td3"
+    new = str(tmp_path / "new")
+    training.train_and_evaluate(config, new)
+    old = str(tmp_path / "old")
+    shutil.copytree(new, old)
+    with open(os.path.join(old, "config.json")) as f:
+        written = json.load(f)
+    written["rl"], written["stages"] = written.pop("td3"), "il,rl"
+    with open(os.path.join(old, "config.json"), "w") as f:
+        json.dump(written, f)
+    os.rename(os.path.join(old, "checkpoints", "td3"), os.path.join(old, "checkpoints", "rl"))
+
+    assert checkpoints.trained_stages(old) == ["il", "td3"]
+    assert checkpoints.read_config(old).stages == "il,td3"
+    _, old_params, old_record = trained.load_actor_params(old, "td3")
+    _, new_params, _ = trained.load_actor_params(new, "td3")
+    jax.tree.map(np.testing.assert_array_equal, old_params, new_params)
+    assert old_record["epoch"] == config.td3.epochs
+
+    exported = str(tmp_path / "exported")
+    assert trained.export_policies(old, exported) == ["il", "td3"]
+    os.rename(os.path.join(exported, "policies", "td3"), os.path.join(exported, "policies", "rl"))
+    _, from_export, _ = trained.load_actor_params(exported)
+    jax.tree.map(np.testing.assert_array_equal, from_export, new_params)
+    assert parse_policies("gnn_rl,lsap") == ("gnn_td3", "lsap")

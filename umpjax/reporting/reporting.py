@@ -791,6 +791,8 @@ def read_results(path: str) -> dict:
     damage = _results_damage(results)
     if damage:
         raise DamagedError(f"{path}: damaged, {damage}")
+    for row in results["rows"]:  # an earlier version's names (gnn_rl): policy_names.RENAMED
+        row["policy"] = policy_names.current(row["policy"])
     return results
 
 
