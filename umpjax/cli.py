@@ -27,6 +27,7 @@ from jax._src.compilation_cache_interface import CacheInterface
 from ml_collections import config_flags
 
 from umpjax import configs
+from umpjax.policies import policy_names
 from umpjax.storage import workdirs
 
 # The compile cache's directory comes from --compile_cache, else from this variable, else
@@ -198,6 +199,8 @@ def _unknown_field(argv, error: BaseException) -> str:
     missing = missing.group(0) if missing else str(error)
     suggestion = re.search(r'Did you mean "([^"]+)"', str(error))
     hint = f"; did you mean {suggestion.group(1)}?" if suggestion else ""
+    renamed = policy_names.RENAMED.get(missing)  # an earlier version's stage name
+    hint = f"; the stage is called {renamed!r} (config.{renamed})" if renamed else hint
     where = missing
     for arg in argv[1:]:
         name = arg.split("=", 1)[0].lstrip("-")

@@ -27,7 +27,7 @@ import jax
 
 from umpjax.policies import gnn, policy_names
 from umpjax.runtime import devices
-from umpjax.runtime.config import Block
+from umpjax.runtime.config import Block, require
 from umpjax.sim.world import WorldParams, observe, reset
 
 
@@ -42,6 +42,14 @@ class StageParams(Block):
 
     def check_world(self, world: WorldParams) -> None:
         """Checks against the world the stage trains in; ValueError in one line."""
+
+    def _check_batch_fits(self) -> None:
+        """A stage with a replay buffer: its batch is drawn from it, so it fits in it."""
+        require(
+            self.batch_size <= self.buffer_size,
+            f"{self.name}.buffer_size={self.buffer_size!r}: must be >= "
+            f"{self.name}.batch_size={self.batch_size} (a batch is drawn from the buffer)",
+        )
 
 
 class StageSpec(NamedTuple):

@@ -58,11 +58,7 @@ class ILParams(StageParams):
     )
 
     def _check_fields(self):
-        require(
-            self.batch_size <= self.buffer_size,
-            f"il.buffer_size={self.buffer_size!r}: must be >= "
-            f"il.batch_size={self.batch_size} (a batch is drawn from the buffer)",
-        )
+        self._check_batch_fits()
         require(
             self.average_epochs <= self.epochs,
             f"il.average_epochs={self.average_epochs!r}: must be between 1 (export the "

@@ -57,11 +57,7 @@ class TD3Params(StageParams):
     )
 
     def _check_fields(self):
-        require(
-            self.batch_size <= self.buffer_size,
-            f"td3.buffer_size={self.buffer_size!r}: must be >= "
-            f"td3.batch_size={self.batch_size} (a batch is drawn from the buffer)",
-        )
+        self._check_batch_fits()
         require(
             self.policy_delay <= self.updates_per_epoch,
             f"td3.policy_delay={self.policy_delay!r}: must be <= "
