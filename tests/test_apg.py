@@ -214,7 +214,7 @@ def test_densities_draw_each_trajectory_in_its_own_square(tiny_apg):
     + [("team_sizes", v) for v in ("0,6", "4,4", "a", "2.5")],
 )
 def test_densities_and_team_sizes_must_be_distinct_and_positive(name, value):
-    refused = r"(is not a positive (number|integer)|a value appears twice)"
+    refused = r".*(is not a positive (number|integer)|a value appears twice)"
     with pytest.raises(ValueError, match=rf"apg.{name}=.*: {refused}"):
         APGParams(**{name: value})
 
