@@ -150,7 +150,8 @@ def test_an_old_workdir_that_calls_the_stage_rl_is_read_as_td3(tmp_path):
     written["rl"], written["stages"] = written.pop("td3"), "il,rl"
     with open(os.path.join(old, "config.json"), "w") as f:
         json.dump(written, f)
-    os.rename(os.path.join(old, "checkpoints", "td3"), os.path.join(old, "checkpoints", "rl"))
+    for path in ("checkpoints/{}", "logs/{}.csv", "training_{}.png"):
+        os.rename(os.path.join(old, path.format("td3")), os.path.join(old, path.format("rl")))
 
     assert checkpoints.trained_stages(old) == ["il", "td3"]
     assert checkpoints.read_config(old).stages == "il,td3"
@@ -161,6 +162,8 @@ def test_an_old_workdir_that_calls_the_stage_rl_is_read_as_td3(tmp_path):
 
     exported = str(tmp_path / "exported")
     assert trained.export_policies(old, exported) == ["il", "td3"]
+    for path in ("logs/td3.csv", "training_td3.png"):
+        assert os.path.isfile(os.path.join(exported, path)), path
     os.rename(os.path.join(exported, "policies", "td3"), os.path.join(exported, "policies", "rl"))
     _, from_export, _ = trained.load_actor_params(exported)
     jax.tree.map(np.testing.assert_array_equal, from_export, new_params)

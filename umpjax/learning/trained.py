@@ -112,10 +112,12 @@ def export_policies(workdir: str, out: str) -> list[str]:
         shutil.copy(os.path.join(workdir, "config.json"), tmp)
         for stage in exported:
             checkpoints.save_policy(tmp, stage, *_newest_policy(workdir, stage))
-            for extra in (os.path.join("logs", f"{stage}.csv"), f"training_{stage}.png"):
-                if os.path.exists(os.path.join(workdir, extra)):
-                    os.makedirs(os.path.dirname(os.path.join(tmp, extra)), exist_ok=True)
-                    shutil.copy(os.path.join(workdir, extra), os.path.join(tmp, extra))
+            for extra in (os.path.join("logs", "{}.csv"), "training_{}.png"):
+                source = checkpoints.stage_path(workdir, extra, stage)
+                if os.path.exists(source):
+                    target = os.path.join(tmp, extra.format(stage))
+                    os.makedirs(os.path.dirname(target), exist_ok=True)
+                    shutil.copy(source, target)
     return exported
 
 

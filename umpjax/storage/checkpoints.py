@@ -44,23 +44,24 @@ def warn(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def _stage_folder(workdir: str, kind: str, stage: str) -> str:
-    """`workdir/<kind>/<stage>`, or the folder of the stage's name in an earlier version
-    (`policy_names.RENAMED`: `checkpoints/rl`) when only that one exists."""
-    new = os.path.join(os.path.abspath(workdir), kind, stage)
+def stage_path(workdir: str, pattern: str, stage: str) -> str:
+    """The path `pattern` ('checkpoints/{}', 'logs/{}.csv') of `stage` in `workdir`, or
+    of the stage's name in an earlier version (`policy_names.RENAMED`: 'checkpoints/rl')
+    when only that one exists."""
+    new = os.path.join(os.path.abspath(workdir), pattern.format(stage))
     for old, name in policy_names.RENAMED.items():
-        renamed = os.path.join(os.path.abspath(workdir), kind, old)
+        renamed = os.path.join(os.path.abspath(workdir), pattern.format(old))
         if name == stage and not os.path.exists(new) and os.path.exists(renamed):
             return renamed
     return new
 
 
 def stage_dir(workdir: str, stage: str) -> str:
-    return _stage_folder(workdir, "checkpoints", stage)
+    return stage_path(workdir, os.path.join("checkpoints", "{}"), stage)
 
 
 def policy_dir(workdir: str, stage: str) -> str:
-    return _stage_folder(workdir, "policies", stage)
+    return stage_path(workdir, os.path.join("policies", "{}"), stage)
 
 
 def seed_workdirs(workdir: str, config) -> list[str]:
