@@ -30,7 +30,7 @@ class Check:
         self.validate(name, value)
 
 
-def _test(allowed: str, ok: Callable[[Any], bool]) -> Check:
+def _predicate(allowed: str, ok: Callable[[Any], bool]) -> Check:
     """A check that `ok(value)` holds, whose error says `must be <allowed>`."""
 
     def validate(name, value):
@@ -42,7 +42,7 @@ def _test(allowed: str, ok: Callable[[Any], bool]) -> Check:
 
 def integer(low: int, high: int | None = None) -> Check:
     """An integer in [low, high] (high None: no upper bound)."""
-    return _test(
+    return _predicate(
         f"an integer >= {low}" if high is None else f"an integer between {low} and {high}",
         lambda value: (
             not isinstance(value, bool)
@@ -60,7 +60,7 @@ def number(low: float, high: float = math.inf, low_open: bool = False, high_open
         + f"{low:g}, "
         + ("inf)" if high == math.inf else f"{high:g}" + (")" if high_open else "]"))
     )
-    return _test(
+    return _predicate(
         f"a finite number in {interval}",
         lambda value: (
             not isinstance(value, bool)
@@ -74,10 +74,10 @@ def number(low: float, high: float = math.inf, low_open: bool = False, high_open
 
 def choice(allowed: tuple[str, ...]) -> Check:
     """One of the strings `allowed`."""
-    return _test(f"one of {', '.join(allowed)}", lambda value: value in allowed)
+    return _predicate(f"one of {', '.join(allowed)}", lambda value: value in allowed)
 
 
-BOOL = _test("True or False", lambda value: isinstance(value, bool))
+BOOL = _predicate("True or False", lambda value: isinstance(value, bool))
 COUNT = integer(1)
 NONNEGATIVE_INTEGER = integer(0)
 POSITIVE = number(0.0, low_open=True)
