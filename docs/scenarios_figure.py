@@ -9,7 +9,7 @@ import argparse
 import jax
 
 from umpjax.evaluation import cells
-from umpjax.reporting import plots
+from umpjax.reporting import charts
 from umpjax.sim import world
 
 SCENARIOS = ("uniform", "gaussian_uniform", "circle", "two_lines", "clusters_5", "clusters_25")
@@ -25,7 +25,7 @@ def main():
         params = world.WorldParams(scenario=scenario)
         state = jax.jit(lambda k, p=params: world.reset(k, p))(key)
         samples[scenario] = (state.positions, state.goals, params.width)
-    plots.plot_scenarios(samples, args.out, title="start layouts, N = 100, ρ = 1")
+    charts.plot_scenarios(samples, args.out, title="start layouts, N = 100, ρ = 1")
     print(f"wrote {args.out}")
 
 

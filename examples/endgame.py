@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from umpjax.policies import policies  # noqa: E402
 from umpjax.policies.rollout import rollout_batch  # noqa: E402
-from umpjax.reporting import plots  # noqa: E402
+from umpjax.reporting import charts  # noqa: E402
 from umpjax.sim.world import WorldParams  # noqa: E402
 from umpjax.storage import pretrained, trained  # noqa: E402
 
@@ -102,8 +102,8 @@ def _figure(coverage: dict, positions, goals, world: WorldParams, path: str) -> 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.5), dpi=120)
     t = np.arange(len(coverage["GNN"])) * world.dt
     for name, color in (
-        ("GNN", plots.policy_color("gnn_apg")),
-        ("LSAP", plots.policy_color("lsap")),
+        ("GNN", charts.policy_color("gnn_apg")),
+        ("LSAP", charts.policy_color("lsap")),
     ):
         left.plot(t, coverage[name], color=color, label=name)
     left.set(xlabel="time (s)", ylabel="coverage c(t)", ylim=(0, 1.02), title="mean coverage")

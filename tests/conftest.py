@@ -33,14 +33,14 @@ def restored_registries():
     from umpjax import extensions
     from umpjax.learning import stages
     from umpjax.policies import policy_names
-    from umpjax.sim import metrics, world
+    from umpjax.sim import layouts, metrics
 
     registries = (
         stages.REGISTRY,
         policy_names.LEARNED,
         policy_names.STAGE_LABELS,
         policy_names.BASELINES,
-        world.LAYOUTS,
+        layouts.LAYOUTS,
         metrics.METRICS,
     )
     saved = [dict(registry) for registry in registries]

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from umpjax.configs import evaluate as evaluate_config
-from umpjax.evaluation import cells, evaluation, plans
+from umpjax.evaluation import cells, evaluation, plans, results_files
 from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
-from umpjax.reporting import plots, reporting
+from umpjax.reporting import charts, figures, gifs, paper, stats, training_curves
+from umpjax.reporting.grid import Grid
 from umpjax.sim import metrics
 from umpjax.sim.world import WorldParams
 
@@ -100,7 +101,7 @@ def test_a_grid_writes_tables_figures_and_curves(grid):
         row["discounted_coverage"], abs=1e-6
     )
     os.remove(os.path.join(workdir, "coverage_heatmap.png"))
-    assert os.path.join(workdir, "coverage_heatmap.png") in reporting.redraw_figures(workdir)
+    assert os.path.join(workdir, "coverage_heatmap.png") in results_files.redraw_figures(workdir)
     assert os.path.getsize(os.path.join(workdir, "coverage_heatmap.png")) > 0
 
 
@@ -264,12 +265,12 @@ def test_config_variants():
 
 def test_paper_numbers_go_beside_the_matching_cells():
     spec_world = WorldParams()
-    lsap = reporting.paper_values("LSAP", spec_world)
+    lsap = paper.paper_values("LSAP", spec_world)
     assert lsap["paper_discounted_coverage"] == 0.84 and lsap["paper_reference"] == "LSAP"
-    assert reporting.paper_values("LSAP", spec_world.replace(n_agents=50)) == {}
-    assert reporting.paper_values("LSAP", spec_world.replace(horizon=50)) == {}
-    assert reporting.paper_values(None, spec_world) == {}
-    rl = reporting.paper_values("GNN (RL)", spec_world.replace(n_agents=500, density=0.2))
+    assert paper.paper_values("LSAP", spec_world.replace(n_agents=50)) == {}
+    assert paper.paper_values("LSAP", spec_world.replace(horizon=50)) == {}
+    assert paper.paper_values(None, spec_world) == {}
+    rl = paper.paper_values("GNN (RL)", spec_world.replace(n_agents=500, density=0.2))
     assert rl == {"paper_collisions_per_100": 57.76, "paper_reference": "GNN (RL)"}
 
 
@@ -290,7 +291,7 @@ def test_policy_names_parse_label_and_map_stages():
 
 def test_the_report_and_the_evaluation_do_not_import_the_configs_package():
     code = (
-        "import sys, umpjax.report, umpjax.evaluation.evaluation; "
+        "import sys, umpjax.paper_report, umpjax.evaluation.evaluation; "
         "assert not [m for m in sys.modules if m.split('.')[0] == 'configs'], 'configs'"
     )
     subprocess.run(
@@ -308,10 +309,10 @@ def test_plots_write_files(tmp_path):
         "b": (mean / 2, 0.05 + 0 * mean, np.stack([mean / 2 - 0.01, mean / 2 + 0.01])),
     }
     paths = [
-        plots.plot_coverage(curves, 0.1, str(tmp_path / "c.png"), title="t"),
-        plots.plot_coverage_by({"a": curves, "b": curves}, 0.1, str(tmp_path / "by.png")),
-        plots.plot_heatmap(rng.random((2, 3)), [20, 50, 100], [0.5, 1.0], str(tmp_path / "h.png")),
-        plots.plot_heatmap(
+        charts.plot_coverage(curves, 0.1, str(tmp_path / "c.png"), title="t"),
+        charts.plot_coverage_by({"a": curves, "b": curves}, 0.1, str(tmp_path / "by.png")),
+        charts.plot_heatmap(rng.random((2, 3)), [20, 50, 100], [0.5, 1.0], str(tmp_path / "h.png")),
+        charts.plot_heatmap(
             {"a": rng.random((2, 3)), "b": rng.random((2, 3))},
             [20, 50, 100],
             [0.5, 1.0],
@@ -323,15 +324,15 @@ def test_plots_write_files(tmp_path):
         "epoch,stage,loss,coverage,collisions\n"
         + "".join(f"{e},il,{1 / (e + 1)},{e / 20},{20 - e}\n" for e in range(20))
     )
-    paths.append(plots.plot_training_curves(str(csv_path), str(tmp_path / "train.png")))
+    paths.append(training_curves.plot_training_curves(str(csv_path), str(tmp_path / "train.png")))
     paths.append(
-        plots.plot_training_curves(
+        training_curves.plot_training_curves(
             {"epoch": range(5), "loss": [3, 2, 1, 1, 1]}, str(tmp_path / "train2.png")
         )
     )
     positions = rng.random((9, 5, 2)) * 2
     paths.append(
-        plots.animate_rollout(
+        gifs.animate_rollout(
             positions, rng.random((5, 2)) * 2, 0.05, 0.2, 2.0, 2, str(tmp_path / "r.gif"), stride=4
         )
     )
@@ -344,7 +345,7 @@ def test_plots_write_files(tmp_path):
 
 
 def test_rolling_mean_is_trailing():
-    np.testing.assert_allclose(plots.rolling_mean(np.arange(5.0), 3), [0, 0.5, 1, 2, 3])
+    np.testing.assert_allclose(training_curves.rolling_mean(np.arange(5.0), 3), [0, 0.5, 1, 2, 3])
 
 
 def test_successive_runs_merge_their_rows_into_results_json(tmp_path):
@@ -451,17 +452,17 @@ def test_scenario_and_comm_interval_are_grid_axes_carried_by_the_rows(axes, grid
     # the layouts drawn, and c(t) of each layout beside the others
     for figure in ("layouts.png", "coverage_by_scenario.png"):
         assert os.path.getsize(os.path.join(workdir, figure)) > 0, figure
-    assert len(reporting.load_curves(workdir)) == 4
-    assert "delay.png" in " ".join(reporting.redraw_figures(workdir))
+    assert len(results_files.load_curves(workdir)) == 4
+    assert "delay.png" in " ".join(results_files.redraw_figures(workdir))
 
 
 def test_the_delta_map_pairs_each_learned_policy_with_capt_cell_by_cell(tmp_path, monkeypatch):
     """`delta_vs_capt.png`: a cell paired with CAPT shows its own paired fields, a cell
     with per-simulation numbers is paired on the spot (the same numbers as the tables'
     `paired_fields`), a cell with neither is blank; baselines get no panel."""
-    grid = reporting.Grid(policies=("capt", "hop0", "gnn"), n_agents=(6, 8), densities=(1.0,))
+    grid = Grid(policies=("capt", "hop0", "gnn"), n_agents=(6, 8), densities=(1.0,))
     worlds = {"discounted_coverage": [0.5, 0.6, 0.7], "collisions": [0, 1, 2]}
-    per_simulation = {m: worlds.get(m, [0.0, 0.0, 0.0]) for m in reporting.per_simulation_metrics()}
+    per_simulation = {m: worlds.get(m, [0.0, 0.0, 0.0]) for m in stats.per_simulation_metrics()}
     base = {"density": 1.0, "num_sims": 3, "scenario": "uniform", "comm_interval": 0.0}
     rows = [
         {**base, "policy": "capt", "n_agents": 6},
@@ -484,18 +485,18 @@ def test_the_delta_map_pairs_each_learned_policy_with_capt_cell_by_cell(tmp_path
         },
     ]
     drawn = {}
-    monkeypatch.setattr(plots, "plot_paired_heatmap", lambda deltas, *a: drawn.update(deltas))
-    reporting.paired_heatmap(rows, grid, str(tmp_path))
+    monkeypatch.setattr(charts, "plot_paired_heatmap", lambda deltas, *a: drawn.update(deltas))
+    figures.paired_heatmap(rows, grid, str(tmp_path))
     assert list(drawn) == ["gnn"]
     mean, interval = drawn["gnn"]
-    expected = reporting.paired_fields(rows[5], rows[3], 0)
+    expected = stats.paired_fields(rows[5], rows[3], 0)
     np.testing.assert_allclose(mean, [[0.05, expected["discounted_coverage_paired_diff"]]])
     np.testing.assert_allclose(mean[0, 1], 0.1)
     np.testing.assert_allclose(interval[:, 0, 0], [0.01, 0.09])
     np.testing.assert_allclose(interval[:, 0, 1], expected["discounted_coverage_paired_ci95"])
     monkeypatch.undo()
     nan = np.full((1, 2), np.nan)
-    path = plots.plot_paired_heatmap(
+    path = charts.plot_paired_heatmap(
         {"gnn": (mean, interval), "blank": (nan, np.stack([nan, nan]))},
         [6, 8],
         [1.0],
@@ -504,7 +505,7 @@ def test_the_delta_map_pairs_each_learned_policy_with_capt_cell_by_cell(tmp_path
     )
     assert os.path.getsize(path) > 0
     with pytest.raises(ValueError, match="panel 'gnn' has shapes"):
-        plots.plot_paired_heatmap({"gnn": (mean.T, interval)}, [6, 8], [1.0], path, "capt")
+        charts.plot_paired_heatmap({"gnn": (mean.T, interval)}, [6, 8], [1.0], path, "capt")
 
 
 def test_a_checkpoint_that_is_no_workdir_is_refused_with_baselines_alone(tmp_path):

@@ -20,7 +20,7 @@ from umpjax.evaluation.params import EvalParams
 from umpjax.learning import hparams, stages
 from umpjax.policies import gnn, policy_names
 from umpjax.policies.policies import Policy
-from umpjax.sim import metrics, world
+from umpjax.sim import layouts, metrics, world
 from umpjax.storage import checkpoints
 
 
@@ -79,7 +79,7 @@ def registered(restored_registries):
     """The toy stage, baseline, layout and metric registered for one test, then gone."""
     stages.register(stages.StageSpec("toy", ToyParams, make_toy, None, "GNN (toy)"))
     policy_names.register_baseline("stay", policy_names.Baseline(stay, "Stay", delay_free=True))
-    world.register_layout("corner", world.Layout(corner, region=(0.25, 1.0)))
+    layouts.register_layout("corner", layouts.Layout(corner, region=(0.25, 1.0)))
     metrics.register_metric(
         "reach",
         metrics.Metric("reach", reach, lambda steps, p: jnp.max(steps, -1), "reach (m)", 2, True),
@@ -128,7 +128,7 @@ def test_a_registered_stage_baseline_layout_and_metric_train_and_evaluate(regist
 def test_registrations_are_checked_and_the_lists_derive_from_them(registered):
     assert "toy" in hparams.parse_stages("il,toy")
     assert "stay" in policy_names.unknown("nope") and "gnn_toy" in policy_names.unknown("nope")
-    assert "corner" in world.layouts_allowed()
+    assert "corner" in layouts.layouts_allowed()
     # the corner's region is a quarter of the square: a quarter of the uniform density fits
     uniform = world.WorldParams(n_agents=20, density=6.0)
     with pytest.raises(ValueError, match="in the scenario 'corner'"):

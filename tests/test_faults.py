@@ -242,12 +242,12 @@ def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_pa
 def test_a_gif_that_fails_while_drawn_leaves_the_earlier_one_whole(tmp_path, monkeypatch):
     from matplotlib.animation import PillowWriter
 
-    from umpjax.reporting import plots
+    from umpjax.reporting import gifs
 
     positions = np.linspace([[1.0, 1.0], [3.0, 1.0]], [[3.0, 3.0], [1.0, 3.0]], 13)  # (13, 2, 2)
     path = str(tmp_path / "rollout_x.gif")
     draw = (positions, positions[-1], 0.1, 0.3, 4.0, 1, path)
-    plots.animate_rollout(*draw)
+    gifs.animate_rollout(*draw)
     before = open(path, "rb").read()
     grab_frame, frames = PillowWriter.grab_frame, []
 
@@ -259,19 +259,19 @@ def test_a_gif_that_fails_while_drawn_leaves_the_earlier_one_whole(tmp_path, mon
 
     monkeypatch.setattr(PillowWriter, "grab_frame", full_at_the_second_frame)
     with pytest.raises(OSError, match="No space left on device"):
-        plots.animate_rollout(*draw)
+        gifs.animate_rollout(*draw)
     assert open(path, "rb").read() == before  # not a GIF of the one frame drawn
     assert os.listdir(tmp_path) == ["rollout_x.gif"]
 
 
 # The one atomic write (`workdirs.staged`): no other module moves files into place or makes
-# temporaries of its own; `reporting.set_aside` renames a damaged file, it writes none.
+# temporaries of its own; `results_files.set_aside` renames a damaged file, it writes none.
 _MOVES = re.compile(
     r"\b(os\.replace|os\.rename|shutil\.move|tempfile\.mkdtemp|tempfile\.mkstemp)\("
 )
 _MOVES_ALLOWED = {
     "umpjax/storage/workdirs.py": ["tempfile.mkdtemp", "os.replace"],  # staged
-    "umpjax/reporting/reporting.py": ["os.replace"],  # set_aside
+    "umpjax/evaluation/results_files.py": ["os.replace"],  # set_aside
 }
 
 
@@ -300,8 +300,9 @@ def test_lock_owner_names_a_running_owner_only(tmp_path):
 def test_no_module_uses_the_private_functions_of_another():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     private = re.compile(
-        r"\b(workdirs|checkpoints|trained|devices|meeting|secret|lifelines|reporting|plans|cells"
-        r"|results|evaluation)\._[a-z]\w*"
+        r"\b(workdirs|checkpoints|trained|devices|meeting|secret|lifelines|plans|cells|results"
+        r"|evaluation|results_files|charts|figures|gifs|grid|paper|stats|tables|training_curves"
+        r")\._[a-z]\w*"
     )
     found = []
     for path in sorted(glob.glob(os.path.join(root, "umpjax", "**", "*.py"), recursive=True)):
@@ -375,10 +376,10 @@ def test_export_respects_a_training_s_lock_and_names_its_process(interrupted_run
         trained.export_policies(str(top / "seed_0"), str(tmp_path / "out"))
     assert not (tmp_path / "out").exists()
     # the paper's report too: before any evaluation, nothing written
-    from umpjax import report
+    from umpjax import paper_report
 
     with pytest.raises(ValueError, match=f"in use by process {os.getpid()}, a training still"):
-        report.write_report(workdir, num_sims=2, out=str(tmp_path / "paper"))
+        paper_report.write_report(workdir, num_sims=2, out=str(tmp_path / "paper"))
     assert not (tmp_path / "paper").exists()
 
 

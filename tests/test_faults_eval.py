@@ -14,9 +14,8 @@ import pytest
 from test_evaluation import tiny_params
 
 from tiny_configs import tiny_config as training_config
-from umpjax.evaluation import evaluation, memory, plans
+from umpjax.evaluation import evaluation, memory, plans, results_files
 from umpjax.evaluation.results import previous_results
-from umpjax.reporting import reporting
 
 SHIPPED = os.path.join(os.path.dirname(__file__), os.pardir, "pretrained", "cpu")
 
@@ -54,7 +53,7 @@ def test_a_full_disk_changes_nothing_and_the_next_run_works(workdir, tmp_path, m
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(reporting.np, "savez", full)  # coverage.npz, after results.json
+    monkeypatch.setattr(results_files.np, "savez", full)  # coverage.npz, after results.json
     with pytest.raises(OSError) as error:
         evaluation.evaluate(tiny_params(policies="lsap"), path, log=_quiet)
     assert str(error.value) == (
@@ -66,7 +65,7 @@ def test_a_full_disk_changes_nothing_and_the_next_run_works(workdir, tmp_path, m
     monkeypatch.undo()
     rows = evaluation.evaluate(tiny_params(policies="lsap"), path, log=_quiet)["rows"]
     assert [r["policy"] for r in rows] == ["hop0", "lsap"]
-    assert len(reporting.load_curves(path)) == 2
+    assert len(results_files.load_curves(path)) == 2
 
 
 DAMAGES = {
@@ -112,7 +111,7 @@ def test_redrawing_a_damaged_workdir_names_the_file(workdir, tmp_path):
     curves = np.load(os.path.join(path, "coverage.npz"))
     np.savez(os.path.join(path, "coverage.npz"), **{k: curves[k][:0] for k in curves.files})
     with pytest.raises(ValueError, match=r"coverage.npz: damaged, no curve of row 0 of results"):
-        reporting.redraw_figures(path)
+        results_files.redraw_figures(path)
 
 
 def _fake_checkpoint(path, num_seeds=1):

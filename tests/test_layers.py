@@ -117,9 +117,9 @@ def test_importing_the_report_and_the_export_defines_no_flags():
 
     from absl import flags
 
-    from umpjax import export, report
+    from umpjax import export, paper_report
 
-    for module in (report, export):
+    for module in (paper_report, export):
         importlib.reload(module)  # a flag defined at import would be defined again here
         assert module.__name__ not in flags.FLAGS.flags_by_module_dict(), module.__name__
 
@@ -148,7 +148,7 @@ def _calls_on_import(tree: ast.Module) -> list[ast.Call]:
 
 
 def test_importing_any_module_defines_no_flag():
-    """A command defines its flags when it runs (`commands`, `report.main`, `export.main`;
+    """A command defines its flags when it runs (`commands`, `paper_report.main`, `export.main`;
     `cli.run` defines --compile_cache), so that importing a module defines none."""
     defining = re.compile(r"^(DEFINE|define_|mark_flag|declare_key_flag|adopt_module_key_flags)")
     found = []

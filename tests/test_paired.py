@@ -11,7 +11,7 @@ import pytest
 from test_evaluation import tiny_params
 
 from umpjax.evaluation import evaluation, plans
-from umpjax.reporting import reporting
+from umpjax.reporting import stats, tables
 from umpjax.sim.world import WorldParams
 
 SEED, SIMS = 3, 2  # the shapes test_evaluation.py compiled
@@ -30,7 +30,7 @@ def test_rows_keep_their_per_simulation_metrics(paired):
     _, results = paired
     for row in results["rows"]:
         sims = row["per_simulation"]
-        assert set(sims) == set(reporting.per_simulation_metrics())
+        assert set(sims) == set(stats.per_simulation_metrics())
         assert all(len(v) == SIMS for v in sims.values())
         for metric in ("discounted_coverage", "collisions", "near_collisions", "final_coverage"):
             assert np.mean(sims[metric]) == row[metric]  # the row's mean, to the bit
@@ -108,27 +108,27 @@ def test_a_reference_with_one_simulation_is_refused_before_any_work():
 
 
 def test_the_report_summary_sets_the_learned_policy_against_the_best_baseline(paired):
-    from umpjax import report
+    from umpjax import paper_report
 
     _, results = paired
     hop0, lsap = results["rows"]
     learned = dict(lsap, policy="gnn_il", stage="il")  # the expert's numbers, as if learned
-    line = report.summary(dict(results, rows=[learned, hop0, lsap]), "gnn_il")
-    fields = reporting.paired_fields(learned, hop0, SEED)
+    line = paper_report.summary(dict(results, rows=[learned, hop0, lsap]), "gnn_il")
+    fields = stats.paired_fields(learned, hop0, SEED)
     assert line.startswith("**Summary.** GNN (IL) (`gnn_il`) reaches a discounted coverage")
     assert "of 0-Hop (`hop0`), the best baseline after the LSAP expert" in line
-    assert reporting.format_paired(fields, "discounted_coverage", 3) in line
+    assert tables.format_paired(fields, "discounted_coverage", 3) in line
     assert f"over the same {SIMS} worlds" in line and "\n" not in line.rstrip("\n")
 
 
 def test_the_delay_table_lists_a_policy_without_messages_once(paired):
-    from umpjax import report
+    from umpjax import paper_report
 
     _, results = paired
     hop0, lsap = results["rows"]
     rows = [hop0, dict(hop0, comm_interval=0.2), lsap, dict(lsap, comm_interval=0.2)]
     rows[-1]["discounted_coverage"] += 0.01  # a policy that a delay changes
-    table = report.delay_table(dict(results, rows=rows))
+    table = paper_report.delay_table(dict(results, rows=rows))
     assert table.count("| hop0 |") == 1 and table.count("| lsap |") == 2
     assert "hop0: no messages, the same numbers at every interval" in table
 
@@ -136,7 +136,7 @@ def test_the_delay_table_lists_a_policy_without_messages_once(paired):
 def test_the_paper_table_ii_goes_beside_ours_in_the_paper_world_only(paired):
     _, results = paired
     row = dict(results["rows"][0], policy="gnn_rl", n_agents=20, collisions_per_100=0.5)
-    assert reporting.format_paper_table2(dict(results, rows=[row]), "gnn_rl") is None  # T = 10
+    assert tables.format_paper_table2(dict(results, rows=[row]), "gnn_rl") is None  # T = 10
     paper_world = dict(results, rows=[row], config={"world": dataclasses.asdict(WorldParams())})
-    table = reporting.format_paper_table2(paper_world, "gnn_rl")
+    table = tables.format_paper_table2(paper_world, "gnn_rl")
     assert "| ρ \\ N | 20 |" in table and "| 1 | 0.50 / 0.20 |" in table

@@ -1,6 +1,7 @@
-"""Figures a reader understands (umpjax/reporting/plots.py): the paper's labels and one colour per
-policy in every legend, log-scale collision axes, titled training curves without constant
-panels, and a GIF with a legend that stays cheap for large teams."""
+"""Figures a reader understands (umpjax/reporting/charts.py, gifs.py, training_curves.py):
+the paper's labels and one colour per policy in every legend, log-scale collision axes,
+titled training curves without constant panels, and a GIF with a legend that stays cheap
+for large teams."""
 
 import json
 import os
@@ -10,7 +11,7 @@ import pytest
 from PIL import Image
 
 import umpjax.learning  # noqa: F401  (registers the stages: the paper's labels of gnn_<stage>)
-from umpjax.reporting import plots
+from umpjax.reporting import charts, gifs, training_curves
 from umpjax.storage import pretrained
 
 
@@ -26,14 +27,14 @@ def _curve(value):
 
 def test_legends_use_the_papers_labels_and_one_colour_per_policy(tmp_path, monkeypatch):
     figures = []
-    monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
-    plots.plot_coverage({"gnn_apg": _curve(0.7), "hop1": _curve(0.6)}, 0.1, "c.png")
-    plots.plot_coverage({"lsap": _curve(0.8), "gnn_apg": _curve(0.7)}, 0.1, "c2.png")
+    monkeypatch.setattr(charts, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
+    charts.plot_coverage({"gnn_apg": _curve(0.7), "hop1": _curve(0.6)}, 0.1, "c.png")
+    charts.plot_coverage({"lsap": _curve(0.8), "gnn_apg": _curve(0.7)}, 0.1, "c2.png")
     first, second = (_legend(fig) for fig in figures)
     assert list(first) == ["GNN (APG)", "1-Hop"] and list(second) == ["LSAP", "GNN (APG)"]
-    assert first["GNN (APG)"] == second["GNN (APG)"] == plots.policy_color("gnn_apg")
-    assert len({plots.policy_color(n) for n in ("lsap", "capt", "hop0", "hop1", "gnn_il")}) == 5
-    assert plots.policy_label("hop2") == "hop2" and plots.policy_label("gnn") == "GNN"
+    assert first["GNN (APG)"] == second["GNN (APG)"] == charts.policy_color("gnn_apg")
+    assert len({charts.policy_color(n) for n in ("lsap", "capt", "hop0", "hop1", "gnn_il")}) == 5
+    assert charts.policy_label("hop2") == "hop2" and charts.policy_label("gnn") == "GNN"
 
 
 def _row(delay, coverage, collisions):
@@ -48,11 +49,11 @@ def _row(delay, coverage, collisions):
 
 def test_collisions_that_span_decades_are_on_a_log_axis(monkeypatch):
     figures = []
-    monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
+    monkeypatch.setattr(charts, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
     wide = {"gnn_apg": [_row(0, 0.71, 0.56), _row(1, 0.70, 33.4)], "hop0": [_row(0, 0.58, 1e4)]}
     narrow = {"gnn_apg": [_row(0, 0.71, 200.0), _row(1, 0.70, 330.0)]}
-    plots.plot_delay(wide, "d.png")
-    plots.plot_delay(narrow, "d2.png")
+    charts.plot_delay(wide, "d.png")
+    charts.plot_delay(narrow, "d2.png")
     assert [fig.axes[1].get_yscale() for fig in figures] == ["symlog", "linear"]
     assert [t.get_text() for t in figures[0].axes[0].get_legend().texts] == ["GNN (APG)", "0-Hop"]
 
@@ -66,18 +67,21 @@ def test_training_curves_have_a_title_and_no_constant_panel(tmp_path):
         "epoch,collisions,coverage,skipped\n"
         + "".join(f"{e},{1000 / (e + 1) ** 3},{e / 20},0.0\n" for e in range(20))
     )
-    fig = plots.training_curves_figure(str(tmp_path / "logs" / "apg.csv"))
+    fig = training_curves.training_curves_figure(str(tmp_path / "logs" / "apg.csv"))
     assert fig._suptitle.get_text() == "GNN (APG) training, N = 50, ρ = 1"
     shown = [ax.get_title() for ax in fig.axes if ax.get_visible()]
     # the paper's names with their units, not the log's column names
-    assert shown == [plots.CURVE_TITLES["collisions"], plots.CURVE_TITLES["coverage"]]
+    assert shown == [
+        training_curves.CURVE_TITLES["collisions"],
+        training_curves.CURVE_TITLES["coverage"],
+    ]
     assert shown[0] == "collisions per simulation (pair-steps < 2R)"
     assert fig.axes[0].get_yscale() == "symlog"
     assert any(
         "windows skipped (non-finite gradients) = 0 throughout" in t.get_text() for t in fig.texts
     )
     shipped = os.path.join(pretrained.path("cpu"), "logs", "il.csv")
-    assert plots.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
+    assert training_curves.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
 
 
 @pytest.mark.parametrize("radius,same", [(0.1, True), (0.3, False), (2.0, True)])
@@ -88,23 +92,23 @@ def test_the_gifs_neighbour_test_is_all_pairs(radius, same):
     d = np.linalg.norm(a[:, None] - b[None], axis=-1)
     if same:
         np.fill_diagonal(d, np.inf)
-    np.testing.assert_array_equal(plots._within(a, b, radius, same), d.min(axis=1) < radius)
+    np.testing.assert_array_equal(gifs._within(a, b, radius, same), d.min(axis=1) < radius)
 
 
 def test_a_large_teams_gif_has_fewer_frames_no_edges_and_says_so(tmp_path, monkeypatch):
-    monkeypatch.setattr(plots, "EDGES_MAX_N", 50)
-    monkeypatch.setattr(plots, "MAX_ROBOT_FRAMES", 1000)
+    monkeypatch.setattr(gifs, "EDGES_MAX_N", 50)
+    monkeypatch.setattr(gifs, "MAX_ROBOT_FRAMES", 1000)
     rng = np.random.default_rng(0)
     texts = []
-    original = plots._gif_legend
+    original = gifs._gif_legend
 
     def legend(fig, edges, radius, coverage_radius):
         original(fig, edges, radius, coverage_radius)
         texts.append((fig, edges))
 
-    monkeypatch.setattr(plots, "_gif_legend", legend)
+    monkeypatch.setattr(gifs, "_gif_legend", legend)
     positions = rng.uniform(0, 10, (201, 100, 2))
-    path = plots.animate_rollout(
+    path = gifs.animate_rollout(
         positions, positions[0], 0.05, 0.2, 10.0, 3, str(tmp_path / "r.gif")
     )
     with Image.open(path) as gif:

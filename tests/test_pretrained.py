@@ -60,12 +60,12 @@ def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path):
     """`make paper WORKDIR=pretrained/edge`, shrunk: Table I, the grid, the start layouts
     and the communication delay all run with the shipped network's options (the edge
     shift takes a delay too), into `out`, the shipped folder untouched."""
-    from umpjax import report
+    from umpjax import paper_report
 
     workdir = pretrained.path("edge")
     before = sorted(os.listdir(workdir))
     small = dict(horizon=8, gif=False)
-    path = report.write_report(
+    path = paper_report.write_report(
         workdir,
         num_sims=2,
         log=lambda *a: None,

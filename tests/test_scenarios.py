@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from umpjax.policies import policies, rollout
-from umpjax.sim import world
+from umpjax.sim import layouts, world
 from umpjax.sim.world import WorldParams
 
 N = 20
@@ -108,5 +108,5 @@ def test_the_uniform_scenario_samples_exactly_as_before():
     robot_key, _ = jax.random.split(key)
     old = jax.random.uniform(robot_key, (N, 128, 2), maxval=params.width)
     np.testing.assert_array_equal(
-        state.positions, world.place_separated(old, params.min_separation)[0]
+        state.positions, layouts.place_separated(old, params.min_separation)[0]
     )

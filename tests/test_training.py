@@ -363,11 +363,11 @@ def test_unknown_stage_is_a_clear_error(tmp_path):
 
 @pytest.mark.slow
 def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
-    from umpjax import report
+    from umpjax import paper_report
 
     config, workdir = il_rl_run
     small = dict(horizon=config.world.horizon, gif=False)
-    path = report.write_report(
+    path = paper_report.write_report(
         workdir,
         num_sims=2,
         log=lambda *a: None,
@@ -409,12 +409,12 @@ def test_report_regenerates_tables_and_figures_from_the_workdir(il_rl_run):
 
 @pytest.mark.slow
 def test_report_refuses_a_bad_grid_policy_before_any_work(il_rl_run, tmp_path):
-    from umpjax import report
+    from umpjax import paper_report
 
     _, workdir = il_rl_run
     shutil.copytree(workdir, tmp_path / "run", ignore=shutil.ignore_patterns("paper"))
     with pytest.raises(ValueError, match="unknown policy 'foo'"):
-        report.write_report(str(tmp_path / "run"), grid_policy="foo", log=lambda *a: None)
+        paper_report.write_report(str(tmp_path / "run"), grid_policy="foo", log=lambda *a: None)
     assert not os.path.exists(tmp_path / "run" / "paper")
 
 
@@ -446,7 +446,7 @@ def test_every_stage_starts_from_its_own_key():
 
 @pytest.mark.slow
 def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_rl_run, tmp_path):
-    from umpjax import report
+    from umpjax import paper_report
 
     config, workdir = il_rl_run
     out = str(tmp_path / "shipped")
@@ -461,7 +461,7 @@ def test_exported_workdir_loads_evaluates_and_reports_like_the_training_one(il_r
     before = sorted(os.walk(out))
     small = dict(horizon=config.world.horizon, gif=False)
     paper = str(tmp_path / "paper")
-    report.write_report(
+    paper_report.write_report(
         out,
         num_sims=2,
         log=lambda *a: None,

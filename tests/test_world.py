@@ -10,7 +10,7 @@ import jraph
 import numpy as np
 import pytest
 
-from umpjax.sim import neighbors, world
+from umpjax.sim import layouts, neighbors, world
 from umpjax.sim.world import State, WorldParams
 
 # ρ = 5 is Table II's densest column: the sampling tests run where separation is hardest.
@@ -185,7 +185,7 @@ def test_reset_different_keys_give_different_worlds(reset_batch):
 def test_sampling_fails_loudly_when_separation_is_impossible():
     """10 points 1 m apart do not fit in a 1 m square: `ok` must say so."""
     unit = jax.random.uniform(jax.random.PRNGKey(0), (10, 128, 2))
-    sample = jax.jit(world.place_separated)
+    sample = jax.jit(layouts.place_separated)
     points, ok = sample(unit * 1.0, 1.0)
     assert points.shape == (10, 2)
     assert not bool(ok)
@@ -202,15 +202,15 @@ LARGE = WorldParams(n_agents=neighbors.CELL_LIST_MIN_N, density=1.0)
 def both_samplers():
     s = LARGE.min_separation
     return (
-        jax.jit(lambda c: world._place_separated_all_pairs(c, s)),
-        jax.jit(lambda c: world.place_separated(c, s)),
+        jax.jit(lambda c: layouts._place_separated_all_pairs(c, s)),
+        jax.jit(lambda c: layouts.place_separated(c, s)),
     )
 
 
 def _large_candidates(scenario, density, seed):
     params = LARGE.replace(scenario=scenario, density=density)
     key = jax.random.PRNGKey(seed)
-    return world.scenario_candidates(key, params, params.width, goals=False)
+    return layouts.scenario_candidates(key, params, params.width, goals=False)
 
 
 @pytest.mark.parametrize(
@@ -245,8 +245,8 @@ def test_the_hashed_grid_sampler_fails_where_all_pairs_fails(both_samplers):
 
 
 def test_an_overflowing_bucket_falls_back_to_all_pairs(both_samplers, monkeypatch):
-    monkeypatch.setattr(world, "_BUCKET_SLOTS", 1)  # read when tracing: a new compile
-    hashed = jax.jit(jax.vmap(lambda c: world.place_separated(c, LARGE.min_separation)))
+    monkeypatch.setattr(layouts, "_BUCKET_SLOTS", 1)  # read when tracing: a new compile
+    hashed = jax.jit(jax.vmap(lambda c: layouts.place_separated(c, LARGE.min_separation)))
     candidates = jnp.stack([_large_candidates("clusters_25", 1.0, seed) for seed in (0, 1)])
     points, ok = hashed(candidates)
     for b in range(2):

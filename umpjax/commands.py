@@ -1,7 +1,7 @@
 """The command lines: `train.py` and `evaluate.py` of a checkout, and the console scripts
 `umpjax-train`, `umpjax-evaluate`, `umpjax-report` and `umpjax-export` of an installed
 package (pyproject.toml), each one function here (the report's and the export's are their
-modules' `main`).
+modules' `main`: `paper_report.main`, `export.main`).
 
 A command defines its flags when called (two commands in one process would clash; importing
 a command's module defines none), and its `--help` lists the config's variants and fields
@@ -89,8 +89,9 @@ def evaluate() -> None:
 
 
 def report() -> None:
-    """`umpjax-report`: `python -m umpjax.report`'s command (`make paper`)."""
-    from umpjax import report as command
+    """`umpjax-report`: `python -m umpjax.report`'s command (`make paper`), the paper's
+    report (`umpjax.paper_report`)."""
+    from umpjax import paper_report as command
 
     command.main()
 

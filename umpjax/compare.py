@@ -5,7 +5,7 @@ results.json, named `PATH:POLICY`, from two runs or one.
         --b=runs/demo/table1-shipped/results.json:gnn_apg
 
 Prints, for every per-simulation metric, both means and the mean of a − b over the
-worlds with its paired bootstrap 95 % interval (`reporting.paired_fields`). The rows must
+worlds with its paired bootstrap 95 % interval (`stats.paired_fields`). The rows must
 be of the same cell (N, ρ, start layout, communication interval), and the evaluations of
 the same seed and world settings, so that simulation i of both starts from the same world.
 """
@@ -17,11 +17,13 @@ import os
 from absl import flags
 
 from umpjax import cli
-from umpjax.reporting import reporting
+from umpjax.evaluation import results_files
+from umpjax.reporting import stats, tables
+from umpjax.reporting.grid import AXES, row_key
 
 # The world settings that differ between the cells of one evaluation (a row names its
 # own); every other world field must agree for simulation i to be the same world.
-_CELL_FIELDS = set(reporting.AXES)
+_CELL_FIELDS = set(AXES)
 
 
 def load_row(spec: str) -> tuple[dict, dict]:
@@ -31,7 +33,7 @@ def load_row(spec: str) -> tuple[dict, dict]:
         raise ValueError(f"{spec!r}: expected PATH:POLICY, e.g. runs/x/results.json:gnn_apg")
     if not os.path.isfile(path):
         raise ValueError(f"{path!r}: no such results.json (from evaluate.py --workdir=DIR)")
-    results = reporting.read_results(path)  # one line naming the file, row and field
+    results = results_files.read_results(path)  # one line naming the file, row and field
     rows = [r for r in results["rows"] if r["policy"] == policy]
     if len(rows) != 1:
         known = sorted({r["policy"] for r in results["rows"]})
@@ -48,7 +50,7 @@ def _world(results: dict) -> dict:
 
 
 def compare(a: tuple[dict, dict], b: tuple[dict, dict]) -> dict:
-    """The paired fields of row a against row b (`reporting.paired_fields`), each given as
+    """The paired fields of row a against row b (`stats.paired_fields`), each given as
     (results, row); a one-line ValueError where they were not run on the same worlds."""
     (results_a, row_a), (results_b, row_b) = a, b
     if row_a == row_b and results_a["config"] == results_b["config"]:
@@ -60,8 +62,8 @@ def compare(a: tuple[dict, dict], b: tuple[dict, dict]) -> dict:
     checks = (
         (
             "cell (N, ρ, layout, comm interval)",
-            reporting.row_key(row_a)[1:],
-            reporting.row_key(row_b)[1:],
+            row_key(row_a)[1:],
+            row_key(row_b)[1:],
         ),
         ("evaluation seed", results_a["config"]["seed"], results_b["config"]["seed"]),
         ("world settings", _world(results_a), _world(results_b)),
@@ -75,7 +77,7 @@ def compare(a: tuple[dict, dict], b: tuple[dict, dict]) -> dict:
             f"paired on {worlds} world: a mean difference's interval needs at least 2 "
             f"simulations on both sides (evaluate with --config.num_sims >= 2)"
         )
-    return reporting.paired_fields(row_a, row_b, results_a["config"]["seed"])
+    return stats.paired_fields(row_a, row_b, results_a["config"]["seed"])
 
 
 def lines(a: tuple[dict, dict], b: tuple[dict, dict], label_a: str, label_b: str) -> list[str]:
@@ -88,16 +90,15 @@ def lines(a: tuple[dict, dict], b: tuple[dict, dict], label_a: str, label_b: str
     ]
     if row_a["per_simulation"] == row_b["per_simulation"]:
         out.append("  note: both rows hold the same numbers on every world: a − b is 0")
-    for metric in reporting.paired_metrics():
+    for metric in stats.paired_metrics():
         digits = 3 if "coverage" in metric else 2
         means = (
-            reporting.per_world(r, metric)[: paired["paired_num_sims"]].mean()
-            for r in (row_a, row_b)
+            stats.per_world(r, metric)[: paired["paired_num_sims"]].mean() for r in (row_a, row_b)
         )
         mean_a, mean_b = means
         out.append(
             f"  {metric}: {mean_a:.{digits}f} against {mean_b:.{digits}f}, "
-            f"a − b {reporting.format_paired(paired, metric, digits)}"
+            f"a − b {tables.format_paired(paired, metric, digits)}"
         )
     return out
 

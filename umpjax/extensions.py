@@ -1,7 +1,7 @@
 """A user's own baselines, layouts, metrics and stages without a fork: `--import=MODULE`
 (repeatable) on `train.py`, `evaluate.py` and `python -m umpjax.report` imports MODULE
 before the config is read, so what it registers (`policy_names.register_baseline`,
-`world.register_layout`, `metrics.register_metric`, `stages.register`; docs/api.md,
+`layouts.register_layout`, `metrics.register_metric`, `stages.register`; docs/api.md,
 "Extend umpjax") is in that command's `--help`, its config checks, tables and figures.
 
 MODULE is a module name, found on sys.path and in the current directory (`my_policies`,

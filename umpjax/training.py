@@ -26,7 +26,7 @@ from tensorboardX.proto.summary_pb2 import Summary
 from umpjax.evaluation import memory
 from umpjax.learning import hparams, stages
 from umpjax.policies import policies, rollout
-from umpjax.reporting import plots, reporting
+from umpjax.reporting import charts, gifs, training_curves
 from umpjax.runtime import devices, finite, progress
 from umpjax.sim.world import WorldParams
 from umpjax.storage import checkpoints, trained, workdirs
@@ -180,10 +180,10 @@ def _log_stage_end(
     marks the stage's logging done (`_stage_logged`), so a run interrupted here writes it
     all again when resumed."""
     epoch = history[-1]["epoch"]
-    figure = plots.training_curves_figure(csv_path)
+    figure = training_curves.training_curves_figure(csv_path)
     writer.add_figure("training_curves", figure, epoch, close=False)
     trajectory = jax.device_get(simulate(policy_params, jax.random.PRNGKey(config.eval_seed)))
-    path = reporting.write_gif(stage, world, trajectory.positions, trajectory.goals, writer.logdir)
+    path = gifs.write_gif(stage, world, trajectory.positions, trajectory.goals, writer.logdir)
     with open(path, "rb") as f:
         gif = f.read()
     width, height = Image.open(io.BytesIO(gif)).size
@@ -199,7 +199,7 @@ def _log_stage_end(
         global_step=epoch,
     )
     writer.flush()
-    plots.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
+    charts.save_figure(figure, os.path.join(workdir, f"training_{stage}.png"))
 
 
 def _stage_logged(workdir: str, stage: str) -> bool:

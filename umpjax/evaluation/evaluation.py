@@ -12,11 +12,11 @@ first m simulations of a run are those of any run with more.
 Each cell becomes one results.json row (docs/design.md §14, `results.make_row`) holding
 its per-simulation metrics, merged with the rows that earlier runs left in the workdir;
 with `reference` every other policy's row of a cell also holds the mean paired
-difference to that policy on the same worlds and its bootstrap interval. After every cell
-results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
-so a full disk or a kill leaves the workdir as the previous cell left it;
-`umpjax.reporting.reporting` writes the files (§12) and can redraw the figures from them
-alone.
+difference to that policy on the same worlds and its bootstrap interval. After every
+cell results.json, coverage.npz and table.md are committed together
+(`results_files.transaction`), so a full disk or a kill leaves the workdir as the previous
+cell left it; `results_files` writes the files (§12) and can redraw the figures from them
+alone, `umpjax.reporting` draws the tables, figures and animations.
 """
 
 from __future__ import annotations
@@ -27,10 +27,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from umpjax.evaluation import cells, plans, results
+from umpjax.evaluation import cells, plans, results, results_files
 from umpjax.evaluation.params import EvalParams
 from umpjax.policies import policies, policy_names
-from umpjax.reporting import reporting, stats
+from umpjax.reporting import figures, gifs, stats, tables
+from umpjax.reporting.grid import row_key
 from umpjax.runtime import devices, progress
 from umpjax.sim.world import WorldParams
 from umpjax.storage import workdirs
@@ -70,13 +71,63 @@ def evaluate(params: EvalParams, workdir: str, log=_print) -> dict:
             return _evaluate(plan, learned_policies, scratch, log)
 
 
+def _run_policy(plan: plans.Plan, learned_policies: dict, name: str, params, record: bool):
+    """(the cell's result, pooled over the policy's seeds; the epochs of their checkpoints)
+    of policy `name` in the cell `params`; record: simulation 0 of the first seed keeps its
+    positions (the animation)."""
+    if policy_names.is_learned(name):  # (actor, its parameters) of each seed
+        seeds = [(actor, actor_params) for actor, actor_params, _ in learned_policies[name]]
+        epochs = [epoch for _, _, epoch in learned_policies[name]]
+    else:
+        seeds, epochs = [(name, ())], []
+    result = cells.pool_seeds(
+        [
+            cells.run_cell(
+                _cell_policy(source, params),
+                params,
+                plan.seed,
+                plan.num_sims,
+                plan.chunk,
+                record_first=record and i == 0,
+                cache_key=source,
+                policy_params=policy_params,
+            )
+            for i, (source, policy_params) in enumerate(seeds)
+        ]
+    )
+    return result, epochs
+
+
+def _log_row(log, done: str, cell: str, plan: plans.Plan, result, row: dict) -> None:
+    """The line of a finished cell (`done`: '[3/12]', `cell`: 'capt N=100 ρ=1'), and a
+    warning where the assignment solver did not converge in some simulation."""
+    log(
+        f"{done} {cell} · {plan.num_sims} sims · "
+        f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
+        f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
+        + (
+            f" · {row['num_seeds']} seeds, C 95% interval {{:.3f}}–{{:.3f}}".format(
+                *row["discounted_coverage_seed_ci95"]
+            )
+            if "num_seeds" in row
+            else ""
+        )
+    )
+    if row["solver_converged"] < 1:
+        failed = round((1 - row["solver_converged"]) * len(result.policy_ok))
+        log(
+            f"WARNING: {cell}: the assignment solver did "
+            f"not converge in {failed} of {len(result.policy_ok)} simulations"
+        )
+
+
 def _evaluate(plan: plans.Plan, learned_policies: dict, workdir: str, log) -> dict:
-    for path in reporting.clean_temporaries(workdir):  # the lock is ours: nobody writes them
+    for path in results_files.clean_temporaries(workdir):  # the lock is ours: nobody writes them
         log(f"removed {path}, left by a run that was killed")
     merged, curves, earlier_config = results.previous_results(workdir, plan)
     reference = results.paired_reference(plan, earlier_config)
     if reference != earlier_config.get("reference", ""):  # else the rows hold its fields
-        merged = reporting.with_paired(merged, reference, plan.seed)
+        merged = stats.with_paired(merged, reference, plan.seed)
     rows = []
     grid = plan.grid
     total = len(grid.cells) * len(grid.policies)
@@ -88,29 +139,10 @@ def _evaluate(plan: plans.Plan, learned_policies: dict, workdir: str, log) -> di
             n, density = params.n_agents, params.density
             for name in grid.policies:
                 record = plan.gif and cell == 0  # the animation reuses this cell's simulation 0
-                if policy_names.is_learned(name):  # (actor, its parameters) of each seed
-                    seeds = [(actor, params) for actor, params, _ in learned_policies[name]]
-                    epochs = [epoch for _, _, epoch in learned_policies[name]]
-                else:
-                    seeds, epochs = [(name, ())], []
-                result = cells.pool_seeds(
-                    [
-                        cells.run_cell(
-                            _cell_policy(source, params),
-                            params,
-                            plan.seed,
-                            plan.num_sims,
-                            plan.chunk,
-                            record_first=record and i == 0,
-                            cache_key=source,
-                            policy_params=policy_params,
-                        )
-                        for i, (source, policy_params) in enumerate(seeds)
-                    ]
-                )
+                result, epochs = _run_policy(plan, learned_policies, name, params, record)
                 row = results.make_row(name, params, plan, result, epochs)
                 rows.append(row)
-                curves[reporting.row_key(row)] = (
+                curves[row_key(row)] = (
                     result.coverage.mean(0),
                     result.coverage.std(0),
                     stats.bootstrap_ci95(result.coverage, plan.seed),
@@ -118,41 +150,30 @@ def _evaluate(plan: plans.Plan, learned_policies: dict, workdir: str, log) -> di
                 where = (f" {params.scenario}" if len(grid.scenarios) > 1 else "") + (
                     f" Δ={params.comm_interval:g} s" if len(grid.comm_intervals) > 1 else ""
                 )
-                log(
-                    f"[{len(rows)}/{total}] {name} N={n} ρ={density:g}{where} · "
-                    f"{plan.num_sims} sims · "
-                    f"{result.seconds:.1f} s (+{result.compile_seconds:.1f} s compile) · "
-                    f"C={row['discounted_coverage']:.3f} · collisions={row['collisions']:.2f}"
-                    + (
-                        f" · {row['num_seeds']} seeds, C 95% interval {{:.3f}}–{{:.3f}}".format(
-                            *row["discounted_coverage_seed_ci95"]
-                        )
-                        if "num_seeds" in row
-                        else ""
-                    )
+                _log_row(
+                    log,
+                    f"[{len(rows)}/{total}]",
+                    f"{name} N={n} ρ={density:g}{where}",
+                    plan,
+                    result,
+                    row,
                 )
-                if row["solver_converged"] < 1:
-                    failed = round((1 - row["solver_converged"]) * len(result.policy_ok))
-                    log(
-                        f"WARNING: {name} N={n} ρ={density:g}{where}: the assignment solver did "
-                        f"not converge in {failed} of {len(result.policy_ok)} simulations"
-                    )
                 # the paired fields of this cell's rows only: the others are unchanged
-                merged = reporting.with_paired(
+                merged = stats.with_paired(
                     results.merge_rows(merged, [row]),
                     reference,
                     plan.seed,
-                    reporting.row_key(row)[1:],
+                    row_key(row)[1:],
                 )
                 config = results.results_config(plan, merged, earlier_config)
                 # One commit per cell: its row, its curve, the table (and its animation).
-                with reporting.transaction(
+                with results_files.transaction(
                     workdir, f"the results of {name} N={n} ρ={density:g}{where}"
                 ) as staging:
-                    table = reporting.write_results(merged, curves, config, staging)
+                    table = results_files.write_results(merged, curves, config, staging)
                     start = time.perf_counter()
                     if record:
-                        reporting.write_gif(name, params, result.positions, result.goals, staging)
+                        gifs.write_gif(name, params, result.positions, result.goals, staging)
                 if record:
                     log(
                         f"    animation: {os.path.join(workdir, f'rollout_{name}.gif')} "
@@ -160,19 +181,15 @@ def _evaluate(plan: plans.Plan, learned_policies: dict, workdir: str, log) -> di
                     )
                 bar.update(len(rows))
 
-    fresh = {reporting.row_key(row) for row in rows}
-    with reporting.transaction(workdir, "the tables and figures") as staging:
-        reporting.write_tables_and_figures(
-            [row for row in merged if reporting.row_key(row) in fresh],
-            curves,
-            grid,
-            plan.world.dt,
-            staging,
-        )
+    fresh = {row_key(row) for row in rows}
+    with results_files.transaction(workdir, "the tables and figures") as staging:
+        written = [row for row in merged if row_key(row) in fresh]
+        tables.write_tables(written, grid, staging)
+        figures.write_figures(written, curves, grid, plan.world.dt, staging)
     log("")
     log(table)
     log(
         f"wrote {os.path.abspath(workdir)}: results.json, coverage.npz, table.md, figures"
         + (", table2.md/csv, coverage_grid.md/csv" if grid.is_grid else "")
     )
-    return reporting.load_results(workdir)
+    return results_files.load_results(workdir)

@@ -38,7 +38,7 @@ ROBOT_BYTES = 8 * 1024
 BOOTSTRAP_BYTES = 16 * RESAMPLES
 SIM_STEP_BYTES = 3 * 8
 SIM_ROW_BYTES = 4 * 64
-# the animation (`plots.animate_rollout`'s defaults): 400 × 400 RGBA frames, every 4th
+# the animation (`gifs.animate_rollout`'s defaults): 400 × 400 RGBA frames, every 4th
 # state, held until the GIF is written, and its N × N distances per frame (float64)
 FRAME_BYTES = 400 * 400 * 4
 FRAME_STRIDE = 4

@@ -21,7 +21,7 @@ import ml_collections
 from umpjax.learning import hparams
 from umpjax.learning.hparams import COUNT, check_bool, check_seed, field
 from umpjax.policies import policy_names
-from umpjax.reporting.reporting import AXES
+from umpjax.reporting.grid import AXES
 from umpjax.sim.world import GOAL_SENSING, WorldParams
 
 # The world's fields that are one value for every cell of the grid (its axes are lists);

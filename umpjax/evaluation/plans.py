@@ -12,7 +12,7 @@ from umpjax.evaluation import cells, memory
 from umpjax.evaluation.params import EvalParams
 from umpjax.learning import hparams
 from umpjax.policies import policy_names
-from umpjax.reporting import reporting
+from umpjax.reporting.grid import Grid
 from umpjax.sim.world import WorldParams
 from umpjax.storage import pretrained
 
@@ -26,7 +26,7 @@ class Plan:
     """A validated evaluation: what to run (the policies and the axes' values, its `grid`),
     and the world of every cell."""
 
-    grid: reporting.Grid
+    grid: Grid
     num_sims: int
     seed: int
     chunk: int
@@ -151,7 +151,7 @@ def make_plan(params: EvalParams) -> Plan:
         "num_sims" + (", gif" if gif else "") + " or the number of cells",
     )
     return Plan(
-        grid=reporting.Grid(names, ns, params.densities, params.scenarios, params.comm_intervals),
+        grid=Grid(names, ns, params.densities, params.scenarios, params.comm_intervals),
         num_sims=num_sims,
         seed=params.seed,
         chunk=params.chunk,

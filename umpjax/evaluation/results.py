@@ -12,10 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from umpjax.evaluation import results_files
 from umpjax.evaluation.cells import CellResult, seed_interval
 from umpjax.evaluation.plans import Plan
 from umpjax.policies import policy_names
-from umpjax.reporting import reporting, stats
+from umpjax.reporting import paper, stats
+from umpjax.reporting.grid import AXES, row_key, row_value
 from umpjax.sim.world import WorldParams
 
 
@@ -50,7 +52,7 @@ def make_row(
     row["seconds"] = round(result.seconds, 3)
     row["compile_seconds"] = round(result.compile_seconds, 3)
     label = policy_names.paper_label(name, plan.stages.get(name))
-    row.update(reporting.paper_values(label, params))
+    row.update(paper.paper_values(label, params))
     if name in plan.stages:
         row["stage"] = plan.stages[name]
         row["epoch"] = epochs[0]
@@ -58,7 +60,7 @@ def make_row(
             row["epoch_seeds"] = list(epochs)
     per_simulation = dict(result.summary, final_coverage=result.coverage[:, -1])
     row["per_simulation"] = {
-        m: [float(v) for v in per_simulation[m]] for m in reporting.per_simulation_metrics()
+        m: [float(v) for v in per_simulation[m]] for m in stats.per_simulation_metrics()
     }
     return row
 
@@ -66,9 +68,9 @@ def make_row(
 def merge_rows(old: Sequence[dict], new: Sequence[dict]) -> list[dict]:
     """The rows of an earlier run with each (policy, N, ρ) that `new` has replaced in place,
     then `new`'s other rows."""
-    fresh = {reporting.row_key(row): row for row in new}
-    merged = [fresh.pop(reporting.row_key(row), row) for row in old]
-    return merged + [row for row in new if reporting.row_key(row) in fresh]
+    fresh = {row_key(row): row for row in new}
+    merged = [fresh.pop(row_key(row), row) for row in old]
+    return merged + [row for row in new if row_key(row) in fresh]
 
 
 def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
@@ -78,7 +80,7 @@ def results_config(plan: Plan, rows: Sequence[dict], earlier: dict) -> dict:
     earlier block updated with this run's, the reference this run's or else the earlier
     one."""
     world = dataclasses.asdict(plan.world) | {
-        axis: sorted({reporting.row_value(r, axis) for r in rows}) for axis in reporting.AXES
+        axis: sorted({row_value(r, axis) for r in rows}) for axis in AXES
     }
     return {
         "seed": plan.seed,
@@ -105,15 +107,15 @@ def _warn(line: str) -> None:
 def previous_results(workdir: str, plan: Plan, warn=_warn) -> tuple[list[dict], dict, dict]:
     """(rows, curves, config block) that earlier runs left in `workdir`, to be merged with
     this run's; ValueError in one line if they come from another seed, world or
-    checkpoint. Damaged files (`reporting.DamagedError`) are set aside as
+    checkpoint. Damaged files (`results_files.DamagedError`) are set aside as
     `<name>.damaged-<time>`, with one line to `warn` (stderr), and the run starts the
     workdir afresh."""
-    if not os.path.exists(os.path.join(workdir, reporting.RESULTS)):
+    if not os.path.exists(os.path.join(workdir, results_files.RESULTS)):
         return [], {}, {}
     try:
-        results, curves = reporting.load_workdir(workdir)
-    except reporting.DamagedError as error:
-        moved = reporting.set_aside(workdir)
+        results, curves = results_files.load_workdir(workdir)
+    except results_files.DamagedError as error:
+        moved = results_files.set_aside(workdir)
         warn(f"warning: {error}; moved to {', '.join(moved)}: this run starts the workdir afresh")
         return [], {}, {}
     before = results["config"]
@@ -121,7 +123,7 @@ def previous_results(workdir: str, plan: Plan, warn=_warn) -> tuple[list[dict], 
     changed = [
         f"{k}={now[k]!r} (was {v!r})"
         for k, v in before["world"].items()
-        if k not in reporting.AXES and now.get(k) != v
+        if k not in AXES and now.get(k) != v
     ]
     if before["seed"] != plan.seed:
         changed.insert(0, f"seed={plan.seed!r} (was {before['seed']!r})")

@@ -4,7 +4,12 @@ worlds (docs/design.md §14)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+
+from umpjax.reporting.grid import row_key
+from umpjax.sim import metrics
 
 RESAMPLES = 10_000
 
@@ -33,3 +38,62 @@ def paired_difference(values, reference, seed: int, resamples: int = RESAMPLES):
     (`bootstrap_ci95` of the differences, so the resamples pick whole pairs)."""
     differences = np.asarray(values, np.float64) - np.asarray(reference, np.float64)
     return float(np.mean(differences)), bootstrap_ci95(differences, seed, resamples).tolist()
+
+
+def per_simulation_metrics() -> tuple[str, ...]:
+    """The per-simulation numbers a row keeps (`per_simulation`, docs/design.md §14): every
+    registered metric (`metrics.METRICS`), and c(T)."""
+    return (*metrics.METRICS, "final_coverage")
+
+
+def paired_metrics() -> tuple[str, ...]:
+    """Those with a paired difference against the reference policy (collisions per 100
+    robots are the collisions scaled)."""
+    return (*per_simulation_metrics(), "collisions_per_100")
+
+
+def per_world(row: dict, metric: str) -> np.ndarray:
+    """`metric` of each world of the row's cell, `(num_sims,)`: simulation i of every
+    policy of a cell starts from the same world; a row of several seeds (seed-major, as
+    pooled) is averaged over its seeds on each world."""
+    name = "collisions" if metric == "collisions_per_100" else metric
+    values = np.asarray(row["per_simulation"][name], np.float64).reshape(-1, row["num_sims"])
+    values = values.mean(axis=0)
+    return values / (row["n_agents"] / 100) if metric == "collisions_per_100" else values
+
+
+def paired_fields(row: dict, reference: dict, seed: int) -> dict:
+    """The paired fields of `row` against the `reference` row of the same cell: for every
+    `paired_metrics()` m, `m_paired_diff` (row minus reference, mean over the worlds both
+    ran: the first `paired_num_sims`) and `m_paired_ci95` (its bootstrap interval,
+    `stats.paired_difference` with the evaluation's seed)."""
+    count = min(row["num_sims"], reference["num_sims"])
+    out: dict = {"paired_reference": reference["policy"], "paired_num_sims": count}
+    for metric in paired_metrics():
+        diff, ci95 = paired_difference(
+            per_world(row, metric)[:count], per_world(reference, metric)[:count], seed
+        )
+        out[f"{metric}_paired_diff"] = diff
+        out[f"{metric}_paired_ci95"] = ci95
+    return out
+
+
+def _is_paired_field(name: str) -> bool:
+    return name.startswith("paired_") or name.endswith(("_paired_diff", "_paired_ci95"))
+
+
+def with_paired(rows: Sequence[dict], reference: str, seed: int, cell=None) -> list[dict]:
+    """`rows` with the paired fields of every row whose cell has a row of the policy
+    `reference` (both with per-simulation metrics; rows of older files have none), and
+    no paired fields elsewhere ('' : none at all). cell: only the rows of this cell
+    (row_key without the policy) are done again, the others kept as they are."""
+    by_key = {row_key(r): r for r in rows}
+    out = []
+    for row in rows:
+        if cell is None or row_key(row)[1:] == cell:
+            row = {k: v for k, v in row.items() if not _is_paired_field(k)}
+            ref = by_key.get((reference, *row_key(row)[1:]), {})
+            if row["policy"] != reference and "per_simulation" in row and "per_simulation" in ref:
+                row.update(paired_fields(row, ref, seed))
+        out.append(row)
+    return out

@@ -5,7 +5,8 @@ each evaluated simulation gets (`METRICS`, `register_metric`).
 A metric is one `Metric`: its score at every step, how a simulation's steps make its one
 number, and its column in the tables. The rollout records every registered score
 (`rollout.scores`), `rollout.summarize` makes the numbers, and evaluation's rows, the
-paired differences and the tables (`umpjax.reporting.reporting`) take the names from here.
+paired differences and the tables (`umpjax.reporting.stats`, `umpjax.reporting.tables`)
+take the names from here.
 """
 
 from collections.abc import Callable
