@@ -320,12 +320,14 @@ def _fake_stage(nan_at_epoch: int, where: str):
 def test_a_non_finite_chunk_stops_training_and_keeps_the_last_finite_checkpoint(
     tmp_path, monkeypatch, where, quantity
 ):
-    from umpjax import training
+    from umpjax import training, training_log
 
     monkeypatch.setattr(stages, "make_stage", _fake_stage(3, where))
     config = tiny_config()
+    params = TrainingParams.from_config(config)
+    log = training_log.TrainingLog(config, params.run.eval_seed)
     with pytest.raises(ValueError) as error:
-        training.run_stage(TrainingParams.from_config(config), config, "il", str(tmp_path))
+        training.run_stage(params, "il", str(tmp_path), log)
     assert str(error.value).startswith(f"il epoch 3: {quantity}: training diverged")
     assert "the last finite checkpoint (il epoch 2) stays the latest" in str(error.value)
     assert checkpoints.manager(str(tmp_path), "il").latest_step() == 2
@@ -527,17 +529,17 @@ def test_sigint_inside_a_long_compiled_chunk_stops_within_seconds_and_resumes(tm
 
 
 def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
-    from umpjax import training
+    from umpjax import training_log
 
-    estimate = training.Estimate({"il": 400, "rl": 300})
+    estimate = training_log.Estimate({"il": 400, "rl": 300})
     first = estimate.lines("il", 30.0, 1, "cpu")
     assert first == [
         "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (rl's 300 epochs not timed yet)",
-        f"[il] more than 2 hours on this CPU: {training.CPU_VARIANT}",
+        f"[il] more than 2 hours on this CPU: {training_log.CPU_VARIANT}",
     ]
-    assert "configs/il_rl.py:edge" in training.CPU_VARIANT and "min" in training.CPU_VARIANT
+    assert "configs/il_rl.py:edge" in training_log.CPU_VARIANT and "min" in training_log.CPU_VARIANT
     assert estimate.lines("rl", 30.0, 0, "cpu") == [
         "[rl] 30 s an epoch: ETA rl 2h30m, the run 2h30m"
     ]
-    assert len(training.Estimate({"il": 400}).lines("il", 30.0, 1, "gpu")) == 1
-    assert len(training.Estimate({"il": 400}).lines("il", 1.0, 1, "cpu")) == 1
+    assert len(training_log.Estimate({"il": 400}).lines("il", 30.0, 1, "gpu")) == 1
+    assert len(training_log.Estimate({"il": 400}).lines("il", 1.0, 1, "cpu")) == 1
