@@ -31,31 +31,9 @@ def write_figures(
     if len(grid.scenarios) > 1:
         written += scenario_figures(curves, grid, dt, workdir)
     if len(grid.n_agents) > 1:
-        written.append(
-            charts.plot_coverage_by(
-                {
-                    name: {f"N={n}": curves[grid.key(name, n, d0)] for n in grid.n_agents}
-                    for name in grid.policies
-                },
-                dt,
-                os.path.join(workdir, "coverage_by_n.png"),
-                title=f"coverage by team size, ρ={d0:g}",
-                legend_title="team size",
-            )
-        )
+        written.append(_coverage_by(curves, grid, dt, workdir, "n_agents"))
     if len(grid.densities) > 1:
-        written.append(
-            charts.plot_coverage_by(
-                {
-                    name: {f"ρ={d:g}": curves[grid.key(name, n0, d)] for d in grid.densities}
-                    for name in grid.policies
-                },
-                dt,
-                os.path.join(workdir, "coverage_by_density.png"),
-                title=f"coverage by density, N={n0}",
-                legend_title="density",
-            )
-        )
+        written.append(_coverage_by(curves, grid, dt, workdir, "density"))
     if grid.is_grid:
         written.append(
             charts.plot_heatmap(
@@ -86,6 +64,29 @@ def write_figures(
             )
         )
     return written
+
+
+def _coverage_by(curves: dict, grid: Grid, dt: float, workdir: str, axis: str) -> str:
+    """Fig. 4 (`axis` 'n_agents': one c(t) per team size at the centre's ρ,
+    `coverage_by_n.png`) or Fig. 5 ('density': one per density at the centre's N,
+    `coverage_by_density.png`), a panel per policy."""
+    n0, d0 = grid.center
+    if axis == "n_agents":
+        cells = {f"N={n}": (n, d0) for n in grid.n_agents}
+        stem, title, legend = "coverage_by_n", f"coverage by team size, ρ={d0:g}", "team size"
+    else:
+        cells = {f"ρ={d:g}": (n0, d) for d in grid.densities}
+        stem, title, legend = "coverage_by_density", f"coverage by density, N={n0}", "density"
+    return charts.plot_coverage_by(
+        {
+            name: {label: curves[grid.key(name, n, d)] for label, (n, d) in cells.items()}
+            for name in grid.policies
+        },
+        dt,
+        os.path.join(workdir, f"{stem}.png"),
+        title=title,
+        legend_title=legend,
+    )
 
 
 def coverage_figure(rows: Sequence[dict], curves: dict, grid: Grid, dt: float, workdir: str) -> str:
