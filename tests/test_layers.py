@@ -1,7 +1,8 @@
 """The package's layers (docs/design.md §2): each subpackage imports only from itself and the
 layers below it, the programs directly in umpjax/ from any layer, nothing imports in a cycle,
 and the module map of docs/design.md lists every module. Read from the source (ast), so that
-a lazy import inside a function counts too."""
+a lazy import inside a function counts too. No module is over 450 lines, and no function
+over 80 of its own."""
 
 import ast
 import os
@@ -161,3 +162,49 @@ def test_importing_any_module_defines_no_flag():
             if defining.match(name):
                 found.append(f"{module}:{call.lineno}: {ast.unparse(call.func)}")
     assert not found, found
+
+
+# The longest module and the longest function of the package, in lines (a function's own:
+# without the functions and classes nested in it, which count apart).
+MODULE_LINES, FUNCTION_LINES = 450, 80
+# Modules still over MODULE_LINES, each with its reason.
+LONG_MODULES = {
+    "umpjax.learning.hparams": "split on branch stages",
+    "umpjax.policies.gnn": "split on branch stages",
+}
+
+
+def _own_lines(function: ast.AST) -> int:
+    """The lines of `function` less those of the functions and classes nested in it."""
+
+    def nested(node):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                yield child
+            else:
+                yield from nested(child)
+
+    span = function.end_lineno - function.lineno + 1
+    return span - sum(n.end_lineno - n.lineno + 1 for n in nested(function))
+
+
+def test_no_module_is_over_450_lines():
+    long = {}
+    for module, path in sorted(MODULES.items()):
+        with open(path, encoding="utf-8") as f:
+            count = len(f.read().splitlines())
+        if count > MODULE_LINES:
+            long[module] = count
+    assert set(long) == set(LONG_MODULES), f"over {MODULE_LINES} lines: {long}"
+
+
+def test_no_function_is_over_80_lines_of_its_own():
+    long = []
+    for module, path in sorted(MODULES.items()):
+        with open(path, encoding="utf-8") as f:
+            tree = ast.parse(f.read())
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if _own_lines(node) > FUNCTION_LINES:
+                    long.append(f"{module}.{node.name}: {_own_lines(node)} lines")
+    assert not long, long
