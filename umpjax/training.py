@@ -4,7 +4,9 @@ checkpoints, resume, progress, CSV and TensorBoard logs (tensorboardX), the Fig.
 Python only runs between chunks: each chunk of `epochs_per_chunk` epochs is one compiled
 call; after it the metrics are logged and the stage's whole state is checkpointed, so a
 killed run started again with the same workdir resumes at the last chunk boundary and ends
-with the same numbers as an uninterrupted run.
+with the same numbers as an uninterrupted run. `run_stage` is that loop; it hands the logs
+to the run's one writer (`training_log`), the seeds to `seed_stack` and the checkpoints to
+`stage_checkpoints`.
 """
 
 from __future__ import annotations
