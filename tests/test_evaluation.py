@@ -1,4 +1,4 @@
-"""Evaluation (docs/design.md §12, §14): results.json rows, grids, pairing, validation, and
+"""Evaluation (docs/design.md §13, §14): results.json rows, grids, pairing, validation, and
 the pictures."""
 
 import dataclasses

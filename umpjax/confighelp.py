@@ -267,7 +267,7 @@ def training_help(spec: str | None = None) -> str:
     il_rl.py and il.py (umpjax/configs/)."""
     variants, config, path = _given(spec, ("il_rl.py", "il.py"))
     return _document(
-        "Train the GNN policy (README.md, docs/design.md §11).",
+        "Train the GNN policy (README.md, docs/design.md §12).",
         f"  python train.py --config={path}[:VARIANT] --workdir=DIR [--config.FIELD=VALUE ...]",
         variants,
         training_fields(config),
@@ -282,7 +282,7 @@ def evaluation_help(spec: str | None = None) -> str:
     variants, config, path = _given(spec, ("evaluate.py",))
     return _document(
         "Evaluate policies on cells (N, ρ, scenario, comm_interval) of the world "
-        "(docs/design.md §12).",
+        "(docs/design.md §13).",
         f"  python evaluate.py --config={path}[:VARIANT] --workdir=DIR [--config.FIELD=VALUE ...]",
         variants,
         evaluation_fields(config),

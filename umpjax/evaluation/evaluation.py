@@ -15,7 +15,7 @@ with `reference` every other policy's row of a cell also holds the mean paired
 difference to that policy on the same worlds and its bootstrap interval. After every cell
 results.json, coverage.npz and table.md are committed together (`reporting.transaction`),
 so a full disk or a kill leaves the workdir as the previous cell left it;
-`umpjax.reporting.reporting` writes the files (§12) and can redraw the figures from them
+`umpjax.reporting.reporting` writes the files (§13) and can redraw the figures from them
 alone.
 """
 

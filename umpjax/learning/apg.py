@@ -113,7 +113,7 @@ def window_cost(
 
     A scan of its own rather than `rollout.unroll`: the GNN sees one `GraphsTuple` of the
     whole batch per step, which differentiates faster than `unroll` vmapped over the
-    simulations (docs/design.md §16); sensing and dynamics are still `world.sense` and
+    simulations (docs/design.md §11); sensing and dynamics are still `world.sense` and
     `world.step`."""
 
     def body(carry, _):

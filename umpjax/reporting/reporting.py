@@ -1,6 +1,6 @@
 """What an evaluation writes and reads back, and the paper's numbers to set beside it.
 
-The files of an evaluation workdir (docs/design.md §12–§14): `results.json` (the rows and
+The files of an evaluation workdir (docs/design.md §13–§15): `results.json` (the rows and
 the config they were run with), `coverage.npz` (the c(t) curves), `table.md`, for grids
 `table2.{md,csv}` (collisions per 100 robots) and `coverage_grid.{md,csv}`, the figures
 (Figs. 3–6) and the animations. Nothing here runs a simulation: `umpjax.evaluation.evaluation` runs
