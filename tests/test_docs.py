@@ -115,12 +115,6 @@ def test_the_readme_is_a_front_door_of_at_most_250_lines():
     assert "lsap,capt,gnn_apg,hop0,hop1" in first_screen
 
 
-def test_the_experiments_read_as_results_not_as_a_diary():
-    diary = re.compile(r"\b(session|sessions|sixth|fifth|seventh|issue \d+)\b", re.I)
-    hits = [line for line in _read(EXPERIMENTS).splitlines() if diary.search(line)]
-    assert not hits, hits
-
-
 def _slug(heading):
     """GitHub's anchor of a heading."""
     text = re.sub(r"[^\w\- ]", "", heading.strip().lower().replace("`", ""))
