@@ -2,7 +2,7 @@
 config they were run with), `coverage.npz` (the c(t) curves) and `table.md`, written
 together (`transaction`) and read back (`load_workdir`, `read_results`: DamagedError in
 one line for a file that is not what evaluate.py writes, with the old formats' shims);
-`redraw_figures` draws the figures again from them alone (docs/design.md §12–§14)."""
+`redraw_figures` draws the figures again from them alone (docs/design.md §13–§15)."""
 
 from __future__ import annotations
 

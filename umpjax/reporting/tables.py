@@ -1,7 +1,7 @@
 """The markdown (and CSV) tables of an evaluation: Table I of every row (`format_table`,
 table.md), the grid tables (`write_grid_tables`: table2, coverage_grid), the scenarios
 table, and the paper's Table II beside a run's (`format_paper_table2`); docs/design.md
-§12–§14."""
+§13–§15."""
 
 from __future__ import annotations
 
