@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import ml_collections
 
 from umpjax.policies import policy_names
-from umpjax.reporting.reporting import AXES
+from umpjax.reporting.grid import AXES
 from umpjax.runtime.config import (
     BOOL,
     COUNT,
