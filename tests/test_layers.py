@@ -168,10 +168,7 @@ def test_importing_any_module_defines_no_flag():
 # without the functions and classes nested in it, which count apart).
 MODULE_LINES, FUNCTION_LINES = 450, 80
 # Modules still over MODULE_LINES, each with its reason.
-LONG_MODULES = {
-    "umpjax.learning.hparams": "split on branch stages",
-    "umpjax.policies.gnn": "split on branch stages",
-}
+LONG_MODULES: dict[str, str] = {}
 
 
 def _own_lines(function: ast.AST) -> int:

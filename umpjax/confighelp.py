@@ -16,7 +16,7 @@ import textwrap
 def world_fields() -> dict[str, tuple[str, str]]:
     """The world's fields (docs/design.md §3), shared by training (`world.<field>`) and
     evaluation (`<field>`): name -> (help, allowed values as `WorldParams` checks them)."""
-    from umpjax.sim.world import layouts_allowed
+    from umpjax.sim.layouts import layouts_allowed
 
     return {
         "n_agents": ("robots N (and as many goals)", "an integer >= 2"),
