@@ -80,6 +80,16 @@ def test_rows_of_other_worlds_are_refused_naming_what_differs(table1, change, wh
         compare.compare(a, b)
 
 
+def test_policies_that_observe_other_goals_are_paired_on_the_same_worlds(table1):
+    """goal_sensing is what a learned policy observes, not where its worlds start."""
+    _, write = table1
+    a = compare.load_row(
+        write("a.json", _set(("config", "world", "goal_sensing"), "free")) + ":gnn_apg"
+    )
+    b = compare.load_row(write("b.json") + ":capt")
+    assert compare.compare(a, b)["paired_num_sims"] == 50
+
+
 def test_a_missing_file_policy_or_name_is_one_line(table1):
     _, write = table1
     path = write("a.json")

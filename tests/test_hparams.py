@@ -227,3 +227,16 @@ def test_an_old_rl_block_on_a_command_line_is_refused_naming_td3():
         config.rl = config.td3
     with pytest.raises(ValueError, match=r"^rl: no such config block; the stage is called 'td3'"):
         hparams.TrainingParams.from_config(config)
+
+
+@pytest.mark.parametrize("variant", ["", *il_rl.VARIANTS])
+def test_every_shipped_variant_validates(variant):
+    params = hparams.TrainingParams.from_config(il_rl.get_config(variant))
+    assert params.world.goal_sensing == ("free" if variant == "free" else "nearest")
+
+
+def test_the_free_variant_is_wide_but_for_what_its_robots_observe():
+    wide, free = (il_rl.get_config(v).to_dict() for v in ("wide", "free"))
+    assert free["world"].pop("goal_sensing") == "free"
+    assert wide["world"].pop("goal_sensing") == "nearest"
+    assert free == wide

@@ -22,8 +22,9 @@ from umpjax.reporting import stats, tables
 from umpjax.reporting.grid import AXES, row_key
 
 # The world settings that differ between the cells of one evaluation (a row names its
-# own); every other world field must agree for simulation i to be the same world.
-_CELL_FIELDS = set(AXES)
+# own), and what a learned policy observes, which leaves the worlds as they are; every
+# other world field must agree for simulation i to be the same world.
+_CELL_FIELDS = {*AXES, "goal_sensing"}
 
 
 def load_row(spec: str) -> tuple[dict, dict]:

@@ -73,8 +73,17 @@ def wide(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+def free(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """`:wide` whose robots observe the k nearest goals that no other robot holds
+    (`world.goal_sensing="free"`, docs/design.md §4) instead of the k nearest: a robot
+    whose nearest goals are all taken sees the free goal beyond them. N < 1000."""
+    config = wide(config)
+    config.world.goal_sensing = "free"
+    return config
+
+
 # get_config's variants besides the default (''), each a function of the default config.
-VARIANTS = {"quick": quick, "cpu": cpu, "edge": edge, "wide": wide}
+VARIANTS = {"quick": quick, "cpu": cpu, "edge": edge, "wide": wide, "free": free}
 
 
 def get_config(variant: str | None = None) -> ml_collections.ConfigDict:
