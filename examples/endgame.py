@@ -26,8 +26,8 @@ from umpjax.learning import trained  # noqa: E402
 from umpjax.policies import policies  # noqa: E402
 from umpjax.policies.rollout import rollout_batch  # noqa: E402
 from umpjax.reporting import charts  # noqa: E402
-from umpjax.sim.world import WorldParams  # noqa: E402
-from umpjax.storage import pretrained  # noqa: E402
+from umpjax.sim.world import WorldParams, free_goals  # noqa: E402
+from umpjax.storage import checkpoints, pretrained  # noqa: E402
 
 TAIL = 50  # steps of the idle robots' paths shown and measured
 
@@ -45,7 +45,10 @@ def idle_robots(positions: np.ndarray, goals: np.ndarray, world: WorldParams) ->
         out["speed"] += list(steps[-1] / world.dt)
         out["net"] += list(np.linalg.norm(tail[-1] - tail[0], axis=-1))
         out["path"] += list(steps.sum(0))
-        observed = np.argsort(d[idle], axis=1)[:, : world.k]
+        if world.goal_sensing == "free":  # the goals the policy observes
+            observed = np.asarray(free_goals(x[-1], g, world.k, world.coverage_radius))[idle]
+        else:
+            observed = np.argsort(d[idle], axis=1)[:, : world.k]
         out["free_seen"] += list(free[observed].any(1))
         if free.any():
             out["free_distance"] += list(d[idle][:, free].min(1))
@@ -62,7 +65,8 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if args.sims < 1 or args.n_agents < 2:
         parser.error(f"--sims={args.sims}, --n_agents={args.n_agents}: need >= 1 and >= 2")
-    world = WorldParams(n_agents=args.n_agents, density=args.density)
+    sensing = checkpoints.read_config(args.workdir).world.get("goal_sensing", "nearest")
+    world = WorldParams(n_agents=args.n_agents, density=args.density, goal_sensing=sensing)
     keys = jax.random.split(jax.random.PRNGKey(0), args.sims)
     runs = {
         "GNN": trained.load_policy(args.workdir),
