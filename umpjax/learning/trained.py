@@ -37,7 +37,8 @@ def load_actor_params(workdir: str, stage: str | None = None, warn=checkpoints.w
     config = checkpoints.read_config(workdir)
     stage = checkpoints.latest_stage(workdir) if stage is None else stage
     world = hparams.world_from_config(config.world)
-    actor = NetworkParams.from_config(config.network).actor(world.max_speed, world.horizon)
+    network = NetworkParams.from_config(config.network)
+    actor = network.actor(world.max_speed, world.horizon, network.shield(world))
     if checkpoints.has_checkpoint(workdir, stage):
         learner = stages.make_stage(hparams.TrainingParams.from_config(config), stage)
         like = stages.abstract_state(learner, world)

@@ -55,6 +55,7 @@ from umpjax.policies.graph_filter import (
     edge_offsets,
     with_time,
 )
+from umpjax.policies.shield import Shield
 
 
 # --------------------------------------------------------------------------------------
@@ -175,6 +176,9 @@ class Actor(Network):
     time_feature: bool = False  # observe t / T (``with_time``), T = ``horizon``
     horizon: int = 200
     memory: int = 0  # floats of each robot's recurrent state (0: the paper's memoryless)
+    # The filter its policies act through (`policies.actor_policy`, APG's rollout); the
+    # module's own output is unfiltered, what IL fits to the expert.
+    shield: Shield | None = None
 
     @nn.compact
     def __call__(

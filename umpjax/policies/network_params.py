@@ -9,7 +9,17 @@ from typing import ClassVar
 
 from umpjax.policies import gnn
 from umpjax.policies.graph_filter import AGGREGATIONS, AttentionMessages
-from umpjax.runtime.config import BOOL, COUNT, NONNEGATIVE_INTEGER, Block, choice, field, require
+from umpjax.policies.shield import Shield
+from umpjax.runtime.config import (
+    BOOL,
+    COUNT,
+    NONNEGATIVE,
+    NONNEGATIVE_INTEGER,
+    Block,
+    choice,
+    field,
+    require,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +52,12 @@ class NetworkParams(Block):
         "floats of each robot's recurrent state, a GRU read back through weights that start "
         "at zero (0: the paper's memoryless GNN); IL and TD3 keep it at zero, APG trains it",
     )
+    shield_margin: float = field(
+        0.0,
+        NONNEGATIVE,
+        "the learned policy acts through the safety shield (umpjax/policies/shield.py): "
+        "no robot closes on an observed robot beyond 2R + this margin (m); 0: no shield",
+    )
 
     def _check_fields(self):
         heads = AttentionMessages.heads
@@ -64,9 +80,21 @@ class NetworkParams(Block):
             horizon=int(horizon),
         )
 
-    def actor(self, max_speed: float = 0.5, horizon: int = 200) -> gnn.Actor:
-        """The `gnn.Actor` of this block, its speeds below `max_speed`."""
-        return gnn.Actor(max_speed=float(max_speed), memory=self.memory, **self._sizes(horizon))
+    def shield(self, world) -> Shield | None:
+        """The shield of this block for robots of `world` (a `WorldParams`: R and Δt), or
+        None when `shield_margin` is 0."""
+        if not self.shield_margin:
+            return None
+        return Shield(distance=2 * world.radius + self.shield_margin, dt=world.dt)
+
+    def actor(
+        self, max_speed: float = 0.5, horizon: int = 200, shield: Shield | None = None
+    ) -> gnn.Actor:
+        """The `gnn.Actor` of this block, its speeds below `max_speed`, acting through
+        `shield` (`NetworkParams.shield`)."""
+        return gnn.Actor(
+            max_speed=float(max_speed), memory=self.memory, shield=shield, **self._sizes(horizon)
+        )
 
     def critic(self, horizon: int = 200) -> gnn.Critic:
         """One `gnn.Critic` of this block."""

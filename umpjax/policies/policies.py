@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from umpjax.policies import gnn, policy_names
+from umpjax.policies.shield import Shield, maybe_filter
 from umpjax.sim.neighbors import pairwise_distances
 from umpjax.sim.world import Sensing, State, WorldParams, clip_speed, graphs_tuple
 from umpjax.solver import assignment
@@ -176,22 +177,24 @@ def baseline(name: str, params: WorldParams) -> Policy:
     return found.make(params)
 
 
-def learned(apply_fn: Callable, actor_params) -> Policy:
-    """A GNN actor Φ(O, S) (§III) as a policy: `apply_fn(actor_params, graph) -> (N, 2)`."""
+def learned(apply_fn: Callable, actor_params, shield: Shield | None = None) -> Policy:
+    """A GNN actor Φ(O, S) (§III) as a policy: `apply_fn(actor_params, graph) -> (N, 2)`,
+    its actions through `shield` if given (`umpjax.policies.shield`)."""
 
     def act(carry, state, sensing, key):
         graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
-        return carry, apply_fn(actor_params, graph), {}
+        action = maybe_filter(shield, apply_fn(actor_params, graph), sensing.observation)
+        return carry, action, {}
 
     return Policy(lambda state, sensing: (), act)
 
 
 def actor_policy(actor: gnn.Actor, actor_params) -> Policy:
-    """The GNN actor as a policy, messages every step: `learned`, or for an actor with a
-    memory (`actor.memory` > 0) one whose carry is each robot's state h, zero at the
-    start."""
+    """The GNN actor as a policy, messages every step, acting through `actor.shield`:
+    `learned`, or for an actor with a memory (`actor.memory` > 0) one whose carry is each
+    robot's state h, zero at the start."""
     if not actor.memory:
-        return learned(actor.apply, actor_params)
+        return learned(actor.apply, actor_params, actor.shield)
 
     def init(state, sensing):
         return jnp.zeros((state.positions.shape[0], actor.memory), jnp.float32)
@@ -199,7 +202,7 @@ def actor_policy(actor: gnn.Actor, actor_params) -> Policy:
     def act(hidden, state, sensing, key):
         graph = graphs_tuple(sensing.observation, sensing.neighbors, state.t)
         action, hidden = actor.apply(actor_params, graph, hidden=hidden)
-        return hidden, action, {}
+        return hidden, maybe_filter(actor.shield, action, sensing.observation), {}
 
     return Policy(init, act)
 
@@ -237,7 +240,7 @@ def delayed(actor: gnn.Actor, actor_params, comm_steps: int) -> Policy:
         action, hidden = out if actor.memory else (out, None)
         used = variables["intermediates"]["gnn"]
         taps = jnp.stack([used[f"layer_{i}"]["filter"]["taps"][0] for i in range(layers)])
-        return (taps, hidden), action, {}
+        return (taps, hidden), maybe_filter(actor.shield, action, sensing.observation), {}
 
     return Policy(init, act)
 

@@ -49,6 +49,7 @@ from umpjax.learning.hparams import TrainingParams
 from umpjax.learning.optim import cosine_schedule, tail_average
 from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor
+from umpjax.policies.shield import maybe_filter
 from umpjax.runtime import devices
 from umpjax.sim.neighbors import squared_distances
 from umpjax.sim.world import State, WorldParams, graphs_tuple, reset, sense, step
@@ -125,6 +126,7 @@ def window_cost(
             u = actor.apply(actor_params, graph)
         else:
             u, hidden = actor.apply(actor_params, graph, hidden=hidden)
+        u = maybe_filter(actor.shield, u, graph.nodes)
         state = jax.vmap(lambda s, a: step(s, a, world))(state, u.reshape(state.velocity.shape))
         if expert is None:
             cover = jax.vmap(lambda x, g: coverage_cost(x, g, apg.temperature))(
@@ -176,7 +178,7 @@ def make_apg(params: TrainingParams) -> stages.Learner:
     world = apg.stage_world(params.world)  # the held-out evaluation's
     rollout_worlds = [params.world.replace(n_agents=n) for n in apg.sizes(params.world)]
     windows = world.horizon // apg.window
-    actor = params.network.actor(world.max_speed, world.horizon)
+    actor = params.network.actor(world.max_speed, world.horizon, params.network.shield(world))
     optimizer = optax.chain(
         optax.clip_by_global_norm(apg.max_grad_norm),
         optax.adam(

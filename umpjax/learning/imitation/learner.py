@@ -129,7 +129,7 @@ def make_imitation(params: TrainingParams) -> stages.Learner:
     """The IL learner of `params`: its `il` block (`ILParams`), its world, its `network`,
     and its run's `eval_sims`, `eval_seed` (the held-out evaluation after each epoch)."""
     il, world, run = params.blocks[ILParams.name], params.world, params.run
-    actor = params.network.actor(world.max_speed, world.horizon)
+    actor = params.network.actor(world.max_speed, world.horizon, params.network.shield(world))
     adamw = optimizer(il)
     eval_keys = jax.random.split(jax.random.PRNGKey(run.eval_seed), run.eval_sims)
 

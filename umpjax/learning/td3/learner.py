@@ -172,7 +172,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
     """The TD3 learner of `params`: its `td3` block (`TD3Params`) in its world, its `network`
     (sizing both actor and critics), and its run's `eval_sims` and `eval_seed`."""
     td3, world, run = params.blocks[TD3Params.name], params.world, params.run
-    actor = params.network.actor(world.max_speed, world.horizon)
+    actor = params.network.actor(world.max_speed, world.horizon, params.network.shield(world))
     critic = params.network.twin_critic(world.horizon)
     # inject_hyperparams makes the learning rate part of the optimizer state, so the epoch
     # schedule is applied inside the compiled loop.
