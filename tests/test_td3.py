@@ -1,4 +1,5 @@
-"""TD3 fine-tuning (§III-C, §IV-B): schedule, the clipped double-Q target, collection (the
+"""TD3 fine-tuning (§III-C, §IV-B): schedule, one update against the equations (the clipped
+double-Q target, the policy delay, the TD3+BC actor objective), collection (the
 reward of eq. 17 is specified with the metrics, tests/test_rollout.py)."""
 
 import types
@@ -11,9 +12,11 @@ import pytest
 from oracles import lsap_expert_action
 from tiny_configs import tiny_config
 from umpjax.configs import il_rl
+from umpjax.learning import buffer
 from umpjax.learning.hparams import TrainingParams
 from umpjax.learning.imitation.learner import make_imitation
 from umpjax.learning.td3 import learner as td3
+from umpjax.sim.world import observe
 from umpjax.training import world_from_config
 
 
@@ -29,38 +32,26 @@ def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
     )
 
 
-def test_target_is_the_minimum_of_the_twin_targets_with_clipped_noise():
-    block = types.SimpleNamespace(gamma=0.9, target_noise=100.0, target_noise_clip=0.25)
-    nodes = 64
-    actor = types.SimpleNamespace(apply=lambda params, graph: jnp.zeros((nodes, 2)))
-    seen = {}
-
-    def critic_apply(params, graph, action):
-        seen["action"] = action
-        return jnp.stack([action[:, 0], action[:, 1]])  # Q'_1, Q'_2 read the two components
-
-    critic = types.SimpleNamespace(apply=critic_apply)
-    reward = jnp.arange(nodes, dtype=jnp.float32)
-    y = td3.td3_target(
-        critic, None, None, actor, None, reward, jax.random.PRNGKey(0), block, max_speed=1e6
-    )
-    noise = seen["action"]
-    # σ = 100 ≫ c: every smoothing-noise component is clipped to exactly ±c.
-    np.testing.assert_allclose(np.abs(noise), 0.25, rtol=1e-6)
-    np.testing.assert_allclose(y, reward + 0.9 * jnp.minimum(noise[:, 0], noise[:, 1]), rtol=1e-6)
-
-
 @pytest.fixture(scope="module")
-def learner_and_state():
+def tiny_td3():
+    """The tiny config's TD3 learner, its params, and a maker of fresh learner states (a
+    training chunk donates the state it is given). TD3+BC, with a target smoothing noise
+    wide enough that its clip and the speed clip both act on a tiny batch."""
     config = tiny_config()
+    config.td3.update(bc_weight=2.5, target_noise=1.0, target_noise_clip=0.4)
     params = TrainingParams.from_config(config)
-    il_state = make_imitation(params).init(jax.random.PRNGKey(0))
+    il_params = make_imitation(params).init(jax.random.PRNGKey(0)).actor.params
     learner = td3.make_td3(params)
-    return learner, learner.init(jax.random.PRNGKey(1), il_state.actor.params)
+
+    def fresh_state():
+        return learner.init(jax.random.PRNGKey(1), jax.tree.map(jnp.copy, il_params))
+
+    return learner, params, fresh_state
 
 
-def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
-    learner, state = learner_and_state
+def test_actor_is_frozen_while_its_learning_rate_is_zero(tiny_td3):
+    learner, _, fresh_state = tiny_td3
+    state = fresh_state()
     before = jax.tree.map(np.array, (state.actor.params, state.critic.params))
     state, m = learner.train_chunk(state, 1)  # epoch 0: actor lr 0
     assert float(m["actor_lr"][0]) == 0.0
@@ -75,6 +66,89 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(learner_and_state):
     )
     assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
     assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))
+
+
+def _speed_clipped(u, max_speed):
+    """Each velocity rescaled to norm <= u_max (eq. 4)."""
+    speed = np.linalg.norm(u, axis=-1, keepdims=True)
+    return u * np.minimum(1.0, max_speed / np.maximum(speed, 1e-12))
+
+
+def _direct_target_and_critic_loss(state, key, params, actor, critic):
+    """TD3's critic step on the batch that update(state, key) draws, by NumPy on the
+    networks' outputs: s' = x + dt·clip(u) (eq. 5); ã = clip(π'(s') + clip(ε, −c, c)),
+    ε ~ N(0, σ²); y = r + γ·min(Q'_1, Q'_2)(s', ã), no done term (every robot stays in
+    the task to the horizon); loss = mean over robots of Σ_k (Q_k(s, u) − y)²."""
+    block, world = params.blocks["td3"], params.world
+    sample_key, noise_key = jax.random.split(key)
+    batch = jax.tree.map(np.asarray, buffer.sample(state.buffer, sample_key, block.batch_size))
+    graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
+    u = _speed_clipped(batch.action, world.max_speed)
+    next_graph = observe(batch.positions + world.dt * u, batch.goals, u, world, batch.t + 1)
+    next_action = np.asarray(actor.apply(state.target_actor_params, next_graph), np.float64)
+    noise = block.target_noise * np.asarray(jax.random.normal(noise_key, next_action.shape))
+    smoothed = next_action + np.clip(noise, -block.target_noise_clip, block.target_noise_clip)
+    # The tiny batch exercises both clips.
+    assert np.any(np.abs(noise) > block.target_noise_clip)
+    assert np.any(np.linalg.norm(smoothed, axis=-1) > world.max_speed)
+    smoothed = _speed_clipped(smoothed, world.max_speed)
+    q_next = np.asarray(critic.apply(state.target_critic_params, next_graph, smoothed))
+    y = batch.reward.reshape(-1) + block.gamma * np.minimum(q_next[0], q_next[1])
+    q = np.asarray(critic.apply(state.critic.params, graph, batch.action.reshape(-1, 2)))
+    return graph, batch.expert_action.reshape(-1, 2), np.mean(np.sum((q - y) ** 2, 0)), q[0]
+
+
+def test_one_update_matches_td3_computed_directly(tiny_td3):
+    """Two consecutive TD3 updates on a trained tiny learner against the equations: the
+    critic regresses on the clipped double-Q target every update; the actor and the
+    target networks move only on every `policy_delay`-th (here the second), the actor
+    by TD3+BC's −mean Q_1(s, π(s))/mean|Q_1| + w·mean||π(s) − u*||²/u_max² on the
+    critic just updated, the targets by θ' ← τθ + (1 − τ)θ'."""
+    learner, params, fresh_state = tiny_td3
+    block, world = params.blocks["td3"], params.world
+    critic = params.network.twin_critic(world.horizon)
+    assert block.policy_delay == 2 and block.bc_weight > 0
+    state = fresh_state()
+    for _ in range(2):  # fills the buffer; the second epoch sets a positive actor lr
+        state, _ = learner.train_chunk(state, 1)
+    assert int(state.critic.step) % block.policy_delay == 0
+    update = jax.jit(learner.update)
+    keys = jax.random.split(jax.random.PRNGKey(7), 2)
+    leaves = lambda tree: [np.asarray(x) for x in jax.tree.leaves(tree)]  # noqa: E731
+
+    # Update 1: the critic only.
+    _, _, c_loss, q1 = _direct_target_and_critic_loss(state, keys[0], params, learner.actor, critic)
+    after, losses = update(state, keys[0])
+    np.testing.assert_allclose(losses["critic_loss"], c_loss, rtol=1e-5)
+    np.testing.assert_allclose(losses["q"], np.mean(q1), rtol=1e-5, atol=1e-7)
+    assert np.isnan(losses["actor_loss"]) and np.isnan(losses["bc_loss"])
+    for kept in ("actor", "target_actor_params", "target_critic_params"):
+        for a, b in zip(leaves(getattr(state, kept)), leaves(getattr(after, kept))):
+            np.testing.assert_array_equal(a, b, err_msg=kept)
+    assert any(np.any(a != b) for a, b in zip(leaves(state.critic), leaves(after.critic)))
+    state = after
+
+    # Update 2: critic, then actor and targets.
+    graph, expert, c_loss, _ = _direct_target_and_critic_loss(
+        state, keys[1], params, learner.actor, critic
+    )
+    after, losses = update(state, keys[1])
+    np.testing.assert_allclose(losses["critic_loss"], c_loss, rtol=1e-5)
+    action = np.asarray(learner.actor.apply(state.actor.params, graph), np.float64)
+    q = np.asarray(critic.apply(after.critic.params, graph, action)[0], np.float64)
+    bc = np.mean(np.sum((action - expert) ** 2, -1)) / world.max_speed**2
+    np.testing.assert_allclose(losses["bc_loss"], bc, rtol=1e-5)
+    objective = -np.mean(q) / (np.mean(np.abs(q)) + 1e-6) + block.bc_weight * bc
+    np.testing.assert_allclose(losses["actor_loss"], objective, rtol=1e-5)
+    assert int(after.actor.step) == int(state.actor.step) + 1
+    assert any(np.any(a != b) for a, b in zip(leaves(state.actor), leaves(after.actor)))
+    for online, target in (("actor", "target_actor_params"), ("critic", "target_critic_params")):
+        for new, old, got in zip(
+            leaves(getattr(after, online).params),
+            leaves(getattr(state, target)),
+            leaves(getattr(after, target)),
+        ):
+            np.testing.assert_allclose(got, block.tau * new + (1 - block.tau) * old, rtol=1e-6)
 
 
 def test_transitions_record_the_lsap_expert_action_at_each_state():
