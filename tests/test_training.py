@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from tiny_configs import tiny_config
+from umpjax.configs import il_rl
 from umpjax.learning import stages, trained
 from umpjax.learning.hparams import TrainingParams
 from umpjax.policies.rollout import rollout_batch, summarize
@@ -537,7 +538,11 @@ def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
         "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (td3's 300 epochs not timed yet)",
         f"[il] more than 2 hours on this CPU: {training_log.CPU_VARIANT}",
     ]
-    assert "configs/il_rl.py:edge" in training_log.CPU_VARIANT and "min" in training_log.CPU_VARIANT
+    # It names a variant that exists, says its time, and that it fine-tunes with APG, not TD3.
+    variant = training_log.CPU_VARIANT
+    assert variant.startswith("configs/il_rl.py:wide ") and "38 min + APG 39 min" in variant
+    assert "fine-tuning with APG, not the paper's TD3" in variant
+    assert il_rl.get_config("wide").stages == "il,apg"
     assert estimate.lines("td3", 30.0, 0, "cpu") == [
         "[td3] 30 s an epoch: ETA td3 2h30m, the run 2h30m"
     ]

@@ -30,11 +30,14 @@ from umpjax.storage import workdirs
 
 # The held-out numbers a stage's hparams entry reports (TensorBoard's HPARAMS tab).
 HPARAM_METRICS = ("discounted_coverage", "collisions")
-# Where a run's estimate on a CPU exceeds this, it names the variant that fits one.
+# Where a run's estimate on a CPU exceeds this, it names the variant that reproduces the
+# paper's rows on one (configs/il_rl.py's `wide`; its runs in docs/experiments.md).
 CPU_LONG_SECONDS = 2 * 3600
 CPU_VARIANT = (
-    "configs/il_rl.py:edge fits a CPU: IL 14 min + APG 32 min on one core (:wide, twice as "
-    "wide and at the paper's rows, IL 38 min + APG 39 min; docs/experiments.md)"
+    "configs/il_rl.py:wide reaches the paper's IL and RL rows (0.72; 0.76 with 0.02 "
+    "collisions, mean of two seeds) in IL 38 min + APG 39 min on one core, fine-tuning with "
+    "APG, not the paper's TD3, whose row no CPU run has reproduced (docs/experiments.md); "
+    ":edge, half as wide, IL 14 min + APG 32 min"
 )
 # The metrics of an epoch that the progress shows, those a stage logs, in this order.
 _SHOWN = (
