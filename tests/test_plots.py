@@ -11,7 +11,10 @@ import pytest
 from PIL import Image
 
 import umpjax.learning  # noqa: F401  (registers the stages: the paper's labels of gnn_<stage>)
-from umpjax.reporting import charts, gifs, training_curves
+from umpjax.policies import policy_names
+from umpjax.reporting import charts, figures as figures_module, gifs, paper, training_curves
+from umpjax.reporting.grid import Grid, row_key
+from umpjax.sim.world import WorldParams
 from umpjax.storage import pretrained
 
 
@@ -82,6 +85,62 @@ def test_training_curves_have_a_title_and_no_constant_panel(tmp_path):
     )
     shipped = os.path.join(pretrained.path("cpu"), "logs", "il.csv")
     assert training_curves.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
+
+
+def test_the_papers_numbers_are_on_the_figures_where_it_has_them(tmp_path, monkeypatch):
+    """Fig. 3's legend, Fig. 6's (N = 100, ρ = 1) cell and the delay plot's Δ = 0 point
+    show Table I's number of each policy the paper has (a row's `paper_*` fields), labelled
+    as the paper's; GNN (APG), not the paper's method, and the other cells show none."""
+    figures = []
+    monkeypatch.setattr(charts, "save_figure", lambda fig, path, dpi=120: figures.append(fig))
+    grid = Grid(("lsap", "gnn_td3", "gnn_apg"), (50, 100), (1.0, 2.0), comm_intervals=(0.0, 0.5))
+    rows, curves = [], {}
+    for name, n, d, _, delay in ((p, *cell) for p in grid.policies for cell in grid.cells):
+        world = WorldParams(n_agents=n, density=d, comm_interval=delay)
+        rows.append(
+            {
+                "policy": name,
+                "n_agents": n,
+                "density": d,
+                "scenario": "uniform",
+                "comm_interval": delay,
+                "num_sims": 2,
+                "discounted_coverage": 0.5,
+                "discounted_coverage_std": 0.01,
+                "collisions": 3.0,
+                "collisions_std": 0.1,
+                **paper.paper_values(policy_names.paper_label(name), world),
+            }
+        )
+        curves[row_key(rows[-1])] = _curve(0.5)
+    figures_module.write_figures(rows, curves, grid, 0.1, str(tmp_path))
+    coverage, heatmap, delay = (figures[0], figures[3], figures[4])  # then Figs. 4, 5
+
+    assert list(_legend(coverage)) == [
+        "LSAP: 0.500 (paper 0.84)",
+        "GNN (TD3): 0.500 (paper 0.76)",
+        "GNN (APG): 0.500",
+    ]
+    panels = {ax.get_title(): [t.get_text() for t in ax.texts] for ax in heatmap.axes[:3]}
+    assert panels == {
+        "LSAP": ["0.50", "0.50\npaper 0.84", "0.50", "0.50"],  # rows ρ, columns N
+        "GNN (TD3)": ["0.50", "0.50\npaper 0.76", "0.50", "0.50"],
+        "GNN (APG)": ["0.50"] * 4,
+    }
+    coverage_legend, collisions_legend = (
+        [t.get_text() for t in ax.get_legend().texts] for ax in delay.axes
+    )
+    assert set(coverage_legend) == {
+        "LSAP",
+        "LSAP, paper (Table I): 0.84",
+        "GNN (TD3)",
+        "GNN (TD3), paper (Table I): 0.76",
+        "GNN (APG)",
+    }
+    assert collisions_legend == [
+        "LSAP, paper (Table I): 4.10",
+        "GNN (TD3), paper (Table I): 0.02",
+    ]
 
 
 @pytest.mark.parametrize("radius,same", [(0.1, True), (0.3, False), (2.0, True)])

@@ -185,14 +185,18 @@ def plot_heatmap(
     title: str | None = None,
     label: str = "discounted coverage",
     fmt: str = ".2f",
+    paper: Mapping[str, np.ndarray] | None = None,
 ) -> str:
     """Fig. 6: a value over team size N (columns) and density ρ (rows), cells annotated.
 
     grid: (len(densities), len(ns)) array, or {policy name: such an array} for one panel
-    each on a shared colour scale. NaN cells are left blank.
+    each on a shared colour scale. NaN cells are left blank. paper: {panel name: such an
+    array} of the paper's values, NaN in the cells where it has none; each one the paper
+    has is written under ours, "paper 0.76".
     """
     panels = dict(grid) if isinstance(grid, Mapping) else {title or "": grid}
     panels = {name: np.asarray(values, float) for name, values in panels.items()}
+    paper = {name: np.asarray(values, float) for name, values in (paper or {}).items()}
     for name, values in panels.items():
         if values.shape != (len(densities), len(ns)):
             raise ValueError(
@@ -223,12 +227,14 @@ def plot_heatmap(
         if name:
             ax.set_title(policy_label(name))
         middle = (vmin + vmax) / 2
+        theirs = paper.get(name, np.full_like(values, np.nan))
         for (r, c), value in np.ndenumerate(values):
             if np.isfinite(value):
                 ax.text(
                     c,
                     r,
-                    format(value, fmt),
+                    format(value, fmt)
+                    + (f"\npaper {theirs[r, c]:{fmt}}" if np.isfinite(theirs[r, c]) else ""),
                     ha="center",
                     va="center",
                     fontsize=8,
@@ -305,7 +311,9 @@ def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None 
     """Discounted coverage and collisions against the communication interval Δ.
 
     rows: {policy: results.json rows of its cells, one per Δ}; mean ± std over simulations
-    (error bars) and, for rows that have it, the 95 % interval of the mean (a band).
+    (error bars) and, for rows that have it, the 95 % interval of the mean (a band). A
+    row with the paper's numbers (`paper_discounted_coverage`, `paper_collisions`: Table
+    I's, at Δ = 0 in the paper's world) has them beside it, a star labelled as the paper's.
     """
     fig = new_figure(9, 3.6)
     axes = fig.subplots(1, 2)
@@ -315,18 +323,40 @@ def plot_delay(rows: Mapping[str, Sequence[dict]], path: str, title: str | None 
             mean = np.array([r[metric] for r in cells])
             std = np.array([r[metric + "_std"] for r in cells])
             color = policy_color(name)
-            ax.errorbar(
-                delay, mean, yerr=std, color=color, label=policy_label(name), marker="o", capsize=3
-            )
+            shown = policy_label(name) if metric == "discounted_coverage" else "_nolegend_"
+            ax.errorbar(delay, mean, yerr=std, color=color, label=shown, marker="o", capsize=3)
             if all(metric + "_ci95" in r for r in cells):
                 ci95 = np.array([r[metric + "_ci95"] for r in cells])
                 ax.fill_between(delay, ci95[:, 0], ci95[:, 1], color=color, alpha=0.3, lw=0)
+            for r in cells:
+                if "paper_" + metric in r:
+                    ax.plot(
+                        r["comm_interval"],
+                        r["paper_" + metric],
+                        marker="*",
+                        ms=12,
+                        ls="none",
+                        color=color,
+                        markeredgecolor="black",
+                        label=f"{policy_label(name)}, paper (Table I): {r['paper_' + metric]:.2f}",
+                    )
     for ax, name in zip(axes, ("discounted coverage", "collisions per simulation")):
         ax.set_xlabel("communication interval Δ (s)")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    log_scale_if_decades(axes[1], [r["collisions"] for cells in rows.values() for r in cells])
-    axes[0].legend(fontsize="small")
+    log_scale_if_decades(
+        axes[1],
+        [
+            r[k]
+            for cells in rows.values()
+            for r in cells
+            for k in ("collisions", "paper_collisions")
+            if k in r
+        ],
+    )
+    for ax in axes:  # the collisions' legend: the paper's numbers, where it has any
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small")
     if title:
         fig.suptitle(title)
     fig.tight_layout()

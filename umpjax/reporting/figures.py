@@ -1,6 +1,7 @@
 """The figures of an evaluation from its rows and c(t) curves: Fig. 3 at the grid's centre,
 Figs. 4–6 and the Δ map for grids, the scenario figures and the delay plot (the charts
-themselves are `charts`')."""
+themselves are `charts`'). Where a row carries the paper's numbers (its `paper_*`
+fields), Fig. 3's legend, Fig. 6's cell and the delay plot show them, as the paper's."""
 
 from __future__ import annotations
 
@@ -45,6 +46,10 @@ def write_figures(
                 grid.densities,
                 os.path.join(workdir, "coverage_heatmap.png"),
                 title="discounted coverage",
+                paper={  # Table I's, in its cell (N = 100, ρ = 1)
+                    name: grid_values(rows, grid, name, "paper_discounted_coverage", np.nan)
+                    for name in grid.policies
+                },
             )
         )
     if grid.is_grid and PAIRED_HEATMAP_REFERENCE in grid.policies:

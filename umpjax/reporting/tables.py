@@ -169,14 +169,18 @@ def format_paper_table2(results: dict, name: str) -> str | None:
     return "\n".join(lines) + "\n"
 
 
-def grid_values(rows: Sequence[dict], grid: Grid, name: str, metric: str) -> np.ndarray:
+def grid_values(
+    rows: Sequence[dict], grid: Grid, name: str, metric: str, missing: float | None = None
+) -> np.ndarray:
     """`metric` of policy `name` over the grid: `(len(densities), len(n_agents))`, rows ρ,
-    columns N."""
+    columns N. A row without `metric` is a KeyError, or reads as `missing` when given (the
+    paper's numbers, which only its own cells have)."""
+
+    def value(row):
+        return row[metric] if missing is None else row.get(metric, missing)
+
     return np.array(
-        [
-            [lookup(rows, grid.key(name, n, d))[metric] for n in grid.n_agents]
-            for d in grid.densities
-        ]
+        [[value(lookup(rows, grid.key(name, n, d))) for n in grid.n_agents] for d in grid.densities]
     )
 
 
