@@ -232,7 +232,8 @@ def test_an_old_rl_block_on_a_command_line_is_refused_naming_td3():
 @pytest.mark.parametrize("variant", ["", *il_rl.VARIANTS])
 def test_every_shipped_variant_validates(variant):
     params = hparams.TrainingParams.from_config(il_rl.get_config(variant))
-    assert params.world.goal_sensing == ("free" if variant == "free" else "nearest")
+    assert params.world.goal_sensing == ("free" if variant in ("free", "shield") else "nearest")
+    assert params.network.shield_margin == (0.01 if variant == "shield" else 0.0)
 
 
 def test_the_free_variant_is_wide_but_for_what_its_robots_observe():
@@ -240,3 +241,11 @@ def test_the_free_variant_is_wide_but_for_what_its_robots_observe():
     assert free["world"].pop("goal_sensing") == "free"
     assert wide["world"].pop("goal_sensing") == "nearest"
     assert free == wide
+
+
+def test_the_shield_variant_is_free_with_the_shield_and_a_lighter_hinge():
+    free, shielded = (il_rl.get_config(v).to_dict() for v in ("free", "shield"))
+    assert shielded["network"].pop("shield_margin") == 0.01
+    assert free["network"].pop("shield_margin") == 0.0
+    assert (shielded["apg"].pop("collision_weight"), free["apg"].pop("collision_weight")) == (1, 8)
+    assert free == shielded
