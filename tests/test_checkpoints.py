@@ -109,3 +109,26 @@ def test_a_policy_with_non_finite_parameters_is_refused(tmp_path):
     checkpoints.write_config(str(tmp_path), config)
     with pytest.raises(ValueError, match=r"il/1: the policy's parameters are not finite"):
         trained.load_actor_params(str(tmp_path), "il")
+
+
+def test_a_stage_records_its_wall_time_summed_over_the_runs_that_trained_it(tmp_path):
+    """`StageCheckpoints` keeps in each record the stage's wall seconds so far and how many
+    runs trained it: a resumed stage adds its own piece to those before it."""
+    from umpjax.seed_stack import Seeds
+    from umpjax.stage_checkpoints import StageCheckpoints
+
+    seeds, no_rows = Seeds(0, (str(tmp_path),)), lambda i, history: None
+
+    def records():
+        return checkpoints.restore(checkpoints.manager(str(tmp_path), "il"), STATE)[1]
+
+    first = StageCheckpoints("il", str(tmp_path), seeds, None)
+    first.restore([STATE], print)
+    first.save(1, STATE, [[{"epoch": 1}]], no_rows)
+    once = records()
+    assert once["runs"] == 1 and once["wall_seconds"] > 0
+    again = StageCheckpoints("il", str(tmp_path), seeds, None)  # the run killed, started again
+    again.restore([STATE], print)
+    again.save(2, STATE, [[{"epoch": 1}, {"epoch": 2}]], no_rows)
+    twice = records()
+    assert twice["runs"] == 2 and twice["wall_seconds"] > once["wall_seconds"]
