@@ -138,9 +138,12 @@ class EdgeMessages(nn.Module):
 
     The graph is a kNN graph of ``umpjax.sim.world`` (``edge_offsets`` reads the offsets
     from that layout): node i's k in-edges are edges i·k … i·k + k − 1, so the sum over a
-    receiver's edges is a sum over an axis of k, the numbers of ``segment_sum`` to the
-    bit. XLA fuses it with the messages, where a segment sum is a scatter that writes
-    them out first (1.7 times slower at 10⁶ robots on the CPU).
+    receiver's edges is k − 1 additions of (nodes, features) slices, in edge order: the
+    numbers of ``segment_sum`` to the bit. XLA fuses them with the messages into one loop
+    that writes only the (nodes, features) sum; a segment sum is a scatter that writes the
+    (edges, features) messages out first (1.7 times slower at 10⁶ robots on the CPU), and
+    so is a ``jnp.sum`` over the axis of k, which XLA's CPU backend hands to a reduction
+    of its own (the action 1.3 times slower at 10⁵).
 
     Call: ``(y (total_nodes, F), senders, receivers, edge_offsets (total_edges, 2)) ->
     (total_nodes, features)``.
@@ -154,7 +157,11 @@ class EdgeMessages(nn.Module):
         sent = nn.Dense(self.features, name="W")(y)[senders]
         where = nn.Dense(self.features, use_bias=False, name="V")(edge_offsets)
         nodes, k = y.shape[0], senders.shape[0] // y.shape[0]
-        return jnp.sum(self.activation(sent + where).reshape(nodes, k, self.features), axis=1)
+        messages = self.activation(sent + where).reshape(nodes, k, self.features)
+        total = messages[:, 0]
+        for edge in range(1, k):
+            total = total + messages[:, edge]
+        return total
 
 
 class AttentionMessages(nn.Module):
