@@ -6,6 +6,7 @@ import os
 
 import jax
 import numpy as np
+import pytest
 
 from umpjax.evaluation import evaluation
 from umpjax.evaluation.params import EvalParams
@@ -57,13 +58,15 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     np.testing.assert_allclose(got["collisions"], card["per_simulation"]["collisions"][:4], atol=1)
 
 
-def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path):
-    """`make paper WORKDIR=pretrained/edge`, shrunk: Table I, the grid, the start layouts
+@pytest.mark.parametrize("name", ["edge", "free"])
+def test_make_paper_on_the_shipped_policy_runs_every_axis_to_the_end(tmp_path, name):
+    """`make paper WORKDIR=pretrained/<name>`, shrunk: Table I, the grid, the start layouts
     and the communication delay all run with the shipped network's options (the edge
-    shift takes a delay too), into `out`, the shipped folder untouched."""
+    shift takes a delay too; `free`: free-goal sensing and the shield), into `out`, the
+    shipped folder untouched."""
     from umpjax import paper_report
 
-    workdir = pretrained.path("edge")
+    workdir = pretrained.path(name)
     before = sorted(os.listdir(workdir))
     small = dict(horizon=8, gif=False)
     path = paper_report.write_report(
