@@ -87,6 +87,17 @@ def test_training_curves_have_a_title_and_no_constant_panel(tmp_path):
     assert training_curves.training_title(shipped) == "GNN (IL) training, N = 50, ρ = 1"
 
 
+def test_td3s_return_shares_the_panel_of_the_q_it_checks():
+    epochs = np.arange(1.0, 6.0)
+    fig = training_curves.training_curves_figure(
+        {"epoch": epochs, "start_q": 2 * epochs, "start_return": 60 + epochs}, title="t"
+    )
+    (panel,) = [ax for ax in fig.axes if ax.get_visible()]
+    assert panel.get_title() == training_curves.CURVE_TITLES["start_q"]
+    np.testing.assert_array_equal(panel.lines[-1].get_ydata(), 60 + epochs)
+    assert panel.get_legend().texts[-1].get_text() == "Monte-Carlo return"
+
+
 def test_the_papers_numbers_are_on_the_figures_where_it_has_them(tmp_path, monkeypatch):
     """Fig. 3's legend, Fig. 6's (N = 100, ρ = 1) cell and the delay plot's Δ = 0 point
     show Table I's number of each policy the paper has (a row's `paper_*` fields), labelled

@@ -151,6 +151,39 @@ def test_one_update_matches_td3_computed_directly(tiny_td3):
             np.testing.assert_allclose(got, block.tau * new + (1 - block.tau) * old, rtol=1e-6)
 
 
+def test_start_values_are_the_critics_q_of_first_steps_against_their_return(tiny_td3):
+    """The Q-against-return check each TD3 epoch logs: Q_1 on every trajectory's first
+    state and applied action, against Σ_t γ^t r_t over the T steps plus the last reward
+    held for ever, γ^T·r_{T−1}/(1 − γ) (no `done`: the critic values an endless task)."""
+    learner, params, fresh_state = tiny_td3
+    block, world = params.blocks["td3"], params.world
+    critic = params.network.twin_critic(world.horizon)
+    state = fresh_state()
+    transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, block))(
+        state.actor.params, jax.random.PRNGKey(3)
+    )
+    q, g = td3.start_values(critic, state.critic.params, transitions, block, world)
+    horizon, n = world.horizon, world.n_agents
+    rewards = np.asarray(transitions.reward, np.float64).reshape(block.trajectories, horizon, n)
+    returns = sum(block.gamma**t * rewards[:, t] for t in range(horizon))
+    returns = returns + block.gamma**horizon * rewards[:, -1] / (1 - block.gamma)
+    first = np.arange(block.trajectories) * horizon
+    assert np.all(np.asarray(transitions.t)[first] == 0)
+    take = lambda x: np.asarray(x)[first]  # noqa: E731
+    graph = observe(
+        take(transitions.positions),
+        take(transitions.goals),
+        take(transitions.velocity),
+        world,
+        take(transitions.t),
+    )
+    q_direct = critic.apply(state.critic.params, graph, take(transitions.action).reshape(-1, 2))
+    np.testing.assert_allclose(q, np.mean(np.asarray(q_direct)[0]), rtol=1e-5)
+    np.testing.assert_allclose(g, np.mean(returns), rtol=1e-5)
+    _, logged = learner.train_chunk(fresh_state(), 1)
+    assert np.isfinite(logged["start_q"][0]) and np.isfinite(logged["start_return"][0])
+
+
 def test_transitions_record_the_lsap_expert_action_at_each_state():
     config = tiny_config()
     world = world_from_config(config)

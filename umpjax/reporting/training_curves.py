@@ -100,10 +100,16 @@ CURVE_TITLES = {
     "actor_loss": "actor loss (−Q)",
     "bc_loss": "behaviour-cloning term (TD3+BC, m²/s²)",
     "q": "Q of the replayed actions",
+    "start_q": "Q of fresh trajectories' first steps, and their return",
     "reward": "reward per robot-step (eq. 9)",
     "actor_lr": "actor learning rate",
     "critic_lr": "critic learning rate",
 }
+
+
+# Columns drawn on another column's panel, dashed, with the label given: TD3's
+# Monte-Carlo return beside the critic's Q of the same states (`td3.learner.start_values`).
+DRAWN_WITH = {"start_return": ("start_q", "Monte-Carlo return")}
 
 
 def training_curves_figure(
@@ -115,7 +121,8 @@ def training_curves_figure(
     {column: values}. Each subplot shows the raw values faintly and their `window`-epoch
     trailing mean (the paper uses 9). A column that never changes gets no panel, only a
     note under the figure ("skipped = 0 throughout"); collisions that span decades are on
-    a log scale. title None: `training_title` of a workdir's log.
+    a log scale; a column of `DRAWN_WITH` shares the panel it names. title None:
+    `training_title` of a workdir's log.
     """
     columns = (
         read_columns(source)
@@ -134,7 +141,7 @@ def training_curves_figure(
         for name, values in columns.items()
         if np.isfinite(values).any() and np.ptp(values[np.isfinite(values)]) == 0
     }
-    names = [name for name in columns if name not in constant]
+    names = [name for name in columns if name not in constant and name not in DRAWN_WITH]
     if not names:
         raise ValueError(f"plot_training_curves: no column of {source!r} changes over {x!r}")
     rows, cols = charts.grid_shape(len(names))
@@ -146,6 +153,10 @@ def training_curves_figure(
         ax.plot(
             steps, rolling_mean(values, window), color=color, lw=1.8, label=f"{window}-{x} mean"
         )
+        for other, (panel, label) in DRAWN_WITH.items():
+            if panel == name and other in columns:
+                ax.plot(steps, columns[other], color="black", ls="--", lw=1.2, label=label)
+                ax.legend(fontsize=7)
         ax.set_title(CURVE_TITLES.get(name, name), fontsize=9)
         ax.grid(alpha=0.3)
         if name == "loss" and np.all(values[np.isfinite(values)] > 0):

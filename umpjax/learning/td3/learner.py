@@ -127,6 +127,27 @@ def actor_objective(
     return -jnp.mean(q) / q_scale + bc_weight * bc, bc
 
 
+def start_values(critic, critic_params, transitions: Transition, td3, world: WorldParams):
+    """(Q, G): the critic's Q_1 on each trajectory's first state and applied action, and
+    that robot's Monte-Carlo return from there, each a mean over robots and trajectories.
+
+    `transitions` are `collect`'s, trajectory by trajectory; given the critic before it
+    trains on them, they are held out. The return is the T rewards discounted by γ plus
+    the last one held for ever, γ^T·r_{T−1}/(1 − γ): the authors' target has no `done`,
+    so Q values a horizon without end, and a robot on its goal at T stays on it.
+    """
+    horizon, n = world.horizon, world.n_agents
+    by_trajectory = jax.tree.map(lambda x: x.reshape(-1, horizon, *x.shape[1:]), transitions)
+    first = jax.tree.map(lambda x: x[:, 0], by_trajectory)
+    rewards = by_trajectory.reward  # (B, T, N)
+    discounts = td3.gamma ** jnp.arange(horizon)
+    tail = td3.gamma**horizon / (1.0 - td3.gamma)
+    returns = jnp.einsum("btn,t->bn", rewards, discounts) + tail * rewards[:, -1]
+    graph = observe(first.positions, first.goals, first.velocity, world, first.t)
+    q = critic.apply(critic_params, graph, first.action.reshape(-1, 2))[0]
+    return jnp.mean(q), jnp.mean(returns.reshape(-1, n))
+
+
 def collect(
     actor, actor_params, key, world: WorldParams, td3, expert_warm_eps_start: float | None = None
 ) -> Transition:
@@ -306,6 +327,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         transitions = collect(
             actor, state.actor.params, collect_key, world, td3, run.expert_warm_eps_start
         )
+        start_q, start_return = start_values(critic, state.critic.params, transitions, td3, world)
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(
             update, state, jax.random.split(update_key, td3.updates_per_epoch)
@@ -316,6 +338,8 @@ def make_td3(params: TrainingParams) -> stages.Learner:
             actor_loss=jnp.nanmean(losses["actor_loss"]),
             bc_loss=jnp.nanmean(losses["bc_loss"]),
             q=jnp.mean(losses["q"]),
+            start_q=start_q,
+            start_return=start_return,
             reward=jnp.mean(transitions.reward),
             actor_lr=state.actor.opt_state.hyperparams["learning_rate"],
             critic_lr=state.critic.opt_state.hyperparams["learning_rate"],
