@@ -3,7 +3,7 @@ compile cache included, and the Table I numbers that policy reaches.
 
     python benchmarks/bench_time_to_policy.py [--configs edge,wide] [--cores 1,2]
         [--reference exports/wide-seed0] [--num_sims 50] [--train_flags "--config.x=y"]
-        [--out benchmarks/results/time_to_policy.json]
+        [--out benchmarks/results/time_to_policy.json] [--keep DIR]
 
 For each config (a variant of configs/il_rl.py, or a config file FILE[:VARIANT] such as
 tests/tiny_configs.py) and each core count, in a fresh temporary directory with an empty
@@ -14,7 +14,8 @@ pinned to the first CPU of this process, with one XLA thread
 (`--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`), as
 docs/experiments.md trains; N cores: the first N CPUs, XLA's default threads.
 `--reference`: an exported workdir, evaluated once on the same worlds, whose policy each
-row is paired with (`umpjax.compare`).
+row is paired with (`umpjax.compare`). `--keep DIR`: each row's exported policy, with its
+Table I, is kept as DIR/<config>-cores<N> (refused before any work where that exists).
 
 A stage's wall time is the one its exported record keeps (`wall_seconds`: from the
 stage's start, compile included, to its last checkpoint, summed over the runs of a resumed
@@ -66,6 +67,12 @@ def config_spec(name: str) -> str:
     return os.path.abspath(path) + colon + variant
 
 
+def kept_path(keep: str, name: str, cores: int) -> str:
+    """Where `--keep` puts the exported policy of config `name` on `cores` cores."""
+    config = os.path.basename(name).replace(".py", "").replace(":", "-")
+    return os.path.join(keep, f"{config}-cores{cores}")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     """The arguments, every one checked before any work (`fail`)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -82,6 +89,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--num_sims", type=int, default=50, help="Table I's worlds (paper: 50)")
     parser.add_argument("--train_flags", default="", help="more flags for every train.py")
     parser.add_argument("--out", default="benchmarks/results/time_to_policy.json")
+    parser.add_argument(
+        "--keep",
+        default="",
+        help="a folder to keep each row's exported policy in, as <config>-cores<N> with its "
+        "Table I in evaluation/table1.json (else deleted with the run)",
+    )
     args = parser.parse_args(argv)
     configs, cores = args.configs, args.cores
     args.configs = [name.strip() for name in configs.split(",") if name.strip()]
@@ -111,6 +124,10 @@ def parse_args(argv=None) -> argparse.Namespace:
             args.reference_policy = "gnn_" + checkpoints.latest_stage(args.reference)
         except (OSError, ValueError) as error:
             fail(f"--reference: {error}")
+    for name in args.configs if args.keep else ():
+        for count in args.cores:
+            if os.path.exists(kept_path(args.keep, name, count)):
+                fail(f"--keep: {kept_path(args.keep, name, count)} exists; keep into a new name")
     args.train_flags = shlex.split(args.train_flags)
     if not all(flag.startswith("--") for flag in args.train_flags):
         fail(f"--train_flags={shlex.join(args.train_flags)!r}: expected --flag=value ...")
@@ -223,6 +240,15 @@ def bench_row(name, cores, args, reference, directory) -> dict:
         label, export, policy, args.num_sims, env, cpus, os.path.join(directory, "table1")
     )
     vs_reference = None if reference is None else compare.compare((results, row), reference)
+    if args.keep:  # the export with its Table I, whole or not at all
+        kept = kept_path(args.keep, name, cores)
+        shutil.copytree(export, kept + ".partial")
+        os.makedirs(os.path.join(kept + ".partial", "evaluation"))
+        shutil.copy(
+            os.path.join(directory, "table1", "results.json"),
+            os.path.join(kept + ".partial", "evaluation", "table1.json"),
+        )
+        os.replace(kept + ".partial", kept)
     coverage = ("discounted_coverage_paired_diff", "discounted_coverage_paired_ci95")
     return {
         "config": name,

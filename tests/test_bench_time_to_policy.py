@@ -14,6 +14,12 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 import bench_time_to_policy as bench  # noqa: E402
 
 
+def test_a_kept_export_that_exists_stops_before_any_work(tmp_path):
+    (tmp_path / "tiny_configs-cores1").mkdir()
+    with pytest.raises(SystemExit, match="tiny_configs-cores1 exists"):
+        bench.parse_args(["--configs=tests/tiny_configs.py", "--cores=1", f"--keep={tmp_path}"])
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -74,18 +80,19 @@ def tiny_bench(tmp_path_factory) -> tuple[dict, str]:
         "--num_sims=2",
         "--train_flags=--config.stages=il",
         f"--out={out}",
+        f"--keep={out.parent / 'kept'}",
     ]
     env = dict(os.environ, PYTHONPATH=ROOT, JAX_PLATFORMS="cpu")
     done = subprocess.run(
         command, cwd=ROOT, env=env, check=True, capture_output=True, text=True, timeout=900
     )
-    return json.loads(out.read_text()), done.stdout
+    return json.loads(out.read_text()), done.stdout, out.parent / "kept"
 
 
 @pytest.mark.slow
 @pytest.mark.background.with_args(tiny_bench)  # (a function, as the argument)
 def test_the_bench_trains_exports_and_evaluates_the_tiny_config(background):
-    report, stdout = background[tiny_bench].result()
+    report, stdout, kept = background[tiny_bench].result()
     (row,) = report["rows"]
     assert (row["config"], row["cores"], row["policy"]) == ("tests/tiny_configs.py", 1, "gnn_il")
     il = row["stages"]["il"]
@@ -97,3 +104,9 @@ def test_the_bench_trains_exports_and_evaluates_the_tiny_config(background):
     assert row["vs_reference"] is None
     assert "tests/tiny_configs.py, 1 core | [il] finished 2 epochs" in stdout  # relayed
     assert report["table"] in stdout and report["meta"]["train_flags"] == ["--config.stages=il"]
+    # --keep: the exported policy, with the Table I it scored
+    assert sorted(os.listdir(kept)) == ["tiny_configs-cores1"]
+    kept_table1 = json.loads((kept / "tiny_configs-cores1/evaluation/table1.json").read_text())
+    (kept_row,) = [r for r in kept_table1["rows"] if r["policy"] == "gnn_il"]
+    assert kept_row["discounted_coverage"] == row["table1"]["discounted_coverage"]
+    assert os.path.isfile(kept / "tiny_configs-cores1/policies/il/record.json")
