@@ -66,6 +66,7 @@ def test_actor_is_frozen_while_its_learning_rate_is_zero(tiny_td3):
     )
     assert any(jax.tree.leaves(moved)), "the actor did not move once its lr was positive"
     assert np.isfinite(float(m["critic_loss"][0])) and np.isfinite(float(m["q"][0]))
+    assert np.isfinite(float(m["start_q"][0])) and np.isfinite(float(m["start_return"][0]))
 
 
 def _speed_clipped(u, max_speed):
@@ -180,8 +181,6 @@ def test_start_values_are_the_critics_q_of_first_steps_against_their_return(tiny
     q_direct = critic.apply(state.critic.params, graph, take(transitions.action).reshape(-1, 2))
     np.testing.assert_allclose(q, np.mean(np.asarray(q_direct)[0]), rtol=1e-5)
     np.testing.assert_allclose(g, np.mean(returns), rtol=1e-5)
-    _, logged = learner.train_chunk(fresh_state(), 1)
-    assert np.isfinite(logged["start_q"][0]) and np.isfinite(logged["start_return"][0])
 
 
 def test_transitions_record_the_lsap_expert_action_at_each_state():
