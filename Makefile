@@ -31,7 +31,7 @@ constraints: $(STAMP)
 	  > constraints.txt.new
 	mv constraints.txt.new constraints.txt
 
-# The main job (21 min on 2 idle cores on a fresh clone): the shipped policy's pipeline,
+# The main job (21-30 min on 2 cores on a fresh clone, by the machine's speed): the shipped policy's pipeline,
 # configs/il_rl.py:edge (IL, then APG), then Table I against the baselines (paired with
 # CAPT), the shipped policy (pretrained/edge) on the same 50 worlds, and the run's APG
 # policy paired with the shipped one. No GIFs, for time (evaluate.py draws them by default).
@@ -54,8 +54,8 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check .
 
 # The suite on every core (pytest-xdist), each test file on one worker, so that a file's
-# compiled fixtures are compiled once.
-PYTEST := $(PY) -m pytest -q -n auto --dist loadfile
+# compiled fixtures are compiled once. It ends with the 25 slowest tests, for trimming.
+PYTEST := $(PY) -m pytest -q -n auto --dist loadfile --durations=25
 
 test: lint
 	$(PYTEST)

@@ -54,6 +54,29 @@ def test_speeds_never_grow():
     assert np.all(np.linalg.norm(out, axis=1) <= np.linalg.norm(u, axis=1) + 1e-6)
 
 
+def test_every_observed_robots_bound_holds_where_the_half_planes_conflict():
+    """u_i·n_ij <= a_ij for each of the k observed robots, exactly, in crowds where the
+    passes alone leave some bound broken (neighbours on several sides, inside d_min)."""
+    key_u, key_x = jax.random.split(jax.random.PRNGKey(4))
+    u = jax.random.uniform(key_u, (2000, 2), minval=-0.5, maxval=0.5)
+    offsets = jax.random.uniform(key_x, (2000, 3, 2), minval=-0.15, maxval=0.15)
+    obs = jnp.concatenate([jnp.zeros((2000, 8)), offsets.reshape(2000, 6)], axis=1)
+    distance = np.linalg.norm(offsets, axis=-1)
+    normal = np.asarray(offsets) / distance[..., None]
+    allowed = np.maximum(distance - SHIELD.distance, 0.0) / (2 * SHIELD.dt)
+
+    def broken(action):
+        return np.einsum("bkd,bd->bk", normal, np.asarray(action)) > allowed + 1e-6
+
+    passes_only = np.asarray(u)
+    for _ in range(SHIELD.passes):
+        for j in range(3):
+            excess = np.maximum(np.einsum("bd,bd->b", passes_only, normal[:, j]) - allowed[:, j], 0)
+            passes_only = passes_only - excess[:, None] * normal[:, j]
+    assert broken(passes_only).any(axis=1).sum() > 20  # the case the scaling is for
+    assert not broken(filter_action(SHIELD, u, obs)).any()
+
+
 def test_two_robots_driven_head_on_stop_at_d_min():
     """Two robots whose policy drives them straight at each other at full speed: the
     shielded pair never comes closer than d_min, the unshielded one passes through."""
@@ -84,8 +107,8 @@ def test_two_robots_driven_head_on_stop_at_d_min():
 
 def test_a_learned_policy_with_a_margin_acts_through_the_shield():
     """`network.shield_margin` > 0: the actor carries the shield, its policy's actions are
-    the filtered ones, and a crowded world keeps under a twentieth of its collision pair-steps
-    (312 to 2 here: pairs that do not observe each other are not shielded); 0: no shield."""
+    the filtered ones, and a crowded world keeps under a hundredth of its collision pair-steps
+    (312 to 0 here; pairs that do not observe each other are not shielded); 0: no shield."""
     world = WorldParams(n_agents=40, density=5.0, horizon=40)
     small = dict(features=8, filter_taps=2, num_layers=1, mlp_layers=1, mlp_features=8)
     plain = NetworkParams(**small)
@@ -109,4 +132,4 @@ def test_a_learned_policy_with_a_margin_acts_through_the_shield():
         for name, a in (("plain", unshielded), ("shield", actor))
     }
     plain_pairs, shield_pairs = (float(jnp.sum(r.steps["collisions"])) for r in runs.values())
-    assert shield_pairs <= plain_pairs / 20
+    assert shield_pairs <= plain_pairs / 100

@@ -82,18 +82,18 @@ def free(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
-# get_config's variants besides the default (''), each a function of the default config.
 def shield(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """`:free` acting through the safety shield (`network.shield_margin`, docs/design.md
     §8: no robot closes on an observed robot beyond 2R + 1 cm), so APG's collision hinge
     is weighed 1 instead of 8 and the coverage takes the weight it gave. pretrained/free
-    is `:free` fine-tuned for 100 more APG epochs under it (its model card)."""
+    is this config's seed 1 (1 h 19 min on one core; its model card)."""
     config = free(config)
     config.network.shield_margin = 0.01
     config.apg.collision_weight = 1.0
     return config
 
 
+# get_config's variants besides the default (''), each a function of the default config.
 VARIANTS = {
     "quick": quick,
     "cpu": cpu,

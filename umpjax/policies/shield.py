@@ -13,8 +13,11 @@ after the step stays ≥ d_min: no pair closer than 2R, the collision of Table I
 a component never lengthens u_i (‖u − e n‖ ≤ ‖u‖ for 0 ≤ e ≤ u·n), so the speed limit
 of eq. 4 holds; motion away from or across a neighbour is untouched. The k half-planes
 are applied in turn, `passes` times (a later one can give back a little of an earlier
-one's cut where two conflict). The filter reads only o_i, so it is as
-decentralized as the actor, and it is piecewise linear, so APG differentiates through it.
+one's cut where two conflict); then, where a conflict left some u_i·n above its a_ij,
+u_i is scaled down by the smallest a_ij / (u_i·n) among them, so that every observed
+robot's bound holds exactly (u = 0 meets them all, as a_ij ≥ 0). The filter reads only
+o_i, so it is as decentralized as the actor, and it is piecewise linear, so APG
+differentiates through it.
 """
 
 from __future__ import annotations
@@ -51,7 +54,10 @@ def filter_action(shield: Shield, action: jax.Array, observation: jax.Array) -> 
             toward = jnp.sum(action * normal[..., j, :], axis=-1)
             excess = jnp.maximum(toward - allowed[..., j], 0.0)
             action = action - excess[..., None] * normal[..., j, :]
-    return action
+    toward = jnp.sum(action[..., None, :] * normal, axis=-1)  # (..., k)
+    over = toward > allowed
+    ratio = jnp.where(over, allowed / jnp.where(over, toward, 1.0), 1.0)
+    return action * jnp.min(ratio, axis=-1, keepdims=True)
 
 
 def maybe_filter(shield: Shield | None, action: jax.Array, observation: jax.Array):
