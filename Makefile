@@ -5,7 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WORKDIR ?= runs/demo
 
-# Demo overrides, e.g. DEMO_TRAIN="--config.il.epochs=5 --config.apg.epochs=10" for a
+# Demo overrides, e.g. DEMO_TRAIN="--config.il.epochs=5 --config.il.average_epochs=1
+# --config.apg.epochs=10 --config.apg.average_epochs=1" for a
 # quick look (its policy is then far below the baselines).
 DEMO_TRAIN ?=
 DEMO_EVAL ?=
@@ -31,12 +32,13 @@ constraints: $(STAMP)
 	  > constraints.txt.new
 	mv constraints.txt.new constraints.txt
 
-# The main job (21-30 min on 2 cores on a fresh clone, by the machine's speed): the shipped policy's pipeline,
-# configs/il_rl.py:edge (IL, then APG), then Table I against the baselines (paired with
-# CAPT), the shipped policy (pretrained/edge) on the same 50 worlds, and the run's APG
-# policy paired with the shipped one. No GIFs, for time (evaluate.py draws them by default).
+# The main job (MEASURED on 2 cores on a fresh clone, the install included):
+# configs/il_rl.py:fast (`:shield` on a short clock: IL, then APG, through the safety
+# shield), then Table I against the baselines (paired with CAPT), the shipped headline
+# policy (pretrained/edge) on the same 50 worlds, and the run's APG policy paired with it.
+# No GIFs, for time (evaluate.py draws them by default).
 demo: $(STAMP)
-	$(PY) train.py --config=configs/il_rl.py:edge --workdir=$(WORKDIR) $(DEMO_TRAIN)
+	$(PY) train.py --config=configs/il_rl.py:fast --workdir=$(WORKDIR) $(DEMO_TRAIN)
 	$(PY) evaluate.py --config=configs/evaluate.py \
 	  --config.policies=lsap,capt,gnn_il,gnn_apg,hop0,hop1 --config.checkpoint=$(WORKDIR) \
 	  --config.reference=capt --config.gif=False --workdir=$(WORKDIR)/table1 $(DEMO_EVAL)

@@ -232,8 +232,9 @@ def test_an_old_rl_block_on_a_command_line_is_refused_naming_td3():
 @pytest.mark.parametrize("variant", ["", *il_rl.VARIANTS])
 def test_every_shipped_variant_validates(variant):
     params = hparams.TrainingParams.from_config(il_rl.get_config(variant))
-    assert params.world.goal_sensing == ("free" if variant in ("free", "shield") else "nearest")
-    assert params.network.shield_margin == (0.01 if variant == "shield" else 0.0)
+    free = variant in ("free", "shield", "fast")
+    assert params.world.goal_sensing == ("free" if free else "nearest")
+    assert params.network.shield_margin == (0.01 if variant in ("shield", "fast") else 0.0)
 
 
 def test_the_free_variant_is_wide_but_for_what_its_robots_observe():
@@ -249,3 +250,14 @@ def test_the_shield_variant_is_free_with_the_shield_and_a_lighter_hinge():
     assert free["network"].pop("shield_margin") == 0.0
     assert (shielded["apg"].pop("collision_weight"), free["apg"].pop("collision_weight")) == (1, 8)
     assert free == shielded
+
+
+def test_the_fast_variant_is_the_shield_on_a_short_clock():
+    shielded, fast = (il_rl.get_config(v).to_dict() for v in ("shield", "fast"))
+    for stage, epochs in (("il", (70, 30)), ("apg", (200, 80))):
+        assert (shielded[stage].pop("epochs"), fast[stage].pop("epochs")) == epochs
+        assert (shielded[stage].pop("average_epochs"), fast[stage].pop("average_epochs")) == (
+            20,
+            10,
+        )
+    assert shielded == fast

@@ -36,9 +36,10 @@ def test_paper_learning_rate_schedule(epoch, actor_lr, critic_lr):
 def tiny_td3():
     """The tiny config's TD3 learner, its params, and a maker of fresh learner states (a
     training chunk donates the state it is given). TD3+BC, with a target smoothing noise
-    wide enough that its clip and the speed clip both act on a tiny batch."""
+    wide enough that its clip and the speed clip both act on a tiny batch; the critics
+    regress on Monte-Carlo returns in epoch 0, on the TD target from epoch 1."""
     config = tiny_config()
-    config.td3.update(bc_weight=2.5, target_noise=1.0, target_noise_clip=0.4)
+    config.td3.update(bc_weight=2.5, target_noise=1.0, target_noise_clip=0.4, monte_carlo_epochs=1)
     params = TrainingParams.from_config(config)
     il_params = make_imitation(params).init(jax.random.PRNGKey(0)).actor.params
     learner = td3.make_td3(params)
@@ -163,7 +164,7 @@ def test_start_values_are_the_critics_q_of_first_steps_against_their_return(tiny
     transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, block))(
         state.actor.params, jax.random.PRNGKey(3)
     )
-    q, g = td3.start_values(critic, state.critic.params, transitions, block, world)
+    q, g = td3.start_values(critic, state.critic.params, transitions, world)
     horizon, n = world.horizon, world.n_agents
     rewards = np.asarray(transitions.reward, np.float64).reshape(block.trajectories, horizon, n)
     returns = sum(block.gamma**t * rewards[:, t] for t in range(horizon))
@@ -181,6 +182,35 @@ def test_start_values_are_the_critics_q_of_first_steps_against_their_return(tiny
     q_direct = critic.apply(state.critic.params, graph, take(transitions.action).reshape(-1, 2))
     np.testing.assert_allclose(q, np.mean(np.asarray(q_direct)[0]), rtol=1e-5)
     np.testing.assert_allclose(g, np.mean(returns), rtol=1e-5)
+    # Every transition records the return from its own state, G_t, by the same sum.
+    recorded = np.asarray(transitions.ret).reshape(block.trajectories, horizon, n)
+    for t in (0, 1, horizon // 2, horizon - 1):
+        g_t = sum(block.gamma ** (s - t) * rewards[:, s] for s in range(t, horizon))
+        g_t = g_t + block.gamma ** (horizon - t) * rewards[:, -1] / (1 - block.gamma)
+        np.testing.assert_allclose(recorded[:, t], g_t, rtol=1e-5, atol=1e-5)
+
+
+def test_monte_carlo_epochs_regress_the_critics_on_the_recorded_return(tiny_td3):
+    """In its first `monte_carlo_epochs` epochs the critic's target is each sampled
+    transition's recorded return, not the TD target: loss = mean Σ_k (Q_k(s, u) − G)²."""
+    learner, params, fresh_state = tiny_td3
+    block, world = params.blocks["td3"], params.world
+    critic = params.network.twin_critic(world.horizon)
+    state, _ = learner.train_chunk(fresh_state(), 1)  # fills the buffer
+    assert int(state.epoch) == block.monte_carlo_epochs == 1
+    key = jax.random.PRNGKey(5)
+    batch = jax.tree.map(
+        np.asarray, buffer.sample(state.buffer, jax.random.split(key)[0], block.batch_size)
+    )
+    graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
+    q = np.asarray(critic.apply(state.critic.params, graph, batch.action.reshape(-1, 2)))
+    expected = np.mean(np.sum((q - batch.ret.reshape(-1)) ** 2, 0))
+    update = jax.jit(learner.update)
+    _, losses = update(state._replace(epoch=jnp.zeros_like(state.epoch)), key)  # epoch 0
+    np.testing.assert_allclose(losses["critic_loss"], expected, rtol=1e-5)
+    # From epoch monte_carlo_epochs on, the TD target: another loss on the same batch.
+    _, td_losses = update(state, key)
+    assert abs(float(td_losses["critic_loss"]) - expected) > 1e-3 * expected
 
 
 def test_transitions_record_the_lsap_expert_action_at_each_state():

@@ -93,6 +93,17 @@ def shield(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return config
 
 
+def fast(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """`:shield` on a short clock: 30 IL epochs and 80 APG epochs instead of 70 and 200,
+    each stage exporting the mean of its last 10. Table I 0.780 and 0.783 at seeds 0 and 1
+    (paired +0.020 and +0.022 over `:wide`'s APG), 45 min on one core, 28 min on both
+    (docs/experiments.md#time-to-a-policy); `make demo` trains it."""
+    config = shield(config)
+    config.il.update(epochs=30, average_epochs=10)
+    config.apg.update(epochs=80, average_epochs=10)
+    return config
+
+
 # get_config's variants besides the default (''), each a function of the default config.
 VARIANTS = {
     "quick": quick,
@@ -101,6 +112,7 @@ VARIANTS = {
     "wide": wide,
     "free": free,
     "shield": shield,
+    "fast": fast,
 }
 
 

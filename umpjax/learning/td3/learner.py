@@ -12,6 +12,12 @@ Gu 2021): maximize Q/mean|Q| − bc_weight·||π(s) − u*(s)||²/u_max², u* th
 action at s, which each transition records anyway (the reward needs the assignment). The
 critic then only bends the imitation policy where it pays, near collisions, instead of
 eroding the coverage it learned; bc_weight = 0 is the paper's plain TD3.
+
+`monte_carlo_epochs` > 0 regresses the critics, in the first epochs, on each transition's
+Monte-Carlo return, recorded with it, instead of the TD target. With τ = 0.005 a TD
+target carries a reward about one step further back per 1/τ updates, so Q needs tens of
+thousands of updates to reach a return of 100 steps; the return of the behaviour policy
+is there at once. While the actor is frozen it is that policy's Q.
 """
 
 from __future__ import annotations
@@ -55,8 +61,8 @@ class TD3State(NamedTuple):
 
 class Transition(NamedTuple):
     """World state (N, 2) each before the step, the applied action (N, 2), the reward
-    (N,), the LSAP expert's action at the state (N, 2). The next state is step(state,
-    action), so it is recomputed, not stored."""
+    (N,), the LSAP expert's action at the state (N, 2), the Monte-Carlo return from the
+    state (N,). The next state is step(state, action), so it is recomputed, not stored."""
 
     positions: jax.Array
     goals: jax.Array
@@ -65,6 +71,7 @@ class Transition(NamedTuple):
     reward: jax.Array
     expert_action: jax.Array
     t: jax.Array  # () int32, the step of the state (for a network that observes time)
+    ret: jax.Array  # (N,) the Monte-Carlo return from the state (`monte_carlo_returns`)
 
 
 def learning_rates(epoch, td3) -> tuple[jax.Array, jax.Array]:
@@ -127,25 +134,33 @@ def actor_objective(
     return -jnp.mean(q) / q_scale + bc_weight * bc, bc
 
 
-def start_values(critic, critic_params, transitions: Transition, td3, world: WorldParams):
+def monte_carlo_returns(rewards: jax.Array, gamma: float) -> jax.Array:
+    """G_t = Σ_{s=t}^{T−1} γ^{s−t}·r_s + γ^{T−t}·r_{T−1}/(1 − γ) of rewards (T, ...) along
+    their leading axis: the rewards to T, then the last one held for ever. The authors'
+    target has no `done`, so Q values a horizon without end, and a robot on its goal at T
+    stays on it."""
+
+    def back(g, r):
+        g = r + gamma * g
+        return g, g
+
+    tail = rewards[-1] / (1.0 - gamma)  # G_{T−1}
+    _, returns = jax.lax.scan(back, tail, rewards[:-1], reverse=True)
+    return jnp.concatenate([returns, tail[None]])
+
+
+def start_values(critic, critic_params, transitions: Transition, world: WorldParams):
     """(Q, G): the critic's Q_1 on each trajectory's first state and applied action, and
-    that robot's Monte-Carlo return from there, each a mean over robots and trajectories.
+    that robot's Monte-Carlo return from there (`monte_carlo_returns`), each a mean over
+    robots and trajectories.
 
     `transitions` are `collect`'s, trajectory by trajectory; given the critic before it
-    trains on them, they are held out. The return is the T rewards discounted by γ plus
-    the last one held for ever, γ^T·r_{T−1}/(1 − γ): the authors' target has no `done`,
-    so Q values a horizon without end, and a robot on its goal at T stays on it.
+    trains on them, they are held out.
     """
-    horizon, n = world.horizon, world.n_agents
-    by_trajectory = jax.tree.map(lambda x: x.reshape(-1, horizon, *x.shape[1:]), transitions)
-    first = jax.tree.map(lambda x: x[:, 0], by_trajectory)
-    rewards = by_trajectory.reward  # (B, T, N)
-    discounts = td3.gamma ** jnp.arange(horizon)
-    tail = td3.gamma**horizon / (1.0 - td3.gamma)
-    returns = jnp.einsum("btn,t->bn", rewards, discounts) + tail * rewards[:, -1]
+    first = jax.tree.map(lambda x: x.reshape(-1, world.horizon, *x.shape[1:])[:, 0], transitions)
     graph = observe(first.positions, first.goals, first.velocity, world, first.t)
     q = critic.apply(critic_params, graph, first.action.reshape(-1, 2))[0]
-    return jnp.mean(q), jnp.mean(returns.reshape(-1, n))
+    return jnp.mean(q), jnp.mean(first.ret)
 
 
 def collect(
@@ -175,15 +190,24 @@ def collect(
             td3.beta,
         )
         return lsap, Transition(
-            state.positions, state.goals, state.velocity, action, r, expert_u, state.t
+            # ret: the reward until the trajectory is complete (`one`)
+            state.positions,
+            state.goals,
+            state.velocity,
+            action,
+            r,
+            expert_u,
+            state.t,
+            r,
         )
 
     def one(key):
         reset_key, noise_key = jax.random.split(key)
         state = reset(reset_key, world)
-        return unroll(
+        steps = unroll(
             driver, state, noise_key, world, world.horizon, record, policies.lsap_solve(state, None)
         )[1]
+        return steps._replace(ret=monte_carlo_returns(steps.reward, td3.gamma))
 
     transitions = jax.vmap(one)(devices.split(jax.random.split(key, td3.trajectories)))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
@@ -223,6 +247,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
             jnp.zeros(world.n_agents),
             state.velocity,
             state.t,
+            jnp.zeros(world.n_agents),
         )
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
@@ -254,16 +279,20 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         )
         after = step(before, batch.action, world)  # the transition's s', not stored
         next_graph = observe(after.positions, after.goals, after.velocity, world, batch.t + 1)
-        target = td3_target(
-            critic,
-            state.target_critic_params,
-            state.target_actor_params,
-            actor,
-            next_graph,
-            batch.reward.reshape(-1),
-            noise_key,
-            td3,
-            world.max_speed,
+        target = jax.lax.cond(
+            state.epoch < td3.monte_carlo_epochs,
+            lambda: batch.ret.reshape(-1),
+            lambda: td3_target(
+                critic,
+                state.target_critic_params,
+                state.target_actor_params,
+                actor,
+                next_graph,
+                batch.reward.reshape(-1),
+                noise_key,
+                td3,
+                world.max_speed,
+            ),
         )
         (c_loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(
             state.critic.params, graph, action, jax.lax.stop_gradient(target)
@@ -327,7 +356,7 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         transitions = collect(
             actor, state.actor.params, collect_key, world, td3, run.expert_warm_eps_start
         )
-        start_q, start_return = start_values(critic, state.critic.params, transitions, td3, world)
+        start_q, start_return = start_values(critic, state.critic.params, transitions, world)
         state = state._replace(buffer=buffer.add_batch(state.buffer, transitions))
         state, losses = jax.lax.scan(
             update, state, jax.random.split(update_key, td3.updates_per_epoch)

@@ -49,6 +49,12 @@ class TD3Params(StageParams):
     explore_noise: float = field(0.05, NONNEGATIVE, "σ (m/s) of the exploration noise")
     target_noise: float = field(0.1, NONNEGATIVE, "σ (m/s) of the target policy smoothing")
     target_noise_clip: float = field(0.25, NONNEGATIVE, "clip (m/s) of the target smoothing noise")
+    monte_carlo_epochs: int = field(
+        0,
+        NONNEGATIVE_INTEGER,
+        "first epochs whose critics regress on each transition's Monte-Carlo return instead "
+        "of the TD target (0: the paper's TD target throughout)",
+    )
     bc_weight: float = field(
         0.0,
         NONNEGATIVE,
