@@ -36,8 +36,8 @@ CPU_LONG_SECONDS = 2 * 3600
 CPU_VARIANT = (
     "configs/il_rl.py:wide reaches the paper's IL and RL rows (0.72; 0.76 with 0.02 "
     "collisions, mean of two seeds) in IL 38 min + APG 39 min on one core, fine-tuning with "
-    "APG, not the paper's TD3, whose row no CPU run has reproduced (docs/experiments.md); "
-    ":edge, half as wide, IL 14 min + APG 32 min"
+    "APG, not the paper's TD3: the paper's TD3 schedule on one core stops the robots "
+    "(0.08; docs/experiments.md#td3-the-papers-schedule); :fast, 28 min on two cores"
 )
 # The metrics of an epoch that the progress shows, those a stage logs, in this order.
 _SHOWN = (
