@@ -98,8 +98,13 @@ def test_with_memory_wraps_a_shipped_policy_unchanged(tmp_path):
     assert jax.tree.structure(like) != jax.tree.structure(wrapped)
     graph = _graph(world)
     hidden = np.ones((8, 4), np.float32)
-    np.testing.assert_array_equal(
-        remembering.apply(wrapped, graph, hidden=hidden)[0], actor.apply(params, graph)
+    # jitted, one compile each instead of one per operation: two programs, so equal to
+    # float tolerance
+    np.testing.assert_allclose(
+        jax.jit(lambda p, g, h: remembering.apply(p, g, hidden=h)[0])(wrapped, graph, hidden),
+        jax.jit(actor.apply)(params, graph),
+        rtol=1e-6,
+        atol=1e-7,
     )
     with pytest.raises(FileExistsError, match="has policies already"):
         script.with_memory(pretrained.path("cpu"), out, 4)
@@ -112,5 +117,8 @@ def _graph(world):
 
     from umpjax.sim.world import observe, reset
 
-    start = reset(jax.random.PRNGKey(1), world)
-    return observe(start.positions, start.goals, start.velocity, world)
+    def graph(key):
+        start = reset(key, world)
+        return observe(start.positions, start.goals, start.velocity, world)
+
+    return jax.jit(graph)(jax.random.PRNGKey(1))

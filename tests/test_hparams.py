@@ -232,9 +232,10 @@ def test_an_old_rl_block_on_a_command_line_is_refused_naming_td3():
 @pytest.mark.parametrize("variant", ["", *il_rl.VARIANTS])
 def test_every_shipped_variant_validates(variant):
     params = hparams.TrainingParams.from_config(il_rl.get_config(variant))
-    free = variant in ("free", "shield", "fast")
+    free = variant in ("free", "shield", "fast", "td3")
     assert params.world.goal_sensing == ("free" if free else "nearest")
-    assert params.network.shield_margin == (0.01 if variant in ("shield", "fast") else 0.0)
+    shielded = variant in ("shield", "fast", "td3")
+    assert params.network.shield_margin == (0.01 if shielded else 0.0)
 
 
 def test_the_free_variant_is_wide_but_for_what_its_robots_observe():
@@ -261,3 +262,11 @@ def test_the_fast_variant_is_the_shield_on_a_short_clock():
             10,
         )
     assert shielded == fast
+
+
+def test_the_td3_variant_is_the_shield_fine_tuned_by_td3_with_an_n_step_target():
+    shielded, td3 = (il_rl.get_config(v).to_dict() for v in ("shield", "td3"))
+    assert (shielded.pop("stages"), td3.pop("stages")) == ("il,apg", "il,td3")
+    for field, values in (("epochs", (40, 100)), ("n_step", (1, 20)), ("bc_weight", (1, 0.4))):
+        assert (shielded["td3"].pop(field), td3["td3"].pop(field)) == values, field
+    assert shielded == td3

@@ -37,9 +37,11 @@ def tiny_td3():
     """The tiny config's TD3 learner, its params, and a maker of fresh learner states (a
     training chunk donates the state it is given). TD3+BC, with a target smoothing noise
     wide enough that its clip and the speed clip both act on a tiny batch; the critics
-    regress on Monte-Carlo returns in epoch 0, on the TD target from epoch 1."""
+    regress on Monte-Carlo returns in epoch 0, on the 3-step TD target from epoch 1."""
     config = tiny_config()
-    config.td3.update(bc_weight=2.5, target_noise=1.0, target_noise_clip=0.4, monte_carlo_epochs=1)
+    config.td3.update(
+        bc_weight=2.5, target_noise=1.0, target_noise_clip=0.4, monte_carlo_epochs=1, n_step=3
+    )
     params = TrainingParams.from_config(config)
     il_params = make_imitation(params).init(jax.random.PRNGKey(0)).actor.params
     learner = td3.make_td3(params)
@@ -78,15 +80,22 @@ def _speed_clipped(u, max_speed):
 
 def _direct_target_and_critic_loss(state, key, params, actor, critic):
     """TD3's critic step on the batch that update(state, key) draws, by NumPy on the
-    networks' outputs: s' = x + dt·clip(u) (eq. 5); ã = clip(π'(s') + clip(ε, −c, c)),
-    ε ~ N(0, σ²); y = r + γ·min(Q'_1, Q'_2)(s', ã), no done term (every robot stays in
-    the task to the horizon); loss = mean over robots of Σ_k (Q_k(s, u) − y)²."""
+    networks' outputs: the n-step reward r and the state s' = s_{t+m} it bootstraps from,
+    m = min(n, T − t), as each transition records them
+    (`test_transitions_record_their_n_step_reward_and_bootstrap_state`); ã = clip(π'(s')
+    + clip(ε, −c, c)), ε ~ N(0, σ²); y = r + γ^m·min(Q'_1, Q'_2)(s', ã), no done term
+    (every robot stays in the task to the horizon); loss = mean over robots of
+    Σ_k (Q_k(s, u) − y)²."""
     block, world = params.blocks["td3"], params.world
     sample_key, noise_key = jax.random.split(key)
     batch = jax.tree.map(np.asarray, buffer.sample(state.buffer, sample_key, block.batch_size))
     graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
-    u = _speed_clipped(batch.action, world.max_speed)
-    next_graph = observe(batch.positions + world.dt * u, batch.goals, u, world, batch.t + 1)
+    next_graph = observe(
+        batch.bootstrap_positions, batch.goals, batch.bootstrap_velocity, world, batch.bootstrap_t
+    )
+    m = batch.bootstrap_t - batch.t
+    np.testing.assert_array_equal(m, np.minimum(block.n_step, world.horizon - batch.t))
+    assert block.n_step in m, "the batch should hold a full n-step transition"
     next_action = np.asarray(actor.apply(state.target_actor_params, next_graph), np.float64)
     noise = block.target_noise * np.asarray(jax.random.normal(noise_key, next_action.shape))
     smoothed = next_action + np.clip(noise, -block.target_noise_clip, block.target_noise_clip)
@@ -95,7 +104,8 @@ def _direct_target_and_critic_loss(state, key, params, actor, critic):
     assert np.any(np.linalg.norm(smoothed, axis=-1) > world.max_speed)
     smoothed = _speed_clipped(smoothed, world.max_speed)
     q_next = np.asarray(critic.apply(state.target_critic_params, next_graph, smoothed))
-    y = batch.reward.reshape(-1) + block.gamma * np.minimum(q_next[0], q_next[1])
+    discount = np.repeat(block.gamma ** m.astype(np.float64), world.n_agents)
+    y = batch.n_step_reward.reshape(-1) + discount * np.minimum(q_next[0], q_next[1])
     q = np.asarray(critic.apply(state.critic.params, graph, batch.action.reshape(-1, 2)))
     return graph, batch.expert_action.reshape(-1, 2), np.mean(np.sum((q - y) ** 2, 0)), q[0]
 
@@ -188,6 +198,45 @@ def test_start_values_are_the_critics_q_of_first_steps_against_their_return(tiny
         g_t = sum(block.gamma ** (s - t) * rewards[:, s] for s in range(t, horizon))
         g_t = g_t + block.gamma ** (horizon - t) * rewards[:, -1] / (1 - block.gamma)
         np.testing.assert_allclose(recorded[:, t], g_t, rtol=1e-5, atol=1e-5)
+
+
+def test_transitions_record_their_n_step_reward_and_bootstrap_state(tiny_td3):
+    """Each transition's n-step reward is Σ_{k<m} γ^k·r_{t+k} and its bootstrap state
+    s_{t+m}, m = min(n, T − t): a later state of its own trajectory, or past the horizon
+    the trajectory's last, s_T = x_{T−1} + dt·clip(u_{T−1}) (eq. 5); at n = 1, r_t and
+    s_{t+1}, the paper's one-step target."""
+    learner, params, fresh_state = tiny_td3
+    block, world = params.blocks["td3"], params.world
+    n, horizon = block.n_step, world.horizon
+    assert 1 < n < horizon
+    transitions = jax.jit(lambda p, k: td3.collect(learner.actor, p, k, world, block))(
+        fresh_state().actor.params, jax.random.PRNGKey(4)
+    )
+    by_trajectory = lambda x: np.asarray(x).reshape(block.trajectories, horizon, *x.shape[1:])  # noqa: E731
+    got = jax.tree.map(by_trajectory, transitions)
+    rewards = np.asarray(got.reward, np.float64)
+    u_last = _speed_clipped(got.action[:, -1], world.max_speed)
+    last_positions = got.positions[:, -1] + world.dt * u_last
+    for t in (0, 1, horizon - n, horizon - n + 1, horizon - 1):
+        m = min(n, horizon - t)
+        np.testing.assert_array_equal(got.bootstrap_t[:, t], t + m)
+        expected = sum(block.gamma**k * rewards[:, t + k] for k in range(m))
+        np.testing.assert_allclose(got.n_step_reward[:, t], expected, rtol=1e-5, atol=1e-6)
+        if t + m < horizon:
+            np.testing.assert_array_equal(got.bootstrap_positions[:, t], got.positions[:, t + m])
+            np.testing.assert_array_equal(got.bootstrap_velocity[:, t], got.velocity[:, t + m])
+        else:
+            np.testing.assert_allclose(got.bootstrap_positions[:, t], last_positions, atol=1e-6)
+            np.testing.assert_allclose(got.bootstrap_velocity[:, t], u_last, atol=1e-6)
+    # n = 1 on the same trajectory: the one-step reward and the next state.
+    first = jax.tree.map(lambda x: x[0], got)
+    last = types.SimpleNamespace(
+        positions=last_positions[0], velocity=u_last[0], t=np.int32(horizon)
+    )
+    one = td3.n_step_transitions(first, last, 1, block.gamma)
+    np.testing.assert_array_equal(one.n_step_reward, first.reward)
+    np.testing.assert_array_equal(one.bootstrap_positions[:-1], first.positions[1:])
+    np.testing.assert_array_equal(one.bootstrap_t, np.arange(1, horizon + 1))
 
 
 def test_monte_carlo_epochs_regress_the_critics_on_the_recorded_return(tiny_td3):

@@ -18,6 +18,13 @@ Monte-Carlo return, recorded with it, instead of the TD target. With τ = 0.005 
 target carries a reward about one step further back per 1/τ updates, so Q needs tens of
 thousands of updates to reach a return of 100 steps; the return of the behaviour policy
 is there at once. While the actor is frozen it is that policy's Q.
+
+`n_step` > 1 shortens the same wait without the return's variance: the target sums n
+recorded rewards before it bootstraps, y = Σ_{k<n} γ^k·r_{t+k} + γ^n·min Q'(s_{t+n}, ·)
+(uncorrected n-step TD, as in D4PG and Rainbow: the buffer holds the last few epochs, so
+the behaviour policy is near the actor), and a reward travels n steps back per 1/τ
+updates. A transition within n steps of the horizon bootstraps from the trajectory's last
+state, s_T, with γ^(T − t).
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from umpjax.policies import gnn, policies
 from umpjax.policies.rollout import evaluate_actor, unroll
 from umpjax.runtime import devices
 from umpjax.sim import metrics
-from umpjax.sim.world import State, WorldParams, clip_speed, observe, reset, step
+from umpjax.sim.world import State, WorldParams, clip_speed, observe, reset
 
 
 class TD3State(NamedTuple):
@@ -62,7 +69,8 @@ class TD3State(NamedTuple):
 class Transition(NamedTuple):
     """World state (N, 2) each before the step, the applied action (N, 2), the reward
     (N,), the LSAP expert's action at the state (N, 2), the Monte-Carlo return from the
-    state (N,). The next state is step(state, action), so it is recomputed, not stored."""
+    state (N,), and what the n-step target needs (`n_step_transitions`): the n-step
+    reward (N,) and the state it bootstraps from, s_{t+m}, m = min(n, T − t)."""
 
     positions: jax.Array
     goals: jax.Array
@@ -72,6 +80,10 @@ class Transition(NamedTuple):
     expert_action: jax.Array
     t: jax.Array  # () int32, the step of the state (for a network that observes time)
     ret: jax.Array  # (N,) the Monte-Carlo return from the state (`monte_carlo_returns`)
+    n_step_reward: jax.Array  # (N,) Σ_{k<m} γ^k·r_{t+k}
+    bootstrap_positions: jax.Array  # (N, 2) of s_{t+m}
+    bootstrap_velocity: jax.Array  # (N, 2) of s_{t+m}
+    bootstrap_t: jax.Array  # () int32, t + m
 
 
 def learning_rates(epoch, td3) -> tuple[jax.Array, jax.Array]:
@@ -93,11 +105,14 @@ def td3_target(
     actor,
     next_graph,
     reward_,
+    discount,
     key,
     td3,
     max_speed,
 ) -> jax.Array:
-    """y = r + γ·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per robot.
+    """y = r + γ^m·min(Q'_1, Q'_2)(s', clip(π'(s') + clip(ε, −c, c))), ε ~ N(0, σ²), per
+    robot: r the n-step reward, s' = s_{t+m} and `discount` γ^m (`n_step_transitions`; the
+    paper's one-step target at n = 1: r_t, s_{t+1}, γ).
 
     The authors' target has no `done` term: every robot stays in the task to the horizon.
     """
@@ -109,7 +124,7 @@ def td3_target(
     )
     next_action = clip_speed(next_action + noise, max_speed)
     q_next = critic.apply(target_critic_params, next_graph, next_action)  # (2, nodes)
-    return reward_ + td3.gamma * jnp.min(q_next, axis=0)
+    return reward_ + discount * jnp.min(q_next, axis=0)
 
 
 def actor_objective(
@@ -147,6 +162,21 @@ def monte_carlo_returns(rewards: jax.Array, gamma: float) -> jax.Array:
     tail = rewards[-1] / (1.0 - gamma)  # G_{T−1}
     _, returns = jax.lax.scan(back, tail, rewards[:-1], reverse=True)
     return jnp.concatenate([returns, tail[None]])
+
+
+def n_step_transitions(steps: Transition, last: State, n: int, gamma: float) -> Transition:
+    """`steps` (one trajectory, fields (T, ...)) with each transition's n-step reward,
+    Σ_{k<m} γ^k·r_{t+k}, and the state it bootstraps from, s_{t+m}, m = min(n, T − t):
+    the trajectory's `last` state, s_T, for the last n − 1 steps. n = 1: r_t, s_{t+1}."""
+    horizon = steps.reward.shape[0]
+    padded = jnp.concatenate([steps.reward, jnp.zeros((n - 1, *steps.reward.shape[1:]))])
+    index = jnp.minimum(jnp.arange(horizon) + n, horizon)
+    return steps._replace(
+        n_step_reward=sum(gamma**k * padded[k : k + horizon] for k in range(n)),
+        bootstrap_positions=jnp.concatenate([steps.positions, last.positions[None]])[index],
+        bootstrap_velocity=jnp.concatenate([steps.velocity, last.velocity[None]])[index],
+        bootstrap_t=jnp.concatenate([steps.t, last.t[None]])[index],
+    )
 
 
 def start_values(critic, critic_params, transitions: Transition, world: WorldParams):
@@ -199,15 +229,21 @@ def collect(
             expert_u,
             state.t,
             r,
+            # the n-step fields: one step, until the trajectory is complete (`one`)
+            r,
+            next_state.positions,
+            next_state.velocity,
+            next_state.t,
         )
 
     def one(key):
         reset_key, noise_key = jax.random.split(key)
         state = reset(reset_key, world)
-        steps = unroll(
+        (last, _, _), steps = unroll(
             driver, state, noise_key, world, world.horizon, record, policies.lsap_solve(state, None)
-        )[1]
-        return steps._replace(ret=monte_carlo_returns(steps.reward, td3.gamma))
+        )
+        steps = steps._replace(ret=monte_carlo_returns(steps.reward, td3.gamma))
+        return n_step_transitions(steps, last, td3.n_step, td3.gamma)
 
     transitions = jax.vmap(one)(devices.split(jax.random.split(key, td3.trajectories)))
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), transitions)
@@ -248,6 +284,10 @@ def make_td3(params: TrainingParams) -> stages.Learner:
             state.velocity,
             state.t,
             jnp.zeros(world.n_agents),
+            jnp.zeros(world.n_agents),
+            state.positions,
+            state.velocity,
+            state.t,
         )
         # Targets start as copies (separate buffers: the training chunk donates its state).
         copy = lambda tree: jax.tree.map(jnp.copy, tree)  # noqa: E731
@@ -270,15 +310,14 @@ def make_td3(params: TrainingParams) -> stages.Learner:
         batch = devices.split(buffer.sample(state.buffer, sample_key, td3.batch_size))
         graph = observe(batch.positions, batch.goals, batch.velocity, world, batch.t)
         action = batch.action.reshape(-1, 2)
-        before = State(
-            batch.positions,
+        next_graph = observe(
+            batch.bootstrap_positions,
             batch.goals,
-            batch.velocity,
-            t=jnp.zeros((), jnp.int32),
-            feasible=jnp.array(True),
+            batch.bootstrap_velocity,
+            world,
+            batch.bootstrap_t,
         )
-        after = step(before, batch.action, world)  # the transition's s', not stored
-        next_graph = observe(after.positions, after.goals, after.velocity, world, batch.t + 1)
+        discount = jnp.repeat(td3.gamma ** (batch.bootstrap_t - batch.t), world.n_agents)
         target = jax.lax.cond(
             state.epoch < td3.monte_carlo_epochs,
             lambda: batch.ret.reshape(-1),
@@ -288,7 +327,8 @@ def make_td3(params: TrainingParams) -> stages.Learner:
                 state.target_actor_params,
                 actor,
                 next_graph,
-                batch.reward.reshape(-1),
+                batch.n_step_reward.reshape(-1),
+                discount,
                 noise_key,
                 td3,
                 world.max_speed,

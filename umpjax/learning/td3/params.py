@@ -49,6 +49,12 @@ class TD3Params(StageParams):
     explore_noise: float = field(0.05, NONNEGATIVE, "σ (m/s) of the exploration noise")
     target_noise: float = field(0.1, NONNEGATIVE, "σ (m/s) of the target policy smoothing")
     target_noise_clip: float = field(0.25, NONNEGATIVE, "clip (m/s) of the target smoothing noise")
+    n_step: int = field(
+        1,
+        COUNT,
+        "rewards the critics' target sums before it bootstraps (1: the paper's one-step TD "
+        "target; n: Σ_{k<n} γ^k r_{t+k} + γ^n min Q'(s_{t+n}, ·))",
+    )
     monte_carlo_epochs: int = field(
         0,
         NONNEGATIVE_INTEGER,
