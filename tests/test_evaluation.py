@@ -117,8 +117,9 @@ def _rows(tmp_path, **overrides):
 
 
 def test_the_same_seed_gives_the_same_numbers_and_a_new_seed_new_ones(tmp_path):
-    assert _rows(tmp_path, seed=0) == _rows(tmp_path, seed=0)
-    assert _rows(tmp_path, seed=0) != _rows(tmp_path, seed=1)
+    first = _rows(tmp_path, seed=0)
+    assert _rows(tmp_path, seed=0) == first
+    assert _rows(tmp_path, seed=1) != first
 
 
 def test_one_simulation_has_zero_std(tmp_path):

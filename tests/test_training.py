@@ -538,13 +538,51 @@ def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
         "[il] 30 s an epoch: ETA il 3h19m, the run at least 3h19m (td3's 300 epochs not timed yet)",
         f"[il] more than 2 hours on this CPU: {training_log.CPU_VARIANT}",
     ]
-    # It names a variant that exists, says its time, and that it fine-tunes with APG, not TD3.
+    # It names variants that exist, with their times: the paper's IL then TD3, and APG's.
     variant = training_log.CPU_VARIANT
-    assert variant.startswith("configs/il_rl.py:wide ") and "38 min + APG 39 min" in variant
-    assert "fine-tuning with APG, not the paper's TD3" in variant
+    assert variant.startswith("configs/il_rl.py:td3 ") and "TD3 53 min" in variant
+    assert il_rl.get_config("td3").stages == "il,td3"
+    assert ":wide reaches" in variant and "IL 38 min + APG 39 min" in variant
     assert il_rl.get_config("wide").stages == "il,apg"
     assert estimate.lines("td3", 30.0, 0, "cpu") == [
         "[td3] 30 s an epoch: ETA td3 2h30m, the run 2h30m"
     ]
     assert len(training_log.Estimate({"il": 400}).lines("il", 30.0, 1, "gpu")) == 1
     assert len(training_log.Estimate({"il": 400}).lines("il", 1.0, 1, "cpu")) == 1
+
+
+def test_an_old_workdir_that_calls_the_stage_rl_is_read_as_td3(il_rl_run, tmp_path):
+    """A workdir of an earlier version (an `rl` block, stages 'il,rl', checkpoints/rl,
+    policies/rl) loads, lists and exports its TD3 policy through the one alias,
+    `policy_names.RENAMED`; a results row `gnn_rl` reads as `gnn_td3`."""
+    import json
+
+    from umpjax.evaluation.params import parse_policies
+
+    config, new = il_rl_run
+    assert config.stages == "il,td3"
+    old = str(tmp_path / "old")
+    shutil.copytree(new, old, ignore=shutil.ignore_patterns("paper"))
+    with open(os.path.join(old, "config.json")) as f:
+        written = json.load(f)
+    written["rl"], written["stages"] = written.pop("td3"), "il,rl"
+    with open(os.path.join(old, "config.json"), "w") as f:
+        json.dump(written, f)
+    for path in ("checkpoints/{}", "logs/{}.csv", "training_{}.png"):
+        os.rename(os.path.join(old, path.format("td3")), os.path.join(old, path.format("rl")))
+
+    assert checkpoints.trained_stages(old) == ["il", "td3"]
+    assert checkpoints.read_config(old).stages == "il,td3"
+    _, old_params, old_record = trained.load_actor_params(old, "td3")
+    _, new_params, _ = trained.load_actor_params(new, "td3")
+    jax.tree.map(np.testing.assert_array_equal, old_params, new_params)
+    assert old_record["epoch"] == config.td3.epochs
+
+    exported = str(tmp_path / "exported")
+    assert trained.export_policies(old, exported) == ["il", "td3"]
+    for path in ("logs/td3.csv", "training_td3.png"):
+        assert os.path.isfile(os.path.join(exported, path)), path
+    os.rename(os.path.join(exported, "policies", "td3"), os.path.join(exported, "policies", "rl"))
+    _, from_export, _ = trained.load_actor_params(exported)
+    jax.tree.map(np.testing.assert_array_equal, from_export, new_params)
+    assert parse_policies("gnn_rl,lsap") == ("gnn_td3", "lsap")

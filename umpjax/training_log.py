@@ -34,10 +34,11 @@ HPARAM_METRICS = ("discounted_coverage", "collisions")
 # paper's rows on one (configs/il_rl.py's `wide`; its runs in docs/experiments.md).
 CPU_LONG_SECONDS = 2 * 3600
 CPU_VARIANT = (
-    "configs/il_rl.py:wide reaches the paper's IL and RL rows (0.72; 0.76 with 0.02 "
-    "collisions, mean of two seeds) in IL 38 min + APG 39 min on one core, fine-tuning with "
-    "APG, not the paper's TD3: the paper's TD3 schedule on one core stops the robots "
-    "(0.08; docs/experiments.md#td3-the-papers-schedule); :fast, 28 min on two cores"
+    "configs/il_rl.py:td3 is this pipeline on one core: IL then the paper's TD3 with an "
+    "n-step target, through the safety shield (TD3 53 min from the IL: 0.776 and 0.772 "
+    "with no collision, seeds 0, 1; the paper's RL row is 0.76 / 0.02); :wide reaches the "
+    "paper's IL and RL rows fine-tuning with APG (IL 38 min + APG 39 min); :fast, 28 min "
+    "on two cores (docs/experiments.md#td3-the-papers-schedule)"
 )
 # The metrics of an epoch that the progress shows, those a stage logs, in this order.
 _SHOWN = (
