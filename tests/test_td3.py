@@ -233,6 +233,11 @@ def test_transitions_record_their_n_step_reward_and_bootstrap_state(tiny_td3):
     last = types.SimpleNamespace(
         positions=last_positions[0], velocity=u_last[0], t=np.int32(horizon)
     )
+    # n beyond the horizon: every reward to T, then s_T, as n = T.
+    beyond, to_horizon = (
+        td3.n_step_transitions(first, last, n_, block.gamma) for n_ in (10**6, horizon)
+    )
+    jax.tree.map(np.testing.assert_array_equal, beyond, to_horizon)
     one = td3.n_step_transitions(first, last, 1, block.gamma)
     np.testing.assert_array_equal(one.n_step_reward, first.reward)
     np.testing.assert_array_equal(one.bootstrap_positions[:-1], first.positions[1:])

@@ -167,8 +167,10 @@ def monte_carlo_returns(rewards: jax.Array, gamma: float) -> jax.Array:
 def n_step_transitions(steps: Transition, last: State, n: int, gamma: float) -> Transition:
     """`steps` (one trajectory, fields (T, ...)) with each transition's n-step reward,
     Σ_{k<m} γ^k·r_{t+k}, and the state it bootstraps from, s_{t+m}, m = min(n, T − t):
-    the trajectory's `last` state, s_T, for the last n − 1 steps. n = 1: r_t, s_{t+1}."""
+    the trajectory's `last` state, s_T, for the last n − 1 steps. n = 1: r_t, s_{t+1};
+    n ≥ T: every reward to the horizon, then s_T (the same as n = T)."""
     horizon = steps.reward.shape[0]
+    n = min(n, horizon)
     padded = jnp.concatenate([steps.reward, jnp.zeros((n - 1, *steps.reward.shape[1:]))])
     index = jnp.minimum(jnp.arange(horizon) + n, horizon)
     return steps._replace(
