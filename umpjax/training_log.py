@@ -30,8 +30,9 @@ from umpjax.storage import workdirs
 
 # The held-out numbers a stage's hparams entry reports (TensorBoard's HPARAMS tab).
 HPARAM_METRICS = ("discounted_coverage", "collisions")
-# Where a run's estimate on a CPU exceeds this, it names the variant that reproduces the
-# paper's rows on one (configs/il_rl.py's `wide`; its runs in docs/experiments.md).
+# Where a run's estimate on a CPU exceeds this, it names the variants that reproduce the
+# paper's rows on one (configs/il_rl.py's `td3` and `wide`; their runs in
+# docs/experiments.md).
 CPU_LONG_SECONDS = 2 * 3600
 CPU_VARIANT = (
     "configs/il_rl.py:td3 is this pipeline on one core: IL then the paper's TD3 with an "
