@@ -267,6 +267,6 @@ def test_the_fast_variant_is_the_shield_on_a_short_clock():
 def test_the_td3_variant_is_the_shield_fine_tuned_by_td3_with_an_n_step_target():
     shielded, td3 = (il_rl.get_config(v).to_dict() for v in ("shield", "td3"))
     assert (shielded.pop("stages"), td3.pop("stages")) == ("il,apg", "il,td3")
-    for field, values in (("epochs", (40, 100)), ("n_step", (1, 20)), ("bc_weight", (1, 0.4))):
+    for field, values in (("epochs", (40, 100)), ("n_step", (1, 20)), ("bc_weight", (1, 0.2))):
         assert (shielded["td3"].pop(field), td3["td3"].pop(field)) == values, field
     assert shielded == td3

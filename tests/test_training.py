@@ -540,7 +540,7 @@ def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
     ]
     # It names variants that exist, with their times: the paper's IL then TD3, and APG's.
     variant = training_log.CPU_VARIANT
-    assert variant.startswith("configs/il_rl.py:td3 ") and "TD3 53 min" in variant
+    assert variant.startswith("configs/il_rl.py:td3 ") and "TD3 41 min" in variant
     assert il_rl.get_config("td3").stages == "il,td3"
     assert ":wide reaches" in variant and "IL 38 min + APG 39 min" in variant
     assert il_rl.get_config("wide").stages == "il,apg"

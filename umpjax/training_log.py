@@ -36,8 +36,8 @@ HPARAM_METRICS = ("discounted_coverage", "collisions")
 CPU_LONG_SECONDS = 2 * 3600
 CPU_VARIANT = (
     "configs/il_rl.py:td3 is this pipeline on one core: IL then the paper's TD3 with an "
-    "n-step target, through the safety shield (TD3 53 min from the IL: 0.776 and 0.772 "
-    "with no collision, seeds 0, 1; the paper's RL row is 0.76 / 0.02); :wide reaches the "
+    "n-step target, through the safety shield (TD3 41 min from the IL: 0.784 at seeds "
+    "0 and 1 with no collision; the paper's RL row is 0.76 / 0.02); :wide reaches the "
     "paper's IL and RL rows fine-tuning with APG (IL 38 min + APG 39 min); :fast, 28 min "
     "on two cores (docs/experiments.md#td3-the-papers-schedule)"
 )

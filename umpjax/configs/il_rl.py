@@ -108,13 +108,13 @@ def td3(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The paper's pipeline, IL then TD3, on a CPU: `:shield`'s IL, then the quick TD3+BC
     block through the shield for 100 epochs with an n-step target (`td3.n_step=20`: the
     critic sees 20 rewards before it bootstraps, so its Q reaches the returns within the
-    run) and a lighter anchor to the expert (`td3.bc_weight=0.4`, TD3+BC's own α = 2.5).
-    From `:shield`'s IL policies of seeds 0 and 1, TD3 scores 0.776 and 0.772 with no
-    collision, +0.020 and +0.013 over its IL, paired (53 min a seed on one core;
-    docs/experiments.md#td3-the-papers-schedule)."""
+    run) and a light anchor to the expert (`td3.bc_weight=0.2`, TD3+BC's α = 5).
+    From `:shield`'s IL policies of seeds 0 and 1, TD3 scores 0.784 at both seeds with no
+    collision, +0.028 and +0.025 over its IL, paired (41 min a seed on one core;
+    docs/experiments.md#td3-the-papers-schedule). pretrained/td3 is seed 1."""
     config = shield(config)
     config.stages = "il,td3"
-    config.td3.update(epochs=100, n_step=20, bc_weight=0.4)
+    config.td3.update(epochs=100, n_step=20, bc_weight=0.2)
     return config
 
 
