@@ -1,5 +1,6 @@
-"""The shipped policies (pretrained/cpu, pretrained/edge): they load without training and
-evaluate, and pretrained/edge reproduces the Table I worlds of its model card."""
+"""The shipped policies (pretrained/*): they load without training and evaluate, each
+model card quotes its stored Table I, and pretrained/edge reproduces the Table I worlds
+of its model card."""
 
 import json
 import os
@@ -12,6 +13,7 @@ from umpjax.evaluation import evaluation
 from umpjax.evaluation.params import EvalParams
 from umpjax.learning import trained
 from umpjax.policies.rollout import rollout_batch, summarize
+from umpjax.reporting import stats, tables
 from umpjax.sim.world import WorldParams
 from umpjax.storage import checkpoints, pretrained
 
@@ -43,9 +45,6 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     per_sim = card["per_simulation"]["discounted_coverage"]
     assert card["num_sims"] == 50 and len(per_sim) == 50
     assert np.isclose(np.mean(per_sim), card["discounted_coverage"], atol=1e-6)
-    # The model card's headline number is this stored row's.
-    with open(os.path.join(shipped, "README.md")) as f:
-        assert f"{card['discounted_coverage']:.3f}" in f.read()
 
     params = EvalParams.from_config(
         dict(policies="gnn_apg", checkpoint=shipped, num_sims=4, gif=False)
@@ -56,6 +55,35 @@ def test_edge_policy_reproduces_its_table1_worlds(tmp_path):
     # trajectory drifts by ~1e-4 of coverage (the spread over worlds is 0.023).
     np.testing.assert_allclose(got["discounted_coverage"], per_sim[:4], atol=1e-3)
     np.testing.assert_allclose(got["collisions"], card["per_simulation"]["collisions"][:4], atol=1)
+
+
+ROOT = os.path.join(os.path.dirname(__file__), os.pardir)
+
+
+@pytest.mark.parametrize("name", pretrained.names())
+def test_each_shipped_policy_has_a_model_card_quoting_its_stored_table1(name):
+    """Its folder holds the stages its config trains; its card, linked from the README's
+    model zoo, quotes the stored Table I row of its latest stage and that stage's paired
+    gain over the IL policy it fine-tunes."""
+    shipped = pretrained.path(name)
+    stages = checkpoints.trained_stages(shipped)
+    assert checkpoints.read_config(shipped).stages.split(",") == stages
+    with open(os.path.join(ROOT, "README.md")) as f:
+        assert f"](pretrained/{name}/README.md)" in f.read()
+    with open(os.path.join(shipped, "README.md")) as f:
+        card = f.read()
+    path = os.path.join(shipped, "evaluation", "table1.json")
+    if not os.path.exists(path):  # pretrained/cpu's card predates the stored evaluations
+        return
+    with open(path) as f:
+        results = json.load(f)
+    rows = {row["policy"]: row for row in results["rows"]}
+    row = rows[f"gnn_{stages[-1]}"]
+    assert row["num_sims"] == 50 and row["n_agents"] == 100 and row["density"] == 1.0
+    assert f"**{row['discounted_coverage']:.3f}" in card
+    paired = stats.paired_fields(row, rows["gnn_il"], results["config"]["seed"])
+    gain = tables.format_paired(paired, "discounted_coverage", 3)
+    assert gain in card
 
 
 @pytest.mark.parametrize("name", ["edge", "free"])
