@@ -69,9 +69,9 @@ test-fast: lint
 # Simulator peers, solver, rollout, training and scaling benchmarks: tables on stdout, JSON under
 # benchmarks/results/. The shipped config's training is timed again on one core, as the
 # shipped policies were trained; its IL update and a cold auction are traced op by op.
-# Time to a policy: :edge trained, exported and evaluated (Table I) from a cold compile
-# cache on both cores, the headline; `--configs edge,wide --cores 1,2` adds :wide, the
-# longer one, and one core.
+# Time to a policy: :fast (make demo's) trained, exported and evaluated (Table I, paired
+# with :wide's exported APG policy) from a cold compile cache on both cores, the headline;
+# `--configs fast,wide --cores 1,2` adds :wide, the longer one, and one core.
 # PEERS_PYTHON: an interpreter with the optional extra `peers` (jaxmarl, vmas, lapx), in a
 # venv of its own: `python3 -m venv ../peers-venv && ../peers-venv/bin/pip install
 # torch==2.13.0 -e '.[peers]'`; without them the peers' columns say so in one line.
@@ -88,8 +88,8 @@ bench: $(STAMP)
 	  --out benchmarks/results/profile_il_one_core.json
 	$(PY) benchmarks/profile_ops.py --program auction
 	$(PY) benchmarks/bench_scaling.py --out benchmarks/results/scaling.json
-	$(PY) benchmarks/bench_time_to_policy.py --configs edge --cores 2 \
-	  --out benchmarks/results/time_to_policy.json
+	$(PY) benchmarks/bench_time_to_policy.py --configs fast --cores 2 \
+	  --reference exports/wide-seed0 --out benchmarks/results/time_to_policy.json
 
 # On an accelerator machine: devices, solver, rollout and training timings (<= 8 min), as
 # JSON in benchmarks/results/gpu_check.json; `--quick` (toy sizes) is its CPU test.

@@ -1,7 +1,7 @@
 """Time to a policy: the wall time from `python train.py` to the exported policy, cold
 compile cache included, and the Table I numbers that policy reaches.
 
-    python benchmarks/bench_time_to_policy.py [--configs edge,wide] [--cores 1,2]
+    python benchmarks/bench_time_to_policy.py [--configs fast,wide] [--cores 1,2]
         [--reference exports/wide-seed0] [--num_sims 50] [--train_flags "--config.x=y"]
         [--out benchmarks/results/time_to_policy.json] [--keep DIR]
 

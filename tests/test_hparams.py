@@ -255,11 +255,10 @@ def test_the_shield_variant_is_free_with_the_shield_and_a_lighter_hinge():
 
 def test_the_fast_variant_is_the_shield_on_a_short_clock():
     shielded, fast = (il_rl.get_config(v).to_dict() for v in ("shield", "fast"))
-    for stage, epochs in (("il", (70, 30)), ("apg", (200, 80))):
+    for stage, epochs, averaged in (("il", (70, 20), (20, 7)), ("apg", (200, 40), (20, 10))):
         assert (shielded[stage].pop("epochs"), fast[stage].pop("epochs")) == epochs
         assert (shielded[stage].pop("average_epochs"), fast[stage].pop("average_epochs")) == (
-            20,
-            10,
+            averaged
         )
     assert shielded == fast
 

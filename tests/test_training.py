@@ -544,6 +544,8 @@ def test_a_run_past_two_hours_on_a_cpu_names_the_variant_that_fits_once():
     assert il_rl.get_config("td3").stages == "il,td3"
     assert ":wide reaches" in variant and "IL 38 min + APG 39 min" in variant
     assert il_rl.get_config("wide").stages == "il,apg"
+    assert ":fast above them in 13 min on two cores" in variant
+    assert il_rl.get_config("fast").apg.epochs == 40
     assert estimate.lines("td3", 30.0, 0, "cpu") == [
         "[td3] 30 s an epoch: ETA td3 2h30m, the run 2h30m"
     ]

@@ -38,8 +38,9 @@ CPU_VARIANT = (
     "configs/il_rl.py:td3 is this pipeline on one core: IL then the paper's TD3 with an "
     "n-step target, through the safety shield (TD3 41 min from the IL: 0.784 at seeds "
     "0 and 1 with no collision; the paper's RL row is 0.76 / 0.02); :wide reaches the "
-    "paper's IL and RL rows fine-tuning with APG (IL 38 min + APG 39 min); :fast, 28 min "
-    "on two cores (docs/experiments.md#td3-the-papers-schedule)"
+    "paper's IL and RL rows fine-tuning with APG (IL 38 min + APG 39 min), and :fast "
+    "above them in 13 min on two cores (docs/experiments.md#td3-the-papers-schedule, "
+    "#time-to-a-policy)"
 )
 # The metrics of an epoch that the progress shows, those a stage logs, in this order.
 _SHOWN = (

@@ -94,13 +94,14 @@ def shield(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 
 
 def fast(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-    """`:shield` on a short clock: 30 IL epochs and 80 APG epochs instead of 70 and 200,
-    each stage exporting the mean of its last 10. Table I 0.780 and 0.783 at seeds 0 and 1
-    (paired +0.020 and +0.022 over `:wide`'s APG), 45 min on one core, 28 min on both
+    """`:shield` on a short clock: 20 IL epochs (the mean of the last 7) and 40 APG epochs
+    (the mean of the last 10) instead of 70 and 200. Table I 0.775 and 0.776 at seeds 0
+    and 1, no collision (paired +0.015 and +0.016 over `:wide`'s APG), 12 min 48 s and
+    12 min 58 s on both cores from `python train.py` to the export
     (docs/experiments.md#time-to-a-policy); `make demo` trains it."""
     config = shield(config)
-    config.il.update(epochs=30, average_epochs=10)
-    config.apg.update(epochs=80, average_epochs=10)
+    config.il.update(epochs=20, average_epochs=7)
+    config.apg.update(epochs=40, average_epochs=10)
     return config
 
 
