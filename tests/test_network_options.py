@@ -2,6 +2,7 @@
 (`network.aggregation="edge"`), the attention shift (`"attention"`) and the time feature
 (`network.time_feature`)."""
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,6 +34,34 @@ def test_edge_offsets_are_sender_minus_receiver(scene):
 def _apply(actor, graph, seed=0):
     params = actor.init(jax.random.PRNGKey(seed), graph)
     return np.asarray(actor.apply(params, graph))
+
+
+def test_the_offset_projection_is_the_dense_layer_it_replaces():
+    """`OffsetProjection` has nn.Dense's parameter (name, shape, init) and its numbers:
+    the values, the gradient in the kernel and in the offsets (what APG differentiates
+    through)."""
+    e = jax.random.normal(jax.random.PRNGKey(4), (300, 2)) * 3.0
+    dense = nn.Dense(16, use_bias=False)
+    projection = graph_filter.OffsetProjection(16)
+    params = dense.init(jax.random.PRNGKey(5), e)
+    assert jax.tree.map(jnp.shape, projection.init(jax.random.PRNGKey(5), e)) == jax.tree.map(
+        jnp.shape, params
+    )
+    np.testing.assert_array_equal(
+        projection.init(jax.random.PRNGKey(5), e)["params"]["kernel"], params["params"]["kernel"]
+    )
+    weights = jax.random.normal(jax.random.PRNGKey(6), (300, 16))
+
+    def loss(module, params, e):
+        return jnp.sum(jnp.tanh(module.apply(params, e)) * weights)
+
+    np.testing.assert_allclose(projection.apply(params, e), dense.apply(params, e), rtol=1e-6)
+    got = jax.grad(lambda p, x: loss(projection, p, x), argnums=(0, 1))(params, e)
+    want = jax.grad(lambda p, x: loss(dense, p, x), argnums=(0, 1))(params, e)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match=r"offsets of shape \(300, 3\), not \(..., 2\)"):
+        projection.apply(params, jnp.zeros((300, 3)))
 
 
 def test_edge_messages_tell_which_neighbour_sent_what(scene):

@@ -126,6 +126,55 @@ class GraphFilter(nn.Module):
         return self.activation(out) if self.apply_activation else out
 
 
+def _offset_dot(e: Array, kernel: Array) -> Array:
+    """``e V`` as ``nn.Dense`` computes it: one dot over the last axis of ``e``."""
+    return jax.lax.dot_general(e, kernel, (((e.ndim - 1,), (0,)), ((), ())))
+
+
+@jax.custom_vjp
+def project_offsets(e: Array, kernel: Array) -> Array:
+    """``e V`` for offsets ``e`` (…, 2) and ``V`` (2, F): the numbers of the dot, written
+    as two products and a sum.
+
+    XLA's CPU backend runs a dot whose contraction has 2 terms as a matrix product of its
+    own that writes the (edges, F) result to memory: at 10⁶ robots the actor's four took
+    a third of its time (a profile of the action alone). Written out, the products fuse
+    into the loop that reads them (the messages'). Summed in the order of the dot
+    (``e_y V_y + e_x V_x``), they gave the dot's numbers to the bit on the 2-core x86 CPU
+    of docs/experiments.md (tests compare within float32 rounding); the gradient is the
+    dot's own (its transposes), so training runs the same numbers as with ``nn.Dense``.
+    """
+    return e[..., 1:2] * kernel[1] + e[..., 0:1] * kernel[0]
+
+
+def _project_forward(e, kernel):
+    return project_offsets(e, kernel), (e, kernel)
+
+
+def _project_backward(residuals, cotangent):
+    return jax.vjp(_offset_dot, *residuals)[1](cotangent)
+
+
+project_offsets.defvjp(_project_forward, _project_backward)
+
+
+class OffsetProjection(nn.Module):
+    """``nn.Dense(features, use_bias=False)`` on edge offsets (…, 2), the same parameter
+    (``kernel`` (2, features), the same init) computed by `project_offsets`.
+
+    Call: ``(e (…, 2)) -> (…, features)``.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, e: Array) -> Array:
+        if e.shape[-1] != 2:
+            raise ValueError(f"OffsetProjection: offsets of shape {e.shape}, not (..., 2)")
+        kernel = self.param("kernel", nn.linear.default_kernel_init, (2, self.features))
+        return project_offsets(e, kernel.astype(e.dtype))
+
+
 class EdgeMessages(nn.Module):
     """The edge-conditioned shift of the `aggregation="edge"` filter (not in the paper):
     ``M(Y)_i = Σ_{edges j->i} σ(Y_j W + e_ij V + b)``, with ``e_ij = x_j − x_i`` the
@@ -154,8 +203,12 @@ class EdgeMessages(nn.Module):
 
     @nn.compact
     def __call__(self, y: Array, senders: Array, receivers: Array, edge_offsets: Array) -> Array:
+        # The offsets tied to this call's input: each call's projection is then its own
+        # value, which XLA fuses into its own messages; left as one value shared by the
+        # K − 1 shifts of a filter, it is written out once and read K − 1 times.
+        edge_offsets, y = jax.lax.optimization_barrier((edge_offsets, y))
         sent = nn.Dense(self.features, name="W")(y)[senders]
-        where = nn.Dense(self.features, use_bias=False, name="V")(edge_offsets)
+        where = OffsetProjection(self.features, name="V")(edge_offsets)
         nodes, k = y.shape[0], senders.shape[0] // y.shape[0]
         messages = self.activation(sent + where).reshape(nodes, k, self.features)
         total = messages[:, 0]
@@ -194,11 +247,11 @@ class AttentionMessages(nn.Module):
         width = self.features // self.heads
         values = self.activation(
             nn.Dense(self.features, name="W")(y)[senders]
-            + nn.Dense(self.features, use_bias=False, name="V")(edge_offsets)
+            + OffsetProjection(self.features, name="V")(edge_offsets)
         )
         queries = nn.Dense(self.features, use_bias=False, name="Q")(y)[receivers]
-        keys = nn.Dense(self.features, use_bias=False, name="K")(y)[senders] + nn.Dense(
-            self.features, use_bias=False, name="P"
+        keys = nn.Dense(self.features, use_bias=False, name="K")(y)[senders] + OffsetProjection(
+            self.features, name="P"
         )(edge_offsets)
         logits = jnp.sum((queries * keys).reshape(edges, self.heads, width), axis=-1)
         weights = jraph.segment_softmax(
