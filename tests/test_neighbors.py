@@ -77,6 +77,20 @@ def test_cell_list_equals_all_pairs_exactly(layout, exclude_self):
         np.testing.assert_array_equal(g, e)
 
 
+def test_cell_order_is_the_stable_argsort():
+    """One sort of 64-bit keys gives `argsort(stable=True)`'s permutation, ties (many
+    points to a cell) in index order, as int32 under jit and vmap, with x64 off."""
+    rng = np.random.default_rng(3)
+    ids = jnp.asarray(np.concatenate([rng.integers(0, 50, 5000), [0, 2**30, 49, 0]]), jnp.int32)
+    got = jax.jit(nb.cell_order)(ids)
+    assert got.dtype == jnp.int32 and not jax.config.jax_enable_x64
+    np.testing.assert_array_equal(got, np.argsort(np.asarray(ids), kind="stable"))
+    batch = jnp.stack([ids, ids[::-1]])
+    np.testing.assert_array_equal(
+        jax.jit(jax.vmap(nb.cell_order))(batch)[1], np.argsort(np.asarray(ids[::-1]), kind="stable")
+    )
+
+
 def test_the_dispatch_uses_the_cell_list_from_the_threshold_and_agrees_with_all_pairs():
     n = nb.CELL_LIST_MIN_N
     assert nb.uses_grid(n) and not nb.uses_grid(n - 1)

@@ -5,7 +5,7 @@ The world asks two questions of point sets, every step: the k nearest points of 
 query (sensing, §4) and how many points lie closer than a radius (collisions and
 coverage, §5). All-pairs answers cost N² time and memory; at N = 10,000 one N × N float32
 matrix is 400 MB per simulation. Above `CELL_LIST_MIN_N` robots the world answers them
-on a uniform grid instead: the points are sorted by cell (one `argsort`), and each query
+on a uniform grid instead: the points are sorted by cell (`cell_order`), and each query
 looks at the 3 × 3 cells around its own, one slot of each cell per iteration of a loop
 that runs as many times as the fullest cell holds points. The queries are visited in the
 order of their cells too, and the points are read from a copy in cell order, so that
@@ -119,7 +119,7 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
     cell = jnp.maximum(extent / size * (1 + 1e-6), max(min_cell * (1 + _SLACK), 1e-6))
     empty = Grid(lo, cell, None, None, None, size, None)
     ids = _cell_id(points, empty)
-    order = jnp.argsort(ids, stable=True).astype(jnp.int32)
+    order = cell_order(ids)
     counts = jnp.zeros(size * size, jnp.int32).at[ids].add(1)
     return empty._replace(
         order=order,
@@ -127,6 +127,19 @@ def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Gr
         counts=counts,
         sorted_points=points[order],
     )
+
+
+def cell_order(ids: jax.Array) -> jax.Array:
+    """(M,) int32: `jnp.argsort(ids, stable=True)` for ids >= 0, as one sort of 64-bit
+    keys (id · 2³² + index).
+
+    XLA's CPU backend sorts one array of numbers with its own fast sort, and an argsort
+    (the keys and their indices, two arrays) with a comparison function it calls per
+    pair: at 10⁶ cell ids, 74 ms against 370–510 ms. The keys are distinct, so their
+    order is the stable one."""
+    with jax.enable_x64(True):
+        keys = (ids.astype(jnp.int64) << 32) | jnp.arange(ids.shape[0], dtype=jnp.int64)
+        return (jax.lax.sort(keys, is_stable=False) & 0xFFFFFFFF).astype(jnp.int32)
 
 
 def _cell_id(x: jax.Array, grid: Grid) -> jax.Array:
@@ -140,7 +153,7 @@ def _query_order(grid: Grid, queries: jax.Array, are_points: bool) -> jax.Array:
     points)."""
     if are_points:
         return grid.order
-    return jnp.argsort(_cell_id(queries, grid), stable=True).astype(jnp.int32)
+    return cell_order(_cell_id(queries, grid))
 
 
 def _unsort(values: jax.Array, order: jax.Array) -> jax.Array:
