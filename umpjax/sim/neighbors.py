@@ -6,9 +6,9 @@ query (sensing, §4) and how many points lie closer than a radius (collisions an
 coverage, §5). All-pairs answers cost N² time and memory; at N = 10,000 one N × N float32
 matrix is 400 MB per simulation. Above `CELL_LIST_MIN_N` robots the world answers them
 on a uniform grid instead: the points are sorted by cell (`cell_order`), and each query
-looks at the 3 × 3 cells around its own, one slot of each cell per iteration of a loop
-that runs as many times as the fullest cell holds points. The queries are visited in the
-order of their cells too, and the points are read from a copy in cell order, so that
+looks at the 3 × 3 cells around its own, three runs of three cells in the cell order, one
+point of each run per iteration of a loop that runs as many times as the longest run
+holds points. The queries are visited in the order of their cells too, and the points are read from a copy in cell order, so that
 neighbouring queries read neighbouring memory: at 10⁶ robots, visited in the order of
 their indices (random in space), nearly every read missed the caches. The answers equal
 the all-pairs ones exactly, ties included (nearest first, ties to the lower index):
@@ -38,6 +38,11 @@ import numpy as np
 CELL_LIST_MIN_N = 1000
 # Mean points per cell of the grid (its side is chosen from the point count).
 _OCCUPANCY = 3.0
+# The same for a count within a radius (collisions, coverage), whose radius is a small
+# fraction of the side at `_OCCUPANCY`: smaller cells leave fewer points outside the
+# radius to read, more cells cost more to count and sum (10⁶ points: the three scores
+# of a step 360 ms at 0.3, 466 ms at 0.5 and 843 ms at 3; docs/experiments.md).
+_COUNT_OCCUPANCY = 0.3
 # Relative slack on the cell side against rounding of the cell assignment.
 _SLACK = 1e-3
 # Rows of a k-nearest answer searched per iteration of the middle pass (the 5 × 5 block).
@@ -99,9 +104,9 @@ class Grid(NamedTuple):
     sorted_points: jax.Array  # (N, 2) points[order]
 
 
-def grid_size(n_points: int) -> int:
-    """Cells per side for n points: about `_OCCUPANCY` points per cell on average."""
-    return max(1, int(math.sqrt(n_points / _OCCUPANCY)))
+def grid_size(n_points: int, occupancy: float = _OCCUPANCY) -> int:
+    """Cells per side for n points: about `occupancy` points per cell on average."""
+    return max(1, int(math.sqrt(n_points / occupancy)))
 
 
 def _cell_of(x: jax.Array, grid: Grid) -> jax.Array:
@@ -110,10 +115,13 @@ def _cell_of(x: jax.Array, grid: Grid) -> jax.Array:
     return jnp.clip(ij, 0, grid.size - 1)
 
 
-def build_grid(points: jax.Array, cover: jax.Array, min_cell: float = 0.0) -> Grid:
+def build_grid(
+    points: jax.Array, cover: jax.Array, min_cell: float = 0.0, occupancy: float = _OCCUPANCY
+) -> Grid:
     """The grid of `points` (N, 2) over the bounding square of `cover` (M, 2): every point
-    and query that will use it. Cells have side >= min_cell (a count radius)."""
-    size = grid_size(points.shape[0])
+    and query that will use it, about `occupancy` points per cell where they are spread
+    over the square. Cells have side >= min_cell (a count radius)."""
+    size = grid_size(points.shape[0], occupancy)
     lo = jnp.min(cover, axis=0)
     extent = jnp.max(jnp.max(cover, axis=0) - lo)
     cell = jnp.maximum(extent / size * (1 + 1e-6), max(min_cell * (1 + _SLACK), 1e-6))
@@ -169,28 +177,33 @@ def _block(reach: int) -> np.ndarray:
     return np.array([(dx, dy) for dx in steps for dy in steps], np.int32)
 
 
-# The 3 × 3 cells around a cell.
+# The 3 × 3 cells around a cell (the start sampler's hashed grid reads them).
 NEIGHBOR_CELLS = _block(1)
-# The middle pass's block: every point outside it is at least `_MIDDLE_REACH` cell sides
-# from a query in its centre cell. 2 (5 × 5 cells) resolves every row of a uniform set
-# (docs/experiments.md, "A million robots": no row of 10⁶ at density 1 is left for the
-# fallback); 3 (7 × 7) would cost twice the cells per row.
+# The middle pass's reach: every point outside the (2·reach + 1)² cells around a query's
+# own is at least `reach` cell sides from it. 2 (5 × 5 cells) resolves every row of a
+# uniform set (docs/experiments.md, "A million robots": no row of 10⁶ at density 1 is
+# left for the fallback); 3 (7 × 7) would cost twice the cells per row.
 _MIDDLE_REACH = 2
-_MIDDLE_CELLS = _block(_MIDDLE_REACH)
 
 
-def _scan_block(grid: Grid, queries: jax.Array, visit, init, cells=NEIGHBOR_CELLS):
+def _scan_block(grid: Grid, queries: jax.Array, visit, init, reach: int = 1):
     """Folds `visit(acc, index (M, c), valid (M, c), distance (M, c))` over the grid's
-    points in the c cells at offsets `cells` (c, 2) around each query's (by default its
-    3 × 3), one slot of each cell at a time."""
-    n = grid.order.shape[0]
-    around = _cell_of(queries, grid)[:, None, :] + cells[None]  # (M, c, 2)
-    inside = jnp.all((around >= 0) & (around < grid.size), axis=-1)
-    cells = jnp.clip(around[..., 0], 0, grid.size - 1) * grid.size + jnp.clip(
-        around[..., 1], 0, grid.size - 1
-    )
-    start = grid.starts[cells]
-    count = jnp.where(inside, grid.counts[cells], 0)
+    points in the (2·reach + 1)² cells around each query's own (by default its 3 × 3).
+
+    The block is c = 2·reach + 1 runs of cells: consecutive cells of a grid row have
+    consecutive ids, so their points are one run of the cell order. Each iteration reads
+    one point of each run, and the loop runs as many times as the longest run holds
+    points: at the grid's occupancy of 3 a run of three cells holds 9 points on average,
+    which a loop over single cells (c = 9, as many iterations as the fullest cell holds,
+    about 13 at 10⁶ points) reads 117 slots for."""
+    n, size = grid.order.shape[0], grid.size
+    ij = _cell_of(queries, grid)
+    rows = ij[:, :1] + np.arange(-reach, reach + 1)[None]  # (M, c)
+    row = jnp.clip(rows, 0, size - 1) * size
+    first = row + jnp.maximum(ij[:, 1:] - reach, 0)
+    last = row + jnp.minimum(ij[:, 1:] + reach, size - 1)
+    start = grid.starts[first]
+    count = jnp.where((rows >= 0) & (rows < size), grid.starts[last] + grid.counts[last] - start, 0)
 
     def body(slot, acc):
         at = jnp.minimum(start + slot, n - 1)
@@ -200,21 +213,23 @@ def _scan_block(grid: Grid, queries: jax.Array, visit, init, cells=NEIGHBOR_CELL
         dy = queries[:, None, 1] - p[..., 1]
         return visit(acc, index, slot < count, jnp.sqrt(dx * dx + dy * dy))
 
-    return jax.lax.fori_loop(0, jnp.max(grid.counts), body, init)
+    return jax.lax.fori_loop(0, jnp.max(count), body, init)
 
 
-def _smallest(distance: jax.Array, index: jax.Array, k: int):
-    """The k smallest (distance, index) pairs of each row in lexicographic order."""
-    out_d, out_i = [], []
-    for _ in range(k):
-        d = jnp.min(distance, axis=1, keepdims=True)
-        i = jnp.min(jnp.where(distance == d, index, _NO_INDEX), axis=1, keepdims=True)
-        out_d.append(d)
-        out_i.append(i)
-        taken = index == i
-        distance = jnp.where(taken, jnp.inf, distance)
-        index = jnp.where(taken, _NO_INDEX, index)
-    return jnp.concatenate(out_d, axis=1), jnp.concatenate(out_i, axis=1)
+def _insert(nearest, distance: jax.Array, index: jax.Array):
+    """`nearest`, the k smallest (distance, index) pairs of each row in lexicographic
+    order (a tuple of k distances (M,) and one of k indices (M,)), with the pair
+    (distance, index) (M,) inserted: one compare-and-swap per place, every row at once.
+    Pairs (inf, `_NO_INDEX`) are empty places."""
+    ds, js = list(nearest[0]), list(nearest[1])
+    for place in range(len(ds)):
+        before = (distance < ds[place]) | ((distance == ds[place]) & (index < js[place]))
+        ds[place], distance = (
+            jnp.where(before, distance, ds[place]),
+            jnp.where(before, ds[place], distance),
+        )
+        js[place], index = jnp.where(before, index, js[place]), jnp.where(before, js[place], index)
+    return tuple(ds), tuple(js)
 
 
 def grid_k_nearest(
@@ -241,22 +256,24 @@ def k_nearest_passes(
     order = _query_order(grid, queries, exclude_self)
     queries = queries[order]
 
-    def in_block(rows, at, cells):
+    def in_block(rows, at, reach):
         """(R, k) distances and indices of the k nearest points to `at` (R, 2), the
-        queries of rows `rows` (R,), in the `cells` around each."""
+        queries of rows `rows` (R,), in the (2·reach + 1)² cells around each's own."""
         own = order[jnp.minimum(rows, m - 1)][:, None]
 
-        def visit(acc, index, valid, distance):
+        def visit(nearest, index, valid, distance):
             valid = valid & (index != own) if exclude_self else valid
-            d = jnp.concatenate([acc[0], jnp.where(valid, distance, jnp.inf)], axis=1)
-            i = jnp.concatenate([acc[1], jnp.where(valid, index, _NO_INDEX)], axis=1)
-            return _smallest(d, i, k)
+            distance, index = jnp.where(valid, distance, jnp.inf), jnp.where(valid, index, _NO_INDEX)
+            for run in range(index.shape[1]):
+                nearest = _insert(nearest, distance[:, run], index[:, run])
+            return nearest
 
         r = rows.shape[0]
-        init = (jnp.full((r, k), jnp.inf), jnp.full((r, k), _NO_INDEX, jnp.int32))
-        return _scan_block(grid, at, visit, init, cells)
+        empty = ((jnp.full(r, jnp.inf),) * k, (jnp.full(r, _NO_INDEX, jnp.int32),) * k)
+        distances, indices = _scan_block(grid, at, visit, empty, reach)
+        return jnp.stack(distances, axis=1), jnp.stack(indices, axis=1)
 
-    distance, index = in_block(jnp.arange(m), queries, NEIGHBOR_CELLS)
+    distance, index = in_block(jnp.arange(m), queries, 1)
     exact = distance[:, k - 1] < grid.cell * (1 - _SLACK)
 
     # The middle pass: the open rows, listed once (padded with m to whole iterations).
@@ -268,7 +285,7 @@ def k_nearest_passes(
     def widen(state):
         start, index, exact = state
         todo = jax.lax.dynamic_slice(open_rows, (start,), (_MIDDLE_ROWS,))
-        d, i = in_block(todo, queries[jnp.minimum(todo, m - 1)], _MIDDLE_CELLS)
+        d, i = in_block(todo, queries[jnp.minimum(todo, m - 1)], _MIDDLE_REACH)
         done = jnp.where(d[:, k - 1] < _MIDDLE_REACH * grid.cell * (1 - _SLACK), todo, m)
         index = index.at[done].set(i, mode="drop")
         return start + _MIDDLE_ROWS, index, exact.at[done].set(True, mode="drop")
@@ -336,5 +353,5 @@ def count_within(
             close = close & ~jnp.eye(points.shape[0], dtype=bool)
         return jnp.sum(close, axis=1, dtype=jnp.int32)
     cover = jnp.concatenate([points, queries]) if not exclude_self else points
-    grid = build_grid(points, cover, radius)
+    grid = build_grid(points, cover, radius, _COUNT_OCCUPANCY)
     return grid_count_within(points, queries, radius, exclude_self, grid)
