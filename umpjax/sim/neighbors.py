@@ -8,10 +8,11 @@ matrix is 400 MB per simulation. Above `CELL_LIST_MIN_N` robots the world answer
 on a uniform grid instead: the points are sorted by cell (`cell_order`), and each query
 looks at the 3 × 3 cells around its own, three runs of three cells in the cell order, one
 point of each run per iteration of a loop that runs as many times as the longest run
-holds points. The queries are visited in the order of their cells too, and the points are read from a copy in cell order, so that
-neighbouring queries read neighbouring memory: at 10⁶ robots, visited in the order of
-their indices (random in space), nearly every read missed the caches. The answers equal
-the all-pairs ones exactly, ties included (nearest first, ties to the lower index):
+holds points. The queries are visited in the order of their cells too, and the points
+are read from a copy in cell order, so that neighbouring queries read neighbouring
+memory: at 10⁶ robots, visited in the order of their indices (random in space), nearly
+every read missed the caches. The answers equal the all-pairs ones exactly, ties included
+(nearest first, ties to the lower index):
 
 - a count within r uses cells of side >= r, so every point closer than r is in the block;
 - a k-nearest answer is accepted where its k-th distance is below the cell side (every
@@ -263,7 +264,10 @@ def k_nearest_passes(
 
         def visit(nearest, index, valid, distance):
             valid = valid & (index != own) if exclude_self else valid
-            distance, index = jnp.where(valid, distance, jnp.inf), jnp.where(valid, index, _NO_INDEX)
+            distance, index = (
+                jnp.where(valid, distance, jnp.inf),
+                jnp.where(valid, index, _NO_INDEX),
+            )
             for run in range(index.shape[1]):
                 nearest = _insert(nearest, distance[:, run], index[:, run])
             return nearest
