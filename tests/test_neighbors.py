@@ -166,3 +166,34 @@ def test_rows_of_the_middle_pass_and_the_fallback_equal_all_pairs_ties_included(
     assert np.any(tied & fallback)
     if not exclude_self:
         assert np.sum(middle) > nb._MIDDLE_ROWS and np.sum(fallback) > nb._FALLBACK_ROWS
+
+
+def _nearest_by_id(points, queries, ids, exclude_self):
+    """The oracle: each row's k smallest (distance, id) pairs, as indices."""
+    d = np.array(nb.pairwise_distances(queries, points))
+    if exclude_self:
+        np.fill_diagonal(d, np.inf)
+    return np.stack([np.lexsort((ids, row))[:K] for row in d])
+
+
+@pytest.mark.parametrize("exclude_self", [True, False])
+def test_ties_go_to_the_lower_id_on_both_paths_and_in_every_pass(exclude_self):
+    """With ids (a permutation), the answers are those of the points in id order: the
+    cell list's three passes (the ties of `_passes_layout` at the k-th distance) and the
+    all-pairs path below the threshold."""
+    rng = np.random.default_rng(4)
+    points, queries = _passes_layout(rng)
+    queries = points if exclude_self else queries
+    ids = rng.permutation(points.shape[0]).astype(np.int32)
+    expected = _nearest_by_id(points, queries, ids, exclude_self)
+    by_index = _nearest_by_id(points, queries, np.arange(len(ids)), exclude_self)
+    assert not np.array_equal(expected, by_index)
+    p, q, i = jnp.asarray(points), jnp.asarray(queries), jnp.asarray(ids)
+    cover = p if exclude_self else jnp.concatenate([p, q])
+    got = jax.jit(nb.grid_k_nearest, static_argnums=(2, 3))(
+        p, q, K, exclude_self, nb.build_grid(p, cover, ids=i)
+    )
+    np.testing.assert_array_equal(got, expected)
+    assert not nb.uses_grid(points.shape[0])
+    all_pairs = jax.jit(nb.nearest, static_argnums=(2, 3))(p, q, K, exclude_self, i)
+    np.testing.assert_array_equal(all_pairs, expected)

@@ -254,6 +254,53 @@ def test_an_overflowing_bucket_falls_back_to_all_pairs(both_samplers, monkeypatc
     assert ok.all()
 
 
+def test_reset_stores_a_large_team_in_the_order_of_its_cells_with_its_numbers(reset_batch):
+    """From the threshold each set's rows are in cell order and `ids` number them (a
+    permutation); below it the rows are the sample's order (no ids)."""
+    s = jax.jit(lambda k: world.reset(k, LARGE))(jax.random.PRNGKey(3))
+    n = LARGE.n_agents
+    for points, ids in ((s.positions, s.ids), (s.goals, s.goal_ids)):
+        np.testing.assert_array_equal(np.sort(np.asarray(ids)), np.arange(n))
+        assert not np.array_equal(np.asarray(ids), np.arange(n))
+        np.testing.assert_array_equal(jax.jit(neighbors.spatial_order)(points), np.arange(n))
+    assert reset_batch[1].ids is None and reset_batch[1].goal_ids is None
+
+
+@pytest.mark.parametrize("n", [neighbors.CELL_LIST_MIN_N - 200, neighbors.CELL_LIST_MIN_N])
+def test_a_world_senses_the_same_in_any_row_order_with_its_ids(n):
+    """Robots and goals on lattices (every robot with four goals and four robots at one
+    distance: ties everywhere), stored in a random order with their ids, sense what the
+    same world stored in id order senses, on both neighbour paths; without the ids the
+    ties go elsewhere."""
+    side = int(np.ceil(np.sqrt(n)))
+    lattice = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+    robots, goals = 0.5 * lattice, 0.5 * lattice + 0.25
+    params = WorldParams(n_agents=n, density=4.0)
+    rng = np.random.default_rng(0)
+    rows, goal_rows = rng.permutation(n), rng.permutation(n)  # row r holds robot rows[r]
+    plain = make_state(robots, goals)
+    shuffled = make_state(robots[rows], goals[goal_rows])
+    sense = jax.jit(lambda st: world.sense(st, params))
+    want = sense(plain)
+    where = np.argsort(rows)  # the row of each robot
+    for ids, same in ((rows, True), (None, False)):
+        got = sense(
+            shuffled._replace(
+                ids=None if ids is None else jnp.asarray(rows, jnp.int32),
+                goal_ids=None if ids is None else jnp.asarray(goal_rows, jnp.int32),
+            )
+        )
+        neighbors_ = rows[np.asarray(got.neighbors)][where]
+        goals_ = goal_rows[np.asarray(got.nearest_goals)][where]
+        observation = np.asarray(got.observation)[where]
+        checks = (
+            np.array_equal(neighbors_, want.neighbors),
+            np.array_equal(goals_, want.nearest_goals),
+            np.array_equal(observation, want.observation),
+        )
+        assert all(checks) if same else not any(checks[:2])
+
+
 # --------------------------------------------------------------------------------------
 # Dynamics (step)
 # --------------------------------------------------------------------------------------

@@ -103,6 +103,11 @@ class Grid(NamedTuple):
     counts: jax.Array  # (size², ) points per cell
     size: int  # static
     sorted_points: jax.Array  # (N, 2) points[order]
+    sorted_ids: jax.Array | None  # (N,) the points' ids in cell order; None: their indices
+
+    def slot_ids(self) -> jax.Array:
+        """(N,) the id of the point at each place of the cell order."""
+        return self.order if self.sorted_ids is None else self.sorted_ids
 
 
 def grid_size(n_points: int, occupancy: float = _OCCUPANCY) -> int:
@@ -117,25 +122,37 @@ def _cell_of(x: jax.Array, grid: Grid) -> jax.Array:
 
 
 def build_grid(
-    points: jax.Array, cover: jax.Array, min_cell: float = 0.0, occupancy: float = _OCCUPANCY
+    points: jax.Array,
+    cover: jax.Array,
+    min_cell: float = 0.0,
+    occupancy: float = _OCCUPANCY,
+    ids: jax.Array | None = None,
 ) -> Grid:
     """The grid of `points` (N, 2) over the bounding square of `cover` (M, 2): every point
     and query that will use it, about `occupancy` points per cell where they are spread
-    over the square. Cells have side >= min_cell (a count radius)."""
+    over the square. Cells have side >= min_cell (a count radius). ids: (N,) the points'
+    ids (`nearest`), None: their indices."""
     size = grid_size(points.shape[0], occupancy)
     lo = jnp.min(cover, axis=0)
     extent = jnp.max(jnp.max(cover, axis=0) - lo)
     cell = jnp.maximum(extent / size * (1 + 1e-6), max(min_cell * (1 + _SLACK), 1e-6))
-    empty = Grid(lo, cell, None, None, None, size, None)
-    ids = _cell_id(points, empty)
-    order = cell_order(ids)
-    counts = jnp.zeros(size * size, jnp.int32).at[ids].add(1)
+    empty = Grid(lo, cell, None, None, None, size, None, None)
+    cells = _cell_id(points, empty)
+    order = cell_order(cells)
+    counts = jnp.zeros(size * size, jnp.int32).at[cells].add(1)
     return empty._replace(
         order=order,
         starts=jnp.cumsum(counts) - counts,
         counts=counts,
         sorted_points=points[order],
+        sorted_ids=None if ids is None else ids[order],
     )
+
+
+def spatial_order(points: jax.Array) -> jax.Array:
+    """(N,) int32: the points' indices in the order of their cells (`build_grid` over the
+    points' own square, cells in row-major order): points near in space near in the order."""
+    return build_grid(points, points).order
 
 
 def cell_order(ids: jax.Array) -> jax.Array:
@@ -165,9 +182,14 @@ def _query_order(grid: Grid, queries: jax.Array, are_points: bool) -> jax.Array:
     return cell_order(_cell_id(queries, grid))
 
 
+def _scatter(values: jax.Array, places: jax.Array) -> jax.Array:
+    """out[places[j]] = values[j], for `places` a permutation of 0 … N − 1."""
+    return jnp.zeros_like(values).at[places].set(values, unique_indices=True)
+
+
 def _unsort(values: jax.Array, order: jax.Array) -> jax.Array:
     """values[j] is the answer of query order[j] -> the answers in query order."""
-    return jnp.zeros_like(values).at[order].set(values, unique_indices=True)
+    return _scatter(values, order)
 
 
 def _block(reach: int) -> np.ndarray:
@@ -208,7 +230,7 @@ def _scan_block(grid: Grid, queries: jax.Array, visit, init, reach: int = 1):
 
     def body(slot, acc):
         at = jnp.minimum(start + slot, n - 1)
-        index = grid.order[at]
+        index = grid.slot_ids()[at]
         p = grid.sorted_points[at]  # (M, c, 2)
         dx = queries[:, None, 0] - p[..., 0]
         dy = queries[:, None, 1] - p[..., 1]
@@ -237,8 +259,8 @@ def grid_k_nearest(
     points: jax.Array, queries: jax.Array, k: int, exclude_self: bool, grid: Grid
 ) -> jax.Array:
     """(M, k) indices of the k nearest points of each query, nearest first, ties to the
-    lower index: `k_nearest` of the all-pairs distances, exactly. exclude_self: queries
-    are the points themselves, and a point is not its own neighbour.
+    lower id (the grid's ids, `nearest`): `k_nearest` of the all-pairs distances, exactly.
+    exclude_self: queries are the points themselves, and a point is not its own neighbour.
 
     Three passes, each exact where it accepts a row: the 3 × 3 cells around every query
     (accepted where the k-th distance is below one cell side), the 5 × 5 cells around
@@ -251,8 +273,13 @@ def k_nearest_passes(
     points: jax.Array, queries: jax.Array, k: int, exclude_self: bool, grid: Grid
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """`grid_k_nearest`'s answer (M, k), and which rows (M,) bool went to its middle
-    pass and which to the all-points fallback (for tests and benchmarks)."""
+    pass and which to the all-points fallback (for tests and benchmarks). The passes
+    rank and return the grid's ids, which the answer maps back to indices."""
     m, n = queries.shape[0], points.shape[0]
+    ids = grid.sorted_ids
+    # With ids: the index of each id, and the points in the order of their ids.
+    index_of = None if ids is None else _scatter(grid.order, ids)
+    by_id = points if ids is None else _scatter(grid.sorted_points, ids)
     # The passes see the queries in cell order: row j is query order[j].
     order = _query_order(grid, queries, exclude_self)
     queries = queries[order]
@@ -260,7 +287,7 @@ def k_nearest_passes(
     def in_block(rows, at, reach):
         """(R, k) distances and indices of the k nearest points to `at` (R, 2), the
         queries of rows `rows` (R,), in the (2·reach + 1)² cells around each's own."""
-        own = order[jnp.minimum(rows, m - 1)][:, None]
+        own = grid.slot_ids()[jnp.minimum(rows, m - 1)][:, None]  # with exclude_self
 
         def visit(nearest, index, valid, distance):
             valid = valid & (index != own) if exclude_self else valid
@@ -302,14 +329,15 @@ def k_nearest_passes(
     def recompute(state):
         index, exact = state
         todo = jnp.nonzero(~exact, size=_FALLBACK_ROWS, fill_value=m)[0]
-        d = pairwise_distances(queries[jnp.minimum(todo, m - 1)], points)
+        d = pairwise_distances(queries[jnp.minimum(todo, m - 1)], by_id)
         if exclude_self:
-            own = order[jnp.minimum(todo, m - 1)]
+            own = grid.slot_ids()[jnp.minimum(todo, m - 1)]
             d = d + jnp.where(jnp.arange(n)[None, :] == own[:, None], jnp.inf, 0.0)
         index = index.at[todo].set(k_nearest(d, k), mode="drop")
         return index, exact.at[todo].set(True, mode="drop")
 
     index, _ = jax.lax.while_loop(lambda s: ~jnp.all(s[1]), recompute, (index, exact))
+    index = index if index_of is None else index_of[index]
     return _unsort(index, order), _unsort(middle, order), _unsort(fallback, order)
 
 
@@ -336,14 +364,26 @@ def uses_grid(n_points: int) -> bool:
     return n_points >= CELL_LIST_MIN_N
 
 
-def nearest(points: jax.Array, queries: jax.Array, k: int, exclude_self: bool) -> jax.Array:
-    """(M, k) k nearest points of each query, nearest first, ties to the lower index;
-    exclude_self: queries are the points, none its own neighbour."""
+def nearest(
+    points: jax.Array,
+    queries: jax.Array,
+    k: int,
+    exclude_self: bool,
+    ids: jax.Array | None = None,
+) -> jax.Array:
+    """(M, k) indices of the k nearest points of each query, nearest first, ties to the
+    lower id; exclude_self: queries are the points, none its own neighbour. ids: (N,) a
+    permutation of 0 … N − 1, each point's id (`world.State.ids`); None: the indices.
+    The answers of points stored in any order with their ids are then the same."""
     if not uses_grid(points.shape[0]):
         d = pairwise_distances(queries, points)
-        return k_nearest(d + _self_mask(points.shape[0]) if exclude_self else d, k)
+        d = d + _self_mask(points.shape[0]) if exclude_self else d
+        if ids is None:
+            return k_nearest(d, k)
+        index_of = _scatter(jnp.arange(ids.shape[0], dtype=ids.dtype), ids)
+        return index_of[k_nearest(d[:, index_of], k)]
     cover = jnp.concatenate([points, queries]) if not exclude_self else points
-    return grid_k_nearest(points, queries, k, exclude_self, build_grid(points, cover))
+    return grid_k_nearest(points, queries, k, exclude_self, build_grid(points, cover, ids=ids))
 
 
 def count_within(

@@ -21,6 +21,7 @@ from umpjax.sim.neighbors import (
     k_nearest,
     nearest,
     pairwise_distances,
+    spatial_order,
     uses_grid,
 )
 
@@ -176,6 +177,12 @@ class State(NamedTuple):
 
     `feasible` records that sampling kept the separation; evaluation refuses a batch
     where it is False rather than report numbers from overlapping starts.
+
+    `ids`, `goal_ids`: (N,) int32, the number of the robot and of the goal each row
+    holds, a permutation of 0 … N − 1 by which the sensing breaks ties of distance
+    (`neighbors.nearest`); None: the row. `reset` stores a large team in the order of its
+    cells with the numbers of its sample, so that the same world gives the same numbers
+    in either order.
     """
 
     positions: jax.Array
@@ -183,6 +190,8 @@ class State(NamedTuple):
     velocity: jax.Array
     t: jax.Array
     feasible: jax.Array
+    ids: jax.Array | None = None
+    goal_ids: jax.Array | None = None
 
 
 class Sensing(NamedTuple):
@@ -202,6 +211,12 @@ def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -
 
     width: the square's side as a traced value, overriding params.width, so that one
     compiled rollout serves every density of a team size (nothing else uses ρ).
+
+    From `CELL_LIST_MIN_N` robots each set is stored in the order of its cells
+    (`neighbors.spatial_order`), each row with the number of its sample (`State.ids`):
+    robots near in space are then near in memory, so that the messages of the GNN and
+    the reads of the cell list hit the caches (a step at 10⁶ robots 1.2–1.3 times faster,
+    docs/design.md §20), and the numbers are those of the sample's order.
     """
     width = params.width if width is None else width
     robot_key, goal_key = jax.random.split(key)
@@ -211,12 +226,18 @@ def reset(key: jax.Array, params: WorldParams, width: jax.Array | None = None) -
     goals, ok_goals = layouts.place_separated(
         layouts.scenario_candidates(goal_key, params, width, goals=True), params.min_separation
     )
+    ids = goal_ids = None
+    if uses_grid(params.n_agents):
+        ids, goal_ids = spatial_order(positions), spatial_order(goals)
+        positions, goals = positions[ids], goals[goal_ids]
     return State(
         positions=positions,
         goals=goals,
         velocity=jnp.zeros_like(positions),
         t=jnp.array(0, jnp.int32),
         feasible=ok_robots & ok_goals,
+        ids=ids,
+        goal_ids=goal_ids,
     )
 
 
@@ -254,8 +275,8 @@ def sense(state: State, params: WorldParams) -> Sensing:
     """Observations and kNN graph of §II-B: o_i = [v_i, g_(1..k) - x_i, x_(1..k) - x_i]."""
     x = state.positions
     n = params.n_agents
-    neighbors = nearest(x, x, params.k, exclude_self=True)
-    nearest_goals = nearest(state.goals, x, params.k, exclude_self=False)
+    neighbors = nearest(x, x, params.k, exclude_self=True, ids=state.ids)
+    nearest_goals = nearest(state.goals, x, params.k, exclude_self=False, ids=state.goal_ids)
     sensed = (
         nearest_goals
         if params.goal_sensing == "nearest"
