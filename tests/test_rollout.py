@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from umpjax.policies import policies, rollout
+from umpjax.policies import gnn, policies, rollout
 from umpjax.sim import metrics, world
 from umpjax.sim.world import WorldParams
 
@@ -246,6 +246,27 @@ def test_unroll_steps_the_world_and_threads_the_records_memory():
         jax.tree.map(lambda x: x[1:], states), jax.tree.map(lambda x: x[:-1], nexts), atol=0
     )
     np.testing.assert_array_equal(states.positions[0], start.positions)
+
+
+def test_a_batch_of_one_gives_the_numbers_of_the_vmapped_rollout():
+    """A GNN (its world unbatched, the actor under a vmap of one behind a barrier): the
+    scores and positions of `vmap(rollout)` to the bit; without the barrier they differ."""
+    params = WorldParams(n_agents=200, horizon=4)
+    actor = gnn.Actor(
+        features=8, filter_taps=2, num_layers=1, mlp_layers=1, mlp_features=8, aggregation="edge"
+    )
+    state = world.reset(jax.random.PRNGKey(0), params)
+    sensing = world.sense(state, params)
+    actor_params = actor.init(
+        jax.random.PRNGKey(1), world.graphs_tuple(sensing.observation, sensing.neighbors)
+    )
+    policy = policies.actor_policy(actor, actor_params)
+    keys = jax.random.split(jax.random.PRNGKey(2), 1)
+    one = jax.jit(lambda k: rollout.rollout_batch(policy, k, params, record_positions=True))
+    vmapped = jax.jit(jax.vmap(lambda k: rollout.rollout(policy, k, params, record_positions=True)))
+    got, want = one(keys), vmapped(keys)
+    assert np.all(np.asarray(want.positions[0, -1]) != np.asarray(want.positions[0, 0]))
+    jax.tree.map(np.testing.assert_array_equal, got, want)
 
 
 @pytest.mark.parametrize("key", [jax.random.PRNGKey(0), jax.random.key(0)], ids=["raw", "typed"])

@@ -149,15 +149,36 @@ def rollout_batch(
 ) -> Trajectory:
     """vmap of `rollout` over keys (B, ...): every field gains a leading batch dim B.
 
-    A batch of one samples its start unbatched (the same numbers): under vmap the start
-    sampler's scatters run about 6 times slower, minutes at N = 10⁶."""
+    A batch of one runs the world unbatched, and only the policy under a vmap of one
+    (`_in_a_batch_of_one`), with the numbers of the vmap: under vmap the start sampler's
+    scatters run about 6 times slower (minutes at N = 10⁶), and the cell list's gathers
+    and loops about 1.6 times (a step at 10⁶ 5–15 % slower in all)."""
     _check_keys(keys, batch=True)
     if keys.shape[0] != 1:
         return jax.vmap(lambda k: rollout(policy, k, params, record_positions, width))(keys)
-    start = reset(jax.random.split(keys[0])[0], params, width)
-    return jax.vmap(lambda k, s: rollout(policy, k, params, record_positions, width, s))(
-        keys, jax.tree.map(lambda x: x[None], start)
-    )
+    trajectory = rollout(_in_a_batch_of_one(policy), keys[0], params, record_positions, width)
+    return jax.tree.map(lambda x: x[None], trajectory)
+
+
+def _in_a_batch_of_one(policy: Policy) -> Policy:
+    """`policy` run under a vmap of one, behind an optimization barrier: XLA then compiles
+    it as it does inside a vmapped rollout, to the same numbers. Without the barrier it
+    fuses the world's ops into the policy's, and the actions differ in their last bits
+    (an unbatched policy differs too, at 10⁶ robots)."""
+    one = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731
+    unbatched = lambda tree: jax.tree.map(lambda x: x[0], tree)  # noqa: E731
+    barrier = jax.lax.optimization_barrier
+
+    def init(state, sensing):
+        state, sensing = barrier((state, sensing))
+        return barrier(unbatched(jax.vmap(policy.init)(one(state), one(sensing))))
+
+    def act(carry, state, sensing, key):
+        carry, state, sensing, key = barrier((carry, state, sensing, key))
+        out = jax.vmap(policy.act)(one(carry), one(state), one(sensing), one(key))
+        return barrier(unbatched(out))
+
+    return Policy(init, act)
 
 
 def summarize(trajectory: Trajectory, params: WorldParams) -> dict[str, jax.Array]:
