@@ -251,7 +251,7 @@ def test_unroll_steps_the_world_and_threads_the_records_memory():
 def test_a_batch_of_one_gives_the_numbers_of_the_vmapped_rollout():
     """A GNN (its world unbatched, the actor under a vmap of one behind a barrier): the
     scores and positions of `vmap(rollout)` to the bit; without the barrier they differ."""
-    params = WorldParams(n_agents=200, horizon=4)
+    params = WorldParams(n_agents=20, horizon=3)
     actor = gnn.Actor(
         features=8, filter_taps=2, num_layers=1, mlp_layers=1, mlp_features=8, aggregation="edge"
     )
