@@ -235,6 +235,31 @@ def test_the_hashed_grid_sampler_chooses_what_all_pairs_chooses(both_samplers, s
         assert d.min() >= LARGE.min_separation
 
 
+def test_blocks_the_hashed_sampler_cannot_place_at_once_are_placed_one_point_at_a_time(
+    both_samplers,
+):
+    """The sampler places `sampler_block` points at once where that gives the choices of
+    one at a time. Here each block's second point has its first candidates just beside
+    the first point's (the block's choices come closer than s), and a point in ten has
+    its first eight candidates on points placed before it (none of them is clear): the
+    choices are still all-pairs', alone and under vmap beside an ordinary sample."""
+    s = LARGE.min_separation
+    block = layouts.sampler_block(LARGE.n_agents)
+    assert block > 1
+    ordinary = _large_candidates("uniform", 1.0, 2)
+    close = ordinary.at[1::block].set(ordinary[0::block] + jnp.array([0.3 * s, 0.0]))
+    refused = close.at[10::10, :8].set(close[0:-10:10, :1])
+    all_pairs, hashed = both_samplers
+    for candidates in (close, refused):
+        (a, ok_a), (b, ok_b) = all_pairs(candidates), hashed(candidates)
+        np.testing.assert_array_equal(a, b)
+        assert bool(ok_a) and bool(ok_b)
+    batched = jax.jit(jax.vmap(lambda c: layouts.place_separated(c, s)))
+    points, _ = batched(jnp.stack([ordinary, refused]))
+    np.testing.assert_array_equal(points[0], all_pairs(ordinary)[0])
+    np.testing.assert_array_equal(points[1], all_pairs(refused)[0])
+
+
 def test_the_hashed_grid_sampler_fails_where_all_pairs_fails(both_samplers):
     """1000 points 0.2 m apart do not fit in a 3 m square (nor on cell boundaries)."""
     all_pairs, hashed = both_samplers

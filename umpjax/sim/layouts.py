@@ -107,6 +107,13 @@ def hash_grid_size(n_points: int) -> int:
     return 2 * math.ceil(math.sqrt(n_points))
 
 
+def sampler_block(n_points: int) -> int:
+    """Points the hashed sampler places at once (`_place_separated_hashed`): a power of two
+    near √n / 8, so that a block's points, random in the square, come closer than the
+    separation to each other about once in a thousand blocks at density 1."""
+    return 2 ** max(0, int(math.log2(math.sqrt(n_points) / 8)))
+
+
 def _place_separated_hashed(candidates: jax.Array, min_separation: float):
     """`_place_separated_all_pairs` on a hashed grid. Cells have side s(1 + 10⁻³) >= s, so
     every placed point closer than s to a candidate lies in the 3 × 3 cells around the
@@ -121,13 +128,22 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
     full is written to one spare slot past the last bucket (never read): an
     out-of-bounds write dropped by `mode="drop"` made XLA rewrite the whole table at
     every point, and so did a table of counts per bucket: O(N²) in all (62 s at N = 64,000
-    against 18 s at 32,000)."""
+    against 18 s at 32,000).
+
+    The points are placed `sampler_block` at a time: each takes the first of its first
+    candidates that clears the points of the blocks before, and where every point of the
+    block found one and none came closer than s to an earlier point of the block, these
+    are the choices of one point at a time (an earlier candidate of a point is refused
+    by the blocks before, which stay). A block where either fails is placed again one
+    point at a time (a loop that does not run for the others). At 10⁶ points a loop
+    iteration per point cost 7-11 s a set, the blocks about 5."""
     n, per_point = candidates.shape[:2]
     size = hash_grid_size(n)
     cell = min_separation * (1 + 1e-3)
     slots = jnp.arange(_BUCKET_SLOTS)
     first_few = min(_FIRST_CANDIDATES, per_point)
     empty = size * size * _BUCKET_SLOTS  # the spare slot past the last bucket's
+    block = sampler_block(n)
 
     def cell_of(points):  # (..., 2) -> (..., 2) int32 cells of the unbounded plane
         return jnp.floor(points / cell).astype(jnp.int32)
@@ -135,24 +151,25 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
     def bucket(ij):  # (..., 2) cells -> (...,) bucket ids
         return jnp.mod(ij[..., 0], size) * size + jnp.mod(ij[..., 1], size)
 
+    def clear(options, slot_x, slot_y):  # (..., c, 2) -> (..., c): no placed point closer than s
+        around = bucket(cell_of(options)[..., None, :] + NEIGHBOR_CELLS)  # (..., c, 9)
+        near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(*options.shape[:-1], -1)
+        dx = options[..., 0:1] - slot_x[near]
+        dy = options[..., 1:2] - slot_y[near]
+        return jnp.all(dx * dx + dy * dy >= min_separation**2, axis=-1)
+
     def place(i, carry):
         slot_x, slot_y, full, points, ok = carry
         options = candidates[i]  # (C, 2)
-
-        def clear(options):  # (c, 2) -> (c,) bool: no placed point closer than s
-            around = bucket(cell_of(options)[:, None, :] + NEIGHBOR_CELLS[None])  # (c, 9)
-            near = (around[..., None] * _BUCKET_SLOTS + slots).reshape(len(options), -1)
-            dx = options[:, 0:1] - slot_x[near]
-            dy = options[:, 1:2] - slot_y[near]
-            return jnp.all(dx * dx + dy * dy >= min_separation**2, axis=1)
-
         # The first candidates first: where one of them is clear, the first clear one is
         # the choice of all C; else all C are checked (a loop of at most one iteration,
         # which under vmap runs only if some simulation needs it).
-        first = clear(options[:first_few])
+        first = clear(options[:first_few], slot_x, slot_y)
         good = jnp.concatenate([first, jnp.zeros(per_point - first_few, bool)])
         good = jax.lax.while_loop(
-            lambda c: c[0], lambda c: (jnp.array(False), clear(options)), (~jnp.any(first), good)
+            lambda c: c[0],
+            lambda c: (jnp.array(False), clear(options, slot_x, slot_y)),
+            (~jnp.any(first), good),
         )[1]
         choice = jnp.argmax(good)
         point = options[choice]
@@ -168,6 +185,33 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
             ok & good[choice],
         )
 
+    def place_block(b, carry):
+        slot_x, slot_y, full, points, ok = carry
+        rows = b * block + jnp.arange(block)
+        options = candidates[rows, :first_few]  # (B, f, 2)
+        good = clear(options, slot_x, slot_y)  # (B, f)
+        chosen = options[jnp.arange(block), jnp.argmax(good, axis=1)]  # (B, 2)
+        dx = chosen[:, None, 0] - chosen[None, :, 0]  # a point minus the earlier ones
+        dy = chosen[:, None, 1] - chosen[None, :, 1]
+        earlier = jnp.tri(block, k=-1, dtype=bool)
+        close = jnp.any(earlier & (dx * dx + dy * dy < min_separation**2))
+        one_by_one = close | ~jnp.all(jnp.any(good, axis=1))
+        # The points of a block that share a bucket fill its slots in their order.
+        home = bucket(cell_of(chosen))
+        before = jnp.sum(earlier & (home[:, None] == home[None, :]), axis=1)
+        taken = jnp.sum(jnp.isfinite(slot_x[home[:, None] * _BUCKET_SLOTS + slots]), axis=1)
+        taken = taken + before
+        at = jnp.where(one_by_one | (taken >= _BUCKET_SLOTS), empty, home * _BUCKET_SLOTS + taken)
+        carry = (
+            slot_x.at[at].set(chosen[:, 0], mode="promise_in_bounds"),
+            slot_y.at[at].set(chosen[:, 1], mode="promise_in_bounds"),
+            full | (~one_by_one & jnp.any(taken >= _BUCKET_SLOTS)),
+            points.at[rows].set(chosen, unique_indices=True),
+            ok,
+        )
+        start = b * block
+        return jax.lax.fori_loop(start, jnp.where(one_by_one, start + block, start), place, carry)
+
     init = (
         jnp.full(empty + 1, jnp.inf, jnp.float32),
         jnp.full(empty + 1, jnp.inf, jnp.float32),
@@ -175,7 +219,9 @@ def _place_separated_hashed(candidates: jax.Array, min_separation: float):
         jnp.zeros((n, 2), jnp.float32),
         jnp.array(True),
     )
-    _, _, overflow, points, ok = jax.lax.fori_loop(0, n, place, init)
+    blocks = n // block
+    carry = jax.lax.fori_loop(0, blocks, place_block, init)
+    _, _, overflow, points, ok = jax.lax.fori_loop(blocks * block, n, place, carry)
 
     def again(state):
         # Its trip count is in the carry: XLA would otherwise hoist the loop-invariant
