@@ -74,9 +74,9 @@ def corner(key, params: world.WorldParams, width, goals: bool):
     return jax.random.uniform(key, (params.n_agents, 128, 2), maxval=side)
 
 
-def reach(positions, goals, params: world.WorldParams):
+def reach(scene: metrics.Scene):
     """How far from the origin the farthest robot is (m)."""
-    return jnp.max(jnp.linalg.norm(positions, axis=-1))
+    return jnp.max(jnp.linalg.norm(scene.positions, axis=-1))
 
 
 @pytest.fixture

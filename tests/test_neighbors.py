@@ -23,16 +23,20 @@ def _all_pairs(points, queries, exclude_self):
 def _cell_list(points, queries, exclude_self):
     cover = points if exclude_self else jnp.concatenate([points, queries])
     nearest = nb.grid_k_nearest(points, queries, K, exclude_self, nb.build_grid(points, cover))
-    # A count's grid at the k-nearest grid's occupancy and at the count's own (smaller
-    # cells), each of side >= the radius.
+    # Each radius alone on a grid at the k-nearest grid's occupancy and at the counts'
+    # own (smaller cells), each of side >= the radius; and all radii in one pass on the
+    # counts' grid of the largest.
     counts = [
-        nb.grid_count_within(
-            points, queries, r, exclude_self, nb.build_grid(points, cover, r, occupancy)
-        )
+        nb.grid_counts_within(
+            points, queries, (r,), exclude_self, nb.build_grid(points, cover, r, occupancy)
+        )[0]
         for r in RADII
         for occupancy in (3.0, nb._COUNT_OCCUPANCY)
     ]
-    return nearest, counts
+    together = nb.count_grid(points, cover, max(RADII))
+    return nearest, counts + list(
+        nb.grid_counts_within(points, queries, RADII, exclude_self, together)
+    )
 
 
 _ALL_PAIRS = jax.jit(_all_pairs, static_argnums=2)
@@ -78,7 +82,9 @@ def test_cell_list_equals_all_pairs_exactly(layout, exclude_self):
     expected = _ALL_PAIRS(jnp.asarray(points), jnp.asarray(queries), exclude_self)
     got = _CELL_LIST(jnp.asarray(points), jnp.asarray(queries), exclude_self)
     np.testing.assert_array_equal(got[0], expected[0])
-    for g, e in zip(got[1], [e for e in expected[1] for _ in range(2)]):
+    expected_counts = [e for e in expected[1] for _ in range(2)] + list(expected[1])
+    assert len(got[1]) == len(expected_counts)
+    for g, e in zip(got[1], expected_counts, strict=True):
         np.testing.assert_array_equal(g, e)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from umpjax.policies import gnn, policies, rollout
-from umpjax.sim import metrics, world
+from umpjax.sim import metrics, neighbors as nb, world
 from umpjax.sim.world import WorldParams
 
 # --------------------------------------------------------------------------------------
@@ -167,6 +167,28 @@ def test_every_state_t_0_to_T_is_scored_from_its_positions(expert_rollouts, expe
             collisions, near = traj.steps["collisions"], traj.steps["near_collisions"]
             assert collisions[b, t] == int(metrics.pair_collisions(x, 2 * p.radius))
             assert near[b, t] == int(metrics.pair_collisions(x, 4 * p.radius))
+
+
+def test_a_large_scene_scores_on_one_grid_what_each_count_finds_on_its_own():
+    """From CELL_LIST_MIN_N robots the three scores share one count grid (over robots and
+    goals, cells of the largest radius) and both collision radii count in one pass: the
+    same numbers as each count on its own grid, here with goals far outside the robots'
+    square, robots in pairs and triples (collisions at both radii) and a robot on a goal."""
+    rng = np.random.default_rng(0)
+    p = world.WorldParams(n_agents=nb.CELL_LIST_MIN_N)
+    x = rng.uniform(0, 30, (p.n_agents, 2)).astype(np.float32)
+    x[1::3] = x[0::3][: len(x[1::3])] + [1.5 * p.radius, 0]  # closer than 2R
+    x[2::3] = x[0::3][: len(x[2::3])] + [0, 3.5 * p.radius]  # closer than 4R
+    g = rng.uniform(-20, 60, (p.n_agents, 2)).astype(np.float32)
+    g[:50] = x[:50] + [0.5 * p.coverage_radius, 0]
+    scores = jax.jit(lambda s: rollout.scores(s, p))(
+        world.State(jnp.asarray(x), jnp.asarray(g), jnp.zeros_like(x), 0, True)
+    )
+    x, g = jnp.asarray(x), jnp.asarray(g)
+    assert int(scores["collisions"]) == int(metrics.pair_collisions(x, 2 * p.radius)) > 300
+    assert int(scores["near_collisions"]) == int(metrics.pair_collisions(x, 4 * p.radius))
+    assert int(scores["near_collisions"]) > int(scores["collisions"])
+    assert float(scores["coverage"]) == float(metrics.coverage(x, g, p.coverage_radius)) >= 0.05
 
 
 def test_summarize_is_eq_10_and_sums_collisions_over_all_t_plus_1_states(

@@ -43,9 +43,8 @@ class Trajectory(NamedTuple):
 
 def scores(state: State, params: WorldParams) -> dict[str, jax.Array]:
     """The score at `state` of every registered metric, by its series name, each ()."""
-    return {
-        m.series: m.step(state.positions, state.goals, params) for m in metrics.METRICS.values()
-    }
+    scene = metrics.Scene(state.positions, state.goals, params)
+    return {m.series: m.step(scene) for m in metrics.METRICS.values()}
 
 
 def _policy_ok(carry) -> jax.Array:

@@ -2,20 +2,22 @@
 and the per-robot reward of eq. 17 that TD3 learns from; and the registry of the numbers
 each evaluated simulation gets (`METRICS`, `register_metric`).
 
-A metric is one `Metric`: its score at every step, how a simulation's steps make its one
-number, and its column in the tables. The rollout records every registered score
+A metric is one `Metric`: its score at every step (of a `Scene`, which computes what the
+scores share once a state), how a simulation's steps make its one number, and its column
+in the tables. The rollout records every registered score
 (`rollout.scores`), `rollout.summarize` makes the numbers, and evaluation's rows, the
 paired differences and the tables (`umpjax.reporting.stats`, `umpjax.reporting.tables`)
 take the names from here.
 """
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from umpjax.sim.neighbors import count_within
+from umpjax.sim.neighbors import count_grid, count_within, counts_within, uses_grid
 
 
 def coverage(positions: jax.Array, goals: jax.Array, coverage_radius: float) -> jax.Array:
@@ -65,13 +67,52 @@ def discounted_coverage(coverage_over_time: jax.Array, gamma: float) -> jax.Arra
     return jnp.sum(coverage_over_time * weights, axis=-1) / jnp.sum(weights)
 
 
+# The collision radii the tables count, in robot radii R: collisions (2R) and near
+# collisions (4R).
+COLLISION_RADII = (2, 4)
+
+
+class Scene:
+    """One state as the metrics read it, `positions` (N, 2), `goals` (N, 2) and the world's
+    `params`, with what the registered scores share computed once (cached properties,
+    traced once where the rollout scores a state): from `CELL_LIST_MIN_N` robots one
+    count grid of the robots serves the coverage and both collision counts, which count
+    in one pass (three grids and passes cost about twice as much at 10⁶ robots)."""
+
+    def __init__(self, positions: jax.Array, goals: jax.Array, params: Any):
+        self.positions, self.goals, self.params = positions, goals, params
+
+    @functools.cached_property
+    def _grid(self):
+        if not uses_grid(self.positions.shape[0]):
+            return None
+        radius = max(max(COLLISION_RADII) * self.params.radius, self.params.coverage_radius)
+        cover = jnp.concatenate([self.positions, self.goals])
+        return count_grid(self.positions, cover, radius)
+
+    @functools.cached_property
+    def covered(self) -> jax.Array:
+        """(N,) bool: the goals some robot is strictly closer to than R_c (eq. 7)."""
+        radii = (self.params.coverage_radius,)
+        return counts_within(self.positions, self.goals, radii, False, self._grid)[0] > 0
+
+    @functools.cached_property
+    def close_robots(self) -> dict[int, jax.Array]:
+        """p_i(t) (eq. 8) at each of `COLLISION_RADII` (in R): (N,) int32 each, the other
+        robots closer than that to each robot."""
+        radii = tuple(c * self.params.radius for c in COLLISION_RADII)
+        counts = counts_within(self.positions, self.positions, radii, True, self._grid)
+        return dict(zip(COLLISION_RADII, counts, strict=True))
+
+
 class Metric(NamedTuple):
     """A number of each evaluated simulation (Table I's columns)."""
 
     # The name of its score at each step, `Trajectory.steps[series]` (c(t): "coverage").
     series: str
-    # (positions (N, 2), goals (N, 2), world params) -> (): the score at one step.
-    step: Callable[[jax.Array, jax.Array, Any], jax.Array]
+    # (scene) -> (): the score at one step, of a `Scene` (its positions (N, 2), goals
+    # (N, 2), world params, and the counts the registered scores share).
+    step: Callable[[Scene], jax.Array]
     # (scores over t = 0..T (..., T+1), world params) -> (...): the simulation's number.
     total: Callable[[jax.Array, Any], jax.Array]
     label: str  # its column in the tables
@@ -99,7 +140,7 @@ register_metric(
     "discounted_coverage",
     Metric(
         "coverage",
-        lambda positions, goals, params: coverage(positions, goals, params.coverage_radius),
+        lambda scene: jnp.mean(scene.covered),
         lambda per_step, params: discounted_coverage(per_step, params.gamma),
         "discounted coverage",
         3,
@@ -110,7 +151,7 @@ register_metric(  # unordered pairs closer than 2R, summed over t = 0..T
     "collisions",
     Metric(
         "collisions",
-        lambda positions, goals, params: pair_collisions(positions, 2 * params.radius),
+        lambda scene: jnp.sum(scene.close_robots[2]) // 2,
         _summed,
         "collisions (pair-steps < 2R)",
         2,
@@ -121,7 +162,7 @@ register_metric(  # closer than 4R, likewise
     "near_collisions",
     Metric(
         "near_collisions",
-        lambda positions, goals, params: pair_collisions(positions, 4 * params.radius),
+        lambda scene: jnp.sum(scene.close_robots[4]) // 2,
         _summed,
         "near (pair-steps < 4R)",
         2,

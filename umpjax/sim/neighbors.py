@@ -341,20 +341,31 @@ def k_nearest_passes(
     return _unsort(index, order), _unsort(middle, order), _unsort(fallback, order)
 
 
-def grid_count_within(
-    points: jax.Array, queries: jax.Array, radius: float, exclude_self: bool, grid: Grid
-) -> jax.Array:
-    """(M,) int32: points strictly closer than `radius` to each query (the grid's cells
-    must have side >= radius, `build_grid(min_cell=radius)`)."""
+def count_grid(points: jax.Array, cover: jax.Array, radius: float) -> Grid:
+    """The grid of `points` that `grid_counts_within` counts on for radii up to `radius`:
+    cells of side >= radius, about `_COUNT_OCCUPANCY` points a cell; cover as in
+    `build_grid`."""
+    return build_grid(points, cover, radius, _COUNT_OCCUPANCY)
+
+
+def grid_counts_within(
+    points: jax.Array, queries: jax.Array, radii: tuple[float, ...], exclude_self: bool, grid: Grid
+) -> tuple[jax.Array, ...]:
+    """(M,) int32 for each radius: points strictly closer than it to each query, in one
+    pass over the grid (its cells must have side >= every radius, `count_grid`)."""
     order = _query_order(grid, queries, exclude_self)
     own = order[:, None]
 
-    def visit(count, index, valid, distance):
-        close = valid & (distance < radius) & ((index != own) if exclude_self else True)
-        return count + jnp.sum(close, axis=1, dtype=jnp.int32)
+    def visit(counts, index, valid, distance):
+        valid = valid & (index != own) if exclude_self else valid
+        return tuple(
+            count + jnp.sum(valid & (distance < r), axis=1, dtype=jnp.int32)
+            for count, r in zip(counts, radii, strict=True)
+        )
 
-    init = jnp.zeros(queries.shape[0], jnp.int32)
-    return _unsort(_scan_block(grid, queries[order], visit, init), order)
+    init = tuple(jnp.zeros(queries.shape[0], jnp.int32) for _ in radii)
+    counts = _scan_block(grid, queries[order], visit, init)
+    return tuple(_unsort(count, order) for count in counts)
 
 
 # --------------------------------------------------------------------------- the dispatch
@@ -386,16 +397,31 @@ def nearest(
     return grid_k_nearest(points, queries, k, exclude_self, build_grid(points, cover, ids=ids))
 
 
+def counts_within(
+    points: jax.Array,
+    queries: jax.Array,
+    radii: tuple[float, ...],
+    exclude_self: bool,
+    grid: Grid | None = None,
+) -> tuple[jax.Array, ...]:
+    """(M,) int32 for each radius: points strictly closer than it to each query;
+    exclude_self as in `nearest`. grid: a `count_grid` of the points whose cover holds the
+    queries and whose cells are >= every radius, to share between counts (None: built
+    here); only read from `CELL_LIST_MIN_N` points."""
+    if not uses_grid(points.shape[0]):
+        d = pairwise_distances(queries, points)
+        others = ~jnp.eye(points.shape[0], dtype=bool)
+        closer = [d < r if not exclude_self else (d < r) & others for r in radii]
+        return tuple(jnp.sum(close, axis=1, dtype=jnp.int32) for close in closer)
+    if grid is None:
+        cover = jnp.concatenate([points, queries]) if not exclude_self else points
+        grid = count_grid(points, cover, max(radii))
+    return grid_counts_within(points, queries, radii, exclude_self, grid)
+
+
 def count_within(
     points: jax.Array, queries: jax.Array, radius: float, exclude_self: bool
 ) -> jax.Array:
     """(M,) int32: points strictly closer than `radius` to each query; exclude_self as in
     `nearest`."""
-    if not uses_grid(points.shape[0]):
-        close = pairwise_distances(queries, points) < radius
-        if exclude_self:
-            close = close & ~jnp.eye(points.shape[0], dtype=bool)
-        return jnp.sum(close, axis=1, dtype=jnp.int32)
-    cover = jnp.concatenate([points, queries]) if not exclude_self else points
-    grid = build_grid(points, cover, radius, _COUNT_OCCUPANCY)
-    return grid_count_within(points, queries, radius, exclude_self, grid)
+    return counts_within(points, queries, (radius,), exclude_self)[0]
