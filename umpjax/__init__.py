@@ -2,4 +2,4 @@
 
 # pyproject.toml's version (tests/test_packaging.py checks that they agree); CHANGELOG.md
 # says what each version holds.
-__version__ = "0.17.0"
+__version__ = "0.18.0"

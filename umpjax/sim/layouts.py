@@ -110,7 +110,7 @@ def hash_grid_size(n_points: int) -> int:
 def sampler_block(n_points: int) -> int:
     """Points the hashed sampler places at once (`_place_separated_hashed`): a power of two
     near √n / 8, so that a block's points, random in the square, come closer than the
-    separation to each other about once in a thousand blocks at density 1."""
+    separation to each other in about one block of a thousand or fewer at density 1."""
     return 2 ** max(0, int(math.log2(math.sqrt(n_points) / 8)))
 
 
